@@ -1,0 +1,7 @@
+"""Typed, validated configs with the paper's (SPEC.md) values as defaults."""
+from .base import Config, ConfigError, describe, param
+from .leader import (LEADER_PRESETS, LeaderConfig, LeaderEnvConfig, LeaderRewardConfig, LeaderSACConfig,
+                     WorldConfig)
+
+__all__ = ["Config", "ConfigError", "describe", "param", "WorldConfig", "LeaderConfig", "LeaderRewardConfig",
+           "LeaderEnvConfig", "LeaderSACConfig", "LEADER_PRESETS"]

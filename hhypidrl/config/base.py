@@ -1,0 +1,109 @@
+"""Validated, typed configuration dataclasses.
+
+Every parameter is declared once, as a dataclass field whose metadata holds its allowed range or
+choices. Construction validates every field and raises ``ConfigError`` naming the field, the value
+and what is allowed; nothing is clamped silently. Unknown keys in ``from_dict`` are rejected.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of its allowed range, of the wrong type, or unknown."""
+
+
+def param(default: Any, *, lo: float | None = None, hi: float | None = None,
+          lo_open: bool = False, hi_open: bool = False, choices: tuple | None = None,
+          doc: str = "") -> Any:
+    """Declare a config field with its default and its allowed range (``[lo, hi]`` unless open)."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "choices": choices, "doc": doc}
+    return field(default=default, metadata=meta)
+
+
+def _range_text(m: dict) -> str:
+    lo = "-inf" if m["lo"] is None else repr(m["lo"])
+    hi = "inf" if m["hi"] is None else repr(m["hi"])
+    return f"{'(' if m['lo_open'] or m['lo'] is None else '['}{lo}, {hi}{')' if m['hi_open'] or m['hi'] is None else ']'}"
+
+
+@dataclass(frozen=True)
+class Config:
+    """Base class: validates every field on construction."""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            name = f"{type(self).__name__}.{f.name}"
+            hint = hints.get(f.name)
+            if isinstance(value, Config):
+                continue
+            if hint is bool and not isinstance(value, bool):
+                raise ConfigError(f"{name} must be a bool, got {value!r}")
+            if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
+                raise ConfigError(f"{name} must be an int, got {value!r}")
+            if hint is float:
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ConfigError(f"{name} must be a number, got {value!r}")
+                if math.isnan(value):
+                    raise ConfigError(f"{name} must not be NaN")
+                object.__setattr__(self, f.name, float(value))
+                value = float(value)
+            m = f.metadata
+            if not m:
+                continue
+            if m.get("choices") is not None and value not in m["choices"]:
+                raise ConfigError(f"{name} must be one of {m['choices']}, got {value!r}")
+            lo, hi = m.get("lo"), m.get("hi")
+            if lo is not None and (value < lo or (m["lo_open"] and value == lo)) or \
+               hi is not None and (value > hi or (m["hi_open"] and value == hi)):
+                raise ConfigError(f"{name} = {value!r} is outside the allowed range {_range_text(m)}")
+        self.validate()
+
+    def validate(self) -> None:
+        """Cross-field checks; subclasses override and raise ``ConfigError``."""
+
+    def replace(self, **changes: Any) -> "Config":
+        """A validated copy with some fields changed; unknown names raise ``ConfigError``."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = set(changes) - names
+        if unknown:
+            raise ConfigError(f"{type(self).__name__} has no field(s) {sorted(unknown)}; known: {sorted(names)}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Config":
+        """Build from a (possibly nested) dict, rejecting unknown keys at every level."""
+        hints = typing.get_type_hints(cls)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ConfigError(f"{cls.__name__} has no field(s) {sorted(unknown)}; known: {sorted(names)}")
+        kwargs = {}
+        for key, value in data.items():
+            hint = hints[key]
+            if isinstance(hint, type) and issubclass(hint, Config) and isinstance(value, dict):
+                value = hint.from_dict(value)
+            elif isinstance(value, list):
+                value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+
+def describe(cfg_cls: type[Config]) -> list[tuple[str, Any, str, str]]:
+    """Rows ``(field, default, allowed range, doc)`` for documentation and ``--help`` texts."""
+    rows = []
+    for f in dataclasses.fields(cfg_cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        m = f.metadata
+        allowed = str(m["choices"]) if m and m.get("choices") else (_range_text(m) if m and (m.get("lo") is not None or m.get("hi") is not None) else "")
+        rows.append((f.name, default, allowed, m.get("doc", "") if m else ""))
+    return rows

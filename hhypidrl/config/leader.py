@@ -1,0 +1,135 @@
+"""Configs of the world, the Ackermann leader, its reward and its SAC training (SPEC §1, §2)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .base import Config, ConfigError, param
+
+
+@dataclass(frozen=True)
+class WorldConfig(Config):
+    """The plane region, time step and episode limit (SPEC §1)."""
+
+    width: float = param(20.0, lo=0.0, lo_open=True, doc="region width W [m]")
+    height: float = param(20.0, lo=0.0, lo_open=True, doc="region height H [m]")
+    dt: float = param(0.1, lo=0.0, hi=1.0, lo_open=True, doc="time step [s]")
+    max_steps: int = param(300, lo=1, doc="episode limit (truncation) [steps]")
+
+
+@dataclass(frozen=True)
+class LeaderConfig(Config):
+    """The Ackermann-steering leader (SPEC §2, paper Table 2) and its spawn rule."""
+
+    length: float = param(0.7, lo=0.0, lo_open=True, doc="body length [m]")
+    body_width: float = param(0.4, lo=0.0, lo_open=True, doc="body width [m]")
+    wheelbase: float = param(0.5, lo=0.0, lo_open=True, doc="wheelbase L_d [m] (chosen)")
+    max_steer: float = param(math.pi / 6, lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
+                             doc="max steering angle phi_max [rad]")
+    max_steer_rate: float = param(math.pi / 3, lo=0.0, lo_open=True, doc="max steering rate [rad/s]")
+    max_speed: float = param(3.0, lo=0.0, lo_open=True, doc="max speed v_max [m/s]")
+    max_accel: float = param(2.0, lo=0.0, lo_open=True, doc="max acceleration a_max [m/s^2] (chosen)")
+    collision_radius: float = param(0.403, lo=0.0, lo_open=True, doc="collision circle radius [m]")
+    target_radius: float = param(0.5, lo=0.0, lo_open=True, doc="target reached when D < this [m]")
+    spawn_margin: float = param(2.0, lo=0.0, doc="start/target drawn in [margin, W - margin] [m]")
+    min_start_target_dist: float = param(8.0, lo=0.0, doc="min start-target distance [m]")
+
+
+@dataclass(frozen=True)
+class LeaderRewardConfig(Config):
+    """Leader reward (paper eq. 5-9, SPEC §2).
+
+    ``mode="paper"`` is the paper's reward. ``mode="potential"`` replaces the distance and alignment
+    terms by their potential-based form ``gamma * Phi(s') - Phi(s)`` with ``Phi = R_dist + R_align``
+    and ``Phi = 0`` at terminal states (Ng et al. 1999): the shaping then sums to a constant along
+    any trajectory, so loitering near the target no longer pays (see docs/leader.md).
+    """
+
+    mode: str = param("paper", choices=("paper", "potential"), doc="reward form")
+    dist_scale: float = param(10.0, doc="R_dist = dist_scale * exp(-dist_decay * D)")
+    dist_decay: float = param(0.2, lo=0.0, doc="distance decay [1/m]")
+    align_scale: float = param(8.0, doc="R_align = align_scale * max(0, (pi - |psi|) / pi)")
+    speed_gain: float = param(0.5, doc="R_speed = speed_gain * v inside the good speed band")
+    speed_band_low: float = param(0.3, lo=0.0, hi=1.0, doc="good band lower edge, fraction of v_max")
+    speed_band_high: float = param(0.8, lo=0.0, hi=1.0, doc="good band upper edge, fraction of v_max")
+    slow_fraction: float = param(0.1, lo=0.0, hi=1.0, doc="'slow' band upper edge, fraction of v_max")
+    slow_penalty: float = param(-5.0, doc="reward when v in [stop_speed, slow_fraction * v_max]")
+    stop_speed: float = param(0.1, lo=0.0, doc="below this speed [m/s] the stop penalty applies")
+    stop_penalty: float = param(-50.0, doc="reward when v < stop_speed")
+    steer_coef: float = param(1.0, lo=0.0, doc="R_steer = -steer_coef * |phi_t - phi_{t-1}|")
+    time_penalty: float = param(-0.2, doc="R_time per step")
+    reach_bonus: float = param(1000.0, doc="added on reaching the target")
+    boundary_penalty: float = param(0.0, doc="added on leaving the region (paper: none)")
+    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount used by the potential-based form")
+
+    def validate(self) -> None:
+        if self.speed_band_low > self.speed_band_high:
+            raise ConfigError("LeaderRewardConfig.speed_band_low must be <= speed_band_high, got "
+                              f"{self.speed_band_low} > {self.speed_band_high}")
+
+
+@dataclass(frozen=True)
+class LeaderEnvConfig(Config):
+    """Everything the leader environment needs."""
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robot: LeaderConfig = field(default_factory=LeaderConfig)
+    reward: LeaderRewardConfig = field(default_factory=LeaderRewardConfig)
+
+    def validate(self) -> None:
+        r, w = self.robot, self.world
+        span = min(w.width, w.height) - 2 * r.spawn_margin
+        if span <= 0:
+            raise ConfigError(f"LeaderConfig.spawn_margin = {r.spawn_margin} leaves no spawn area in a "
+                              f"{w.width} x {w.height} world")
+        if r.min_start_target_dist >= math.hypot(span, span):
+            raise ConfigError(f"LeaderConfig.min_start_target_dist = {r.min_start_target_dist} cannot be met "
+                              f"inside the spawn square of side {span}")
+
+
+@dataclass(frozen=True)
+class LeaderSACConfig(Config):
+    """SAC training of the leader (paper Table 1) plus the loop's own knobs.
+
+    The defaults are the quick preset for a 2-core CPU; ``PRESETS["paper"]`` holds Table 1 with
+    50 000 episodes.
+    """
+
+    num_envs: int = param(8, lo=1, doc="parallel worlds in the collector")
+    frames_per_batch: int = param(64, lo=1, doc="env frames per collector batch (multiple of num_envs)")
+    updates_per_batch: int = param(8, lo=1, doc="gradient updates after each batch")
+    init_random_frames: int = param(2048, lo=0, doc="uniform-random frames before learning")
+    max_frames: int = param(200_000, lo=0, doc="stop after this many env frames (0 = no limit)")
+    max_episodes: int = param(0, lo=0, doc="stop after this many finished episodes (0 = no limit)")
+    max_minutes: float = param(4.5, lo=0.0, doc="stop after this wall time [min] (0 = no limit)")
+    batch_size: int = param(256, lo=1, doc="minibatch size")
+    buffer_size: int = param(800_000, lo=1, doc="replay buffer capacity")
+    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount")
+    tau: float = param(0.005, lo=0.0, hi=1.0, lo_open=True, doc="soft target update rate")
+    actor_lr: float = param(1e-3, lo=0.0, lo_open=True, doc="actor learning rate")
+    critic_lr: float = param(1e-3, lo=0.0, lo_open=True, doc="critic learning rate")
+    alpha: float = param(0.3, lo=0.0, lo_open=True, doc="entropy temperature (initial if learned)")
+    learn_alpha: bool = param(False, doc="learn alpha toward -dim(A) (paper: fixed)")
+    alpha_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="alpha learning rate if learned")
+    hidden: int = param(256, lo=1, doc="width of the two hidden layers")
+    eval_every_frames: int = param(4096, lo=1, doc="deterministic evaluation period [env frames]")
+    eval_episodes: int = param(200, lo=1, doc="episodes per periodic evaluation")
+    eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
+    snapshot_fractions: tuple = param((0.05, 0.2, 0.5, 1.0), doc="training points for the Fig. 4 trajectories")
+    threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
+
+    def validate(self) -> None:
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(f"LeaderSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "
+                              f"of num_envs = {self.num_envs}")
+        if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
+            raise ConfigError("LeaderSACConfig: set at least one of max_frames, max_episodes, max_minutes")
+        if not all(0.0 < f <= 1.0 for f in self.snapshot_fractions):
+            raise ConfigError(f"LeaderSACConfig.snapshot_fractions must lie in (0, 1], got {self.snapshot_fractions}")
+
+
+LEADER_PRESETS: dict[str, LeaderSACConfig] = {
+    "quick": LeaderSACConfig(),
+    "paper": LeaderSACConfig(num_envs=8, frames_per_batch=8, updates_per_batch=1, init_random_frames=10_000,
+                             max_frames=0, max_episodes=50_000, max_minutes=0.0, eval_every_frames=50_000),
+}
