@@ -1,0 +1,45 @@
+"""The leader's policy: building it, saving it small, and loading the one shipped with the package."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torchrl.modules import ProbabilisticActor
+
+from ..config import LeaderEnvConfig
+from .sac import make_actor
+
+LEADER_OBS_DIM, LEADER_ACT_DIM = 8, 2
+SHIPPED_LEADER = Path(__file__).resolve().parent.parent / "assets" / "leader.pt"
+
+
+def leader_policy_state(actor: ProbabilisticActor, *, hidden: int, env_config: LeaderEnvConfig,
+                        meta: dict | None = None) -> dict:
+    """A small, self-describing policy file: actor weights, width, the env config it was trained on."""
+    return {"actor": {k: v.detach().cpu() for k, v in actor.state_dict().items()}, "hidden": hidden,
+            "env_config": env_config.to_dict(), "meta": meta or {}}
+
+
+def load_leader_policy(path: str | Path | None = None, device=None) -> ProbabilisticActor:
+    """Load a leader actor (reads normalised ``"observation" [B, 8]``, writes ``"action" [B, 2]``).
+
+    Without ``path`` the checkpoint shipped in ``hhypidrl/assets/leader.pt`` is used. The actor acts
+    deterministically (``tanh(loc)``) unless an exploration type is set around the call.
+    """
+    path = Path(path) if path is not None else SHIPPED_LEADER
+    if not path.exists():
+        raise FileNotFoundError(f"leader checkpoint not found: {path}")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if "policy" in state:
+        state = state["policy"]
+    actor = make_actor(LEADER_OBS_DIM, LEADER_ACT_DIM, state["hidden"], device=device)
+    actor.load_state_dict(state["actor"])
+    return actor.eval()
+
+
+def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
+    """The env config a leader checkpoint was trained with."""
+    state = torch.load(Path(path) if path is not None else SHIPPED_LEADER, map_location="cpu", weights_only=False)
+    if "policy" in state:
+        state = state["policy"]
+    return LeaderEnvConfig.from_dict(state["env_config"])

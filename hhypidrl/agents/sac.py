@@ -1,0 +1,89 @@
+"""SAC built from TorchRL parts: TanhNormal ``ProbabilisticActor``, twin Q ``ValueOperator``,
+``SACLoss`` (TD(0) target) and ``SoftUpdate``."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+
+
+@dataclass
+class SACAgent:
+    """The parts of one SAC learner. ``actor`` acts; ``loss`` owns every parameter and target."""
+
+    actor: ProbabilisticActor
+    qvalue: ValueOperator
+    loss: SACLoss
+    target_updater: SoftUpdate
+    optim_actor: torch.optim.Optimizer
+    optim_critic: torch.optim.Optimizer
+    optim_alpha: torch.optim.Optimizer | None
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        opts = {"actor": self.optim_actor, "critic": self.optim_critic}
+        if self.optim_alpha is not None:
+            opts["alpha"] = self.optim_alpha
+        return opts
+
+    def update(self, batch) -> dict[str, torch.Tensor]:
+        """One gradient step of actor, critics (and alpha), then the soft target update.
+
+        Writes ``"td_error"`` into ``batch`` (for prioritised replay) and returns the detached
+        scalar losses (tensors, so no device sync happens here).
+        """
+        out = self.loss(batch)
+        total = out["loss_actor"] + out["loss_qvalue"]
+        if self.optim_alpha is not None:
+            total = total + out["loss_alpha"]
+        for opt in self.optimizers().values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for opt in self.optimizers().values():
+            opt.step()
+        self.target_updater.step()
+        return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(),
+                **{f"optim_{k}": o.state_dict() for k, o in self.optimizers().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        for k, o in self.optimizers().items():
+            o.load_state_dict(state[f"optim_{k}"])
+
+
+def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observation", action_key="action",
+               device=None) -> ProbabilisticActor:
+    """Gaussian policy squashed by tanh to ``[-1, 1]^act_dim``; MLP 2 x ``hidden`` ReLU."""
+    net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[hidden, hidden],
+                            activation_class=nn.ReLU, device=device), NormalParamExtractor())
+    spec = Bounded(low=-1.0, high=1.0, shape=(act_dim,), device=device)
+    return ProbabilisticActor(TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"]),
+                              in_keys=["loc", "scale"], out_keys=[action_key], spec=spec,
+                              distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0},
+                              return_log_prob=False)
+
+
+def make_sac_agent(obs_dim: int, act_dim: int, *, hidden: int = 256, gamma: float = 0.99, tau: float = 0.005,
+                   actor_lr: float = 1e-3, critic_lr: float = 1e-3, alpha: float = 1.0, learn_alpha: bool = True,
+                   alpha_lr: float = 3e-4, target_entropy: float | str = "auto", obs_key="observation",
+                   device=None) -> SACAgent:
+    """SAC with its own optimiser per part (the paper gives actor and critic separate rates)."""
+    actor = make_actor(obs_dim, act_dim, hidden, obs_key=obs_key, device=device)
+    qnet = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
+               activation_class=nn.ReLU, device=device)
+    qvalue = ValueOperator(qnet, in_keys=[obs_key, "action"])
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, alpha_init=alpha, fixed_alpha=not learn_alpha,
+                   target_entropy=target_entropy, action_spec=actor.spec, loss_function="l2")
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+    updater = SoftUpdate(loss, tau=tau)
+    optim_actor = torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=actor_lr)
+    optim_critic = torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), lr=critic_lr)
+    optim_alpha = torch.optim.Adam([loss.log_alpha], lr=alpha_lr) if learn_alpha else None
+    return SACAgent(actor, qvalue, loss, updater, optim_actor, optim_critic, optim_alpha)

@@ -1,0 +1,134 @@
+"""Leader figures: paper Fig. 4 (trajectories during training), Fig. 5 (episode reward), Fig. 6
+(steps), Fig. 7 (success rate), and the evaluation curves of a run."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from ..runs import read_scalar  # noqa: E402
+
+
+def moving_average(x, window: int = 100) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (shorter at the start)."""
+    x = np.asarray(x, dtype=float)
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.minimum(np.arange(1, len(x) + 1), window)
+    return (c[1:] - c[np.arange(1, len(x) + 1) - n]) / n
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_paths(ax, paths: list[dict], world=(20.0, 20.0), target_radius: float = 0.5) -> None:
+    """Draw leader paths (dicts with ``pose [T, 3]``, ``target [2]``, ``success``) on one axis."""
+    for i, p in enumerate(paths):
+        pose, target = np.asarray(p["pose"]), np.asarray(p["target"])
+        line, = ax.plot(pose[:, 0], pose[:, 1], lw=1.5, ls="-" if p.get("success", True) else "--")
+        ax.plot(*pose[0, :2], "o", color=line.get_color(), ms=5)
+        ax.add_patch(Circle(target, target_radius, fill=False, color=line.get_color(), lw=1.2))
+        ax.plot(*target, "x", color=line.get_color(), ms=6)
+    ax.set_xlim(0, world[0])
+    ax.set_ylim(0, world[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+
+
+def fig_training_trajectories(evals: list[dict], path, world=(20.0, 20.0)) -> Path:
+    """Fig. 4: the deterministic policy's paths at four points of training (spread over the evaluations)."""
+    picks = sorted({round(f * (len(evals) - 1)) for f in (0.1, 0.35, 0.65, 1.0)}) if len(evals) > 1 else [0]
+    fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 4), squeeze=False)
+    for ax, k in zip(axes[0], picks):
+        e = evals[k]
+        plot_paths(ax, e["paths"], world)
+        ax.set_title(f"episode {e['episodes']} ({e['frames']} frames)\n"
+                     f"eval success {100 * e['summary']['success_rate']:.1f} %", fontsize=9)
+    fig.suptitle("Leader trajectories during training (o start, x target, dashed = failed)")
+    return _save(fig, path)
+
+
+def _episode_series(run_dir, name):
+    steps, values = read_scalar(run_dir, f"episode/{name}")
+    return np.asarray(steps), np.asarray(values)
+
+
+def fig_episode_reward(run_dir, path) -> Path:
+    """Fig. 5: episode reward with its 100-episode moving average."""
+    ep, r = _episode_series(run_dir, "reward")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ep, r, color="tab:blue", lw=0.5, alpha=0.6, label="episode reward")
+    ax.plot(ep, moving_average(r), color="tab:red", lw=1.5, label="100-episode average")
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("reward")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_episode_steps(run_dir, path) -> Path:
+    """Fig. 6: steps to reach the target (successful episodes), with a 100-episode average."""
+    ep, s = _episode_series(run_dir, "steps")
+    _, ok = _episode_series(run_dir, "success")
+    ok = ok.astype(bool)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ep[ok], s[ok], color="tab:blue", lw=0.5, alpha=0.6, label="steps (reached)")
+    ax.plot(ep[ok], moving_average(s[ok]), color="tab:red", lw=1.5, label="100-episode average")
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("steps to target")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_success_rate(run_dir, path) -> Path:
+    """Fig. 7: cumulative and sliding (100-episode) success rate over training episodes."""
+    ep, ok = _episode_series(run_dir, "success")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ep, np.cumsum(ok) / np.maximum(ep, 1), color="tab:blue", label="cumulative")
+    ax.plot(ep, moving_average(ok), color="tab:red", label="100-episode sliding")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("success rate")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_eval_curves(runs: dict[str, Path], path) -> Path:
+    """Deterministic evaluation success, steps and reward against wall time for one or more runs."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
+    for label, run_dir in runs.items():
+        _, wall = read_scalar(run_dir, "eval/wall_s")
+        minutes = np.asarray(wall) / 60
+        for ax, key in zip(axes, ("success_rate", "avg_steps", "avg_reward")):
+            _, v = read_scalar(run_dir, f"eval/{key}")
+            ax.plot(minutes[:len(v)], v, marker=".", ms=3, lw=1, label=label)
+    for ax, title in zip(axes, ("evaluation success rate", "evaluation steps per episode", "evaluation episode reward")):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("wall time [min]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def leader_run_figures(run_dir, evals: list[dict], world=(20.0, 20.0)) -> list[Path]:
+    """All leader figures of one run into ``run_dir/figures``."""
+    fig_dir = Path(run_dir) / "figures"
+    out = [fig_episode_reward(run_dir, fig_dir / "fig5_episode_reward.png"),
+           fig_episode_steps(run_dir, fig_dir / "fig6_steps.png"),
+           fig_success_rate(run_dir, fig_dir / "fig7_success_rate.png"),
+           fig_eval_curves({"this run": Path(run_dir)}, fig_dir / "eval_curves.png")]
+    if evals:
+        out.append(fig_training_trajectories(evals, fig_dir / "fig4_trajectories.png", world))
+    return out

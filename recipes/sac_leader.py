@@ -1,0 +1,81 @@
+"""Train the Ackermann leader with SAC (paper §IV-A, Table 1), evaluate it, write its figures.
+
+    python recipes/sac_leader.py                       # quick preset, ~5 min on a 2-core CPU
+    python recipes/sac_leader.py --preset paper        # Table 1 values, 50 000 episodes
+    python recipes/sac_leader.py --reward potential    # potential-based shaping (no loitering)
+    python recipes/sac_leader.py --run-dir runs/x --resume
+
+Every run folder holds config.json, logs/, last.pt + buffer/ (resume), best.pt (the policy kept
+by evaluation), evals.pt, figures/ and final_eval.json (200 test episodes, seed 0).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from hhypidrl.agents.leader import load_leader_policy
+from hhypidrl.config import LEADER_PRESETS, ConfigError, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.evaluation import evaluate_leader
+from hhypidrl.plotting.leader import leader_run_figures
+from hhypidrl.runs import write_json
+from hhypidrl.training.leader import LeaderTrainer
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", choices=sorted(LEADER_PRESETS), default="quick")
+    p.add_argument("--reward", choices=("paper", "potential"), default="paper", help="leader reward form")
+    p.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/leader_<preset>_<reward>_s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="override LeaderSACConfig fields, e.g. --set max_minutes=10 num_envs=16")
+    p.add_argument("--test-episodes", type=int, default=200)
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(argv)
+
+
+def _parse_overrides(pairs):
+    out = {}
+    for pair in pairs:
+        key, _, raw = pair.partition("=")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    run_dir = args.run_dir or Path("runs") / f"leader_{args.preset}_{args.reward}_s{args.seed}"
+    try:
+        train_cfg = LEADER_PRESETS[args.preset].replace(**_parse_overrides(args.set))
+    except ConfigError as err:
+        raise SystemExit(f"error: {err}")
+    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
+    trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
+                            resume=args.resume, progress=not args.no_progress)
+    t0 = time.perf_counter()
+    result = trainer.run()
+    print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates "
+          f"in {result['wall_s']:.0f} s (this call {time.perf_counter() - t0:.0f} s); best eval score {result['best_score']}")
+    policy = load_leader_policy(run_dir / "best.pt", device=args.device)
+    summary, _ = evaluate_leader(policy, episodes=args.test_episodes, seed=0, config=trainer.env_cfg, device=args.device)
+    summary["train_wall_s"] = result["wall_s"]
+    write_json(summary, run_dir / "final_eval.json")
+    figs = leader_run_figures(run_dir, trainer.evals)
+    print(f"best.pt on {summary['episodes']} test episodes (seed 0): success {100 * summary['success_rate']:.1f} % "
+          f"{[round(100 * x, 1) for x in summary['success_rate_ci']]}, reward {summary['avg_reward']:.1f} "
+          f"± {summary['avg_reward_ci']:.1f}, steps {summary['avg_steps']:.1f} ± {summary['avg_steps_ci']:.1f}")
+    print(f"run folder: {run_dir} (figures: {', '.join(f.name for f in figs)})")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+import math
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from hhypidrl.config import LeaderConfig, WorldConfig
+from hhypidrl.evaluation import evaluate_leader, first_episode_mask, straight_line_steps
+from hhypidrl.stats import mean_ci, proportion_ci
+
+
+def test_first_episode_mask():
+    done = torch.tensor([[False, True, False, True], [False, False, False, True], [True, False, False, False]])
+    first, mask = first_episode_mask(done)
+    assert first.tolist() == [1, 3, 0]
+    assert mask.tolist() == [[True, True, False, False], [True] * 4, [True, False, False, False]]
+
+
+def test_straight_line_bound_closed_form():
+    r, w = LeaderConfig(), WorldConfig()
+    # 0.5 m target radius; accelerating at 2 m/s^2 covers 2.25 m in 1.5 s, then 3 m/s
+    d = torch.tensor([0.5, 1.5, 2.75, 11.75])
+    steps = straight_line_steps(d, r, w)
+    assert steps.tolist() == pytest.approx([0.0, 10 * math.sqrt(1.0), 15.0, 15.0 + 30.0])
+
+
+def test_stats_intervals():
+    m, h = mean_ci([1.0, 2.0, 3.0, 4.0])
+    assert m == 2.5 and h == pytest.approx(1.959964 * math.sqrt(5 / 3) / 2, rel=1e-5)
+    p, lo, hi = proportion_ci(200, 200)
+    assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9812, abs=1e-3)   # Wilson at 200/200
+    with pytest.raises(ValueError):
+        proportion_ci(0, 0)
+
+
+class GoStraight(torch.nn.Module):
+    def forward(self, obs):
+        return torch.stack([torch.ones_like(obs[..., 0]), (2 * obs[..., 7]).clamp(-1, 1)], -1)
+
+
+def test_evaluate_leader_with_a_scripted_pursuit_policy():
+    policy = TensorDictModule(GoStraight(), in_keys=["observation"], out_keys=["action"])
+    summary, ro = evaluate_leader(policy, episodes=16, seed=0)
+    assert summary["episodes"] == 16 and ro.shape == (16, 300)
+    assert summary["success_rate"] > 0.5                 # pursuit at full throttle mostly arrives
+    assert summary["avg_steps_success"] >= summary["avg_straight_line_steps_success"]
+    again, _ = evaluate_leader(policy, episodes=16, seed=0)
+    assert again == summary                              # fixed seed -> identical episodes

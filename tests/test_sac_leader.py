@@ -1,0 +1,40 @@
+import json
+
+import pytest
+import torch
+
+from hhypidrl.agents.leader import load_leader_policy
+from hhypidrl.config import LeaderSACConfig
+from hhypidrl.runs import read_scalar
+from hhypidrl.training.leader import LeaderTrainer
+
+SMOKE = LeaderSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, init_random_frames=64,
+                        max_frames=320, max_minutes=0.0, batch_size=32, buffer_size=10_000, eval_every_frames=160,
+                        eval_episodes=4, hidden=32)
+
+
+def test_smoke_train_resume_and_load(tmp_path):
+    trainer = LeaderTrainer(tmp_path / "run", SMOKE, seed=0, progress=False)
+    before = {k: v.clone() for k, v in trainer.agent.actor.state_dict().items()}
+    out = trainer.run()
+    assert out["frames"] == 320 and out["updates"] == 2 * ((320 - 64) // 32 + 1)
+    changed = any(not torch.equal(before[k], v) for k, v in trainer.agent.actor.state_dict().items())
+    assert changed, "no SAC update reached the actor"
+    run = tmp_path / "run"
+    for f in ("config.json", "last.pt", "best.pt", "evals.pt", "buffer"):
+        assert (run / f).exists(), f
+    assert json.loads((run / "config.json").read_text())["train"]["max_frames"] == 320
+    steps, values = read_scalar(run, "eval/success_rate")
+    assert steps[-1] == 320 and len(values) >= 2
+    policy = load_leader_policy(run / "best.pt")
+    assert policy.module[0].module[0][0].in_features == 8
+
+    with pytest.raises(FileExistsError):
+        LeaderTrainer(run, SMOKE, progress=False)
+    resumed = LeaderTrainer(run, resume=True, progress=False)
+    assert resumed.frames == 320 and len(resumed.buffer) == 320
+    resumed.cfg = resumed.cfg.replace(max_frames=480)
+    out = resumed.run()
+    assert out["frames"] == 480 and out["updates"] == 18 + 2 * 160 // 32
+    ep_steps, _ = read_scalar(run, "episode/reward")
+    assert ep_steps == sorted(set(ep_steps))     # no duplicated episode rows after resume
