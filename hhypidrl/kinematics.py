@@ -74,3 +74,15 @@ def saturate_wheels(vel_body: torch.Tensor, max_wheel_speed: float, wheel_matrix
     wheels = twist @ wheel_matrix.to(vel_body).T
     peak = wheels.abs().amax(dim=-1, keepdim=True)
     return vel_body * torch.clamp(max_wheel_speed / peak.clamp_min(1e-12), max=1.0)
+
+
+def saturate_follower_velocity(vel_world: torch.Tensor, follower) -> torch.Tensor:
+    """Saturate follower commands ``[..., 2]`` per ``follower.saturation`` (a ``FollowerConfig``).
+
+    ``speed``: scale to ``max_speed`` keeping direction. ``wheels``: the followers do not rotate,
+    so the body frame is the world frame; scale so no wheel exceeds ``max_wheel_speed``.
+    """
+    if follower.saturation == "speed":
+        return saturate_speed(vel_world, follower.max_speed)
+    matrix = omni_wheel_matrix(follower.wheel_to_centre, follower.wheel_radius)
+    return saturate_wheels(vel_world, follower.max_wheel_speed, matrix)

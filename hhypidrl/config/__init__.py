@@ -5,3 +5,7 @@ from .leader import (LEADER_PRESETS, LeaderConfig, LeaderEnvConfig, LeaderReward
 
 __all__ = ["Config", "ConfigError", "describe", "param", "WorldConfig", "LeaderConfig", "LeaderRewardConfig",
            "LeaderEnvConfig", "LeaderSACConfig", "LEADER_PRESETS"]
+from .follower import (ControlConfig, FollowerConfig, FollowerRewardConfig, FormationConfig,
+                       FormationEnvConfig)
+
+__all__ += ["FollowerConfig", "FormationConfig", "ControlConfig", "FollowerRewardConfig", "FormationEnvConfig"]

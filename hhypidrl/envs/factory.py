@@ -1,7 +1,7 @@
 """Factories returning ready-to-train environment stacks."""
 from __future__ import annotations
 
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 
 from ..config import LeaderEnvConfig
 from ..transforms import LeaderObservationNorm
@@ -13,3 +13,17 @@ def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1,
     """``AckermannNavEnv`` with the paper's normalised observation under ``"observation"``."""
     base = AckermannNavEnv(config, batch_size=[num_envs], device=device, seed=seed)
     return TransformedEnv(base, LeaderObservationNorm(base.config.world, base.config.robot))
+
+
+def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,
+                       leader_policy=None) -> TransformedEnv:
+    """``FormationEnv`` with the SPEC §6 follower observation under ``("followers", "observation")``.
+
+    ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by :class:`ErrorHistory`,
+    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`.
+    """
+    from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature
+    from .formation import FormationEnv
+    base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy)
+    return TransformedEnv(base, Compose(ErrorHistory(), FormationErrorFeature(),
+                                        FollowerObservationNorm(base.config, base.n_followers)))

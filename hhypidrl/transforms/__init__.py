@@ -2,3 +2,6 @@
 from .leader import LeaderObservationNorm
 
 __all__ = ["LeaderObservationNorm"]
+from .follower import ErrorHistory, FollowerObservationNorm, FormationErrorFeature, follower_obs_scale
+
+__all__ += ["ErrorHistory", "FormationErrorFeature", "FollowerObservationNorm", "follower_obs_scale"]

@@ -1,0 +1,115 @@
+"""Configs of the omnidirectional followers, formations, the HM-DRL control law, the follower
+reward and the formation environment (SPEC §3-§7)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .base import Config, ConfigError, param
+from .leader import LeaderConfig, WorldConfig
+
+
+@dataclass(frozen=True)
+class FollowerConfig(Config):
+    """Omnidirectional follower (SPEC §3, paper Table 4), its collision rule and spawn rule."""
+
+    radius: float = param(0.24, lo=0.0, lo_open=True, doc="body radius [m]")
+    wheel_radius: float = param(0.06, lo=0.0, lo_open=True, doc="wheel radius [m]")
+    wheel_to_centre: float = param(0.192, lo=0.0, lo_open=True, doc="wheel-to-centre distance [m]")
+    max_speed: float = param(5.4, lo=0.0, lo_open=True, doc="max speed v_f,max [m/s]")
+    saturation: str = param("speed", choices=("speed", "wheels"),
+                            doc="'speed': scale the world velocity to max_speed; 'wheels': scale so no wheel "
+                                "exceeds max_wheel_speed")
+    max_wheel_speed: float = param(90.0, lo=0.0, lo_open=True,
+                                   doc="wheel limit [rad/s] for saturation='wheels' (default max_speed / wheel_radius)")
+    collide_follower: float = param(0.48, lo=0.0, doc="follower-follower collision below this centre distance [m]")
+    collide_leader: float = param(0.643, lo=0.0, doc="follower-leader collision below this centre distance [m]")
+    spawn_radius: float = param(1.0, lo=0.0, doc="spawn: slot plus a uniform point in a disc of this radius [m]")
+
+
+@dataclass(frozen=True)
+class FormationConfig(Config):
+    """Formation slots in the leader frame (SPEC §4): a named pattern or an explicit list.
+
+    ``offsets`` (a tuple of ``(X, Y)`` pairs) overrides ``name`` when given.
+    """
+
+    name: str = param("triangle", choices=("triangle", "line", "square", "rectangle", "v", "wedge", "diamond"),
+                      doc="named formation (see hhypidrl.formations)")
+    spacing: float = param(2.0, lo=0.0, lo_open=True, doc="length scale of the named formations [m]")
+    offsets: tuple = param((), doc="explicit offsets ((X, Y), ...) in the leader frame; overrides name")
+    r_norm: float = param(2.0, lo=0.0, lo_open=True, doc="observation normaliser of positions r_norm [m]")
+
+    def validate(self) -> None:
+        for k, o in enumerate(self.offsets):
+            if not (isinstance(o, (tuple, list)) and len(o) == 2):
+                raise ConfigError(f"FormationConfig.offsets[{k}] must be an (X, Y) pair, got {o!r}")
+
+
+@dataclass(frozen=True)
+class ControlConfig(Config):
+    """HM-DRL control law ``v_local = v_ff + v_pd + v_rl`` (SPEC §5, paper §IV-B).
+
+    Switching parts off gives every ablation case of paper Table 7 as a config.
+    """
+
+    use_ff: bool = param(True, doc="include the physical feed-forward v_ff")
+    use_pd: bool = param(True, doc="include the PD feedback v_pd")
+    use_rl: bool = param(True, doc="include the learned residual v_rl = a_scaling * action")
+    kp: float = param(5.0, lo=0.0, doc="proportional gain K_p [1/s]")
+    kd: float = param(1.5, lo=0.0, doc="derivative gain K_d")
+    derivative: str = param("filtered", choices=("filtered", "raw"),
+                            doc="'filtered': first-order filtered backward difference (stable); "
+                                "'raw': the paper's backward difference (unstable at K_d=1.5, dt=0.1)")
+    filter_tau: float = param(0.1, lo=0.0, lo_open=True, doc="derivative filter time constant T_f [s]")
+    ff_signs: str = param("derived", choices=("derived", "paper"),
+                          doc="signs of the centripetal and Euler terms: rigid-body derivation or paper print")
+    ff_centripetal_scale: float = param(0.5, lo=0.0, hi=2.0,
+                                        doc="c in v_cen = -c w^2 r dt: 0.5 is exact for a step of constant "
+                                            "velocity, 1.0 the magnitude the paper and SPEC print")
+    a_scaling: float = param(1.0, lo=0.0, doc="residual scale a_scaling [m/s]")
+
+    def validate(self) -> None:
+        if not (self.use_ff or self.use_pd or self.use_rl):
+            raise ConfigError("ControlConfig: at least one of use_ff, use_pd, use_rl must be True")
+
+
+@dataclass(frozen=True)
+class FollowerRewardConfig(Config):
+    """Per-follower reward (SPEC §7, paper §IV-B)."""
+
+    pos_scale: float = param(8.0, doc="R_pos = C_pos exp(-k_pos e)")
+    pos_decay: float = param(2.0, lo=0.0, doc="k_pos [1/m]")
+    spacing_scale: float = param(4.0, doc="R_spacing = C_spacing exp(-k_spacing e_dist)")
+    spacing_decay: float = param(3.0, lo=0.0, doc="k_spacing [1/m]")
+    holding_scale: float = param(6.0, doc="R_holding = C_holding exp(-k_holding e^2) if e < tau_holding")
+    holding_decay: float = param(10.0, lo=0.0, doc="k_holding [1/m^2]")
+    holding_radius: float = param(0.3, lo=0.0, doc="tau_holding [m]")
+    progress_scale: float = param(3.0, doc="R_progress = C_progress max(0, e_{t-1} - e_t)")
+    proximity_scale: float = param(6.0, lo=0.0, doc="C_prox of the soft collision penalty")
+    safe_dist_leader: float = param(1.8, lo=0.0, lo_open=True, doc="d_safe,L [m]")
+    safe_dist_follower: float = param(2.25, lo=0.0, lo_open=True, doc="d_safe,F [m]")
+    collision_penalty: float = param(-100.0, doc="to every follower on a collision (episode ends)")
+    arrival_bonus: float = param(50.0, doc="to each follower within arrival_radius when the leader reaches its target")
+    arrival_radius: float = param(0.5, lo=0.0, doc="position error bound for the arrival bonus [m]")
+
+
+@dataclass(frozen=True)
+class FormationEnvConfig(Config):
+    """Everything the formation environment needs."""
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    leader: LeaderConfig = field(default_factory=LeaderConfig)
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    formation: FormationConfig = field(default_factory=FormationConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    reward: FollowerRewardConfig = field(default_factory=FollowerRewardConfig)
+    leader_deterministic: bool = param(True, doc="run the leader policy deterministically (False: sample it)")
+    success_window: float = param(0.3, lo=0.0, hi=1.0, lo_open=True, doc="final fraction of steps checked by the success rule")
+    success_threshold: float = param(0.5, lo=0.0, doc="success: mean position and spacing error below this [m]")
+    spawn_tries: int = param(100, lo=1, doc="resampling rounds for a collision-free follower spawn")
+
+    @property
+    def omega_norm(self) -> float:
+        """Leader angular-rate normaliser ``v_max tan(phi_max) / L_d`` [rad/s] (SPEC §6)."""
+        return self.leader.max_speed * math.tan(self.leader.max_steer) / self.leader.wheelbase

@@ -1,0 +1,153 @@
+"""The HM-DRL formation control law as pure batched tensor functions (SPEC §5, paper §IV-B).
+
+``v_local = v_ff + v_pd + v_rl`` is summed in the leader frame ``O_L`` and then rotated into
+``O_W`` and saturated, once, in :func:`command_velocity`. Shapes: ``B`` worlds, ``N`` followers;
+leader quantities ``[B]``, offsets ``[N, 2]``, follower quantities ``[B, N, 2]``.
+"""
+from __future__ import annotations
+
+import torch
+
+from .config import ControlConfig, FollowerConfig
+from .formations import desired_positions
+from .geometry import rotate, world_to_local, wrap_angle
+from .kinematics import saturate_follower_velocity
+
+
+def leader_angular_velocity(theta: torch.Tensor, theta_prev: torch.Tensor, dt: float) -> torch.Tensor:
+    """Paper eq. for ``omega_L``: ``wrap(theta_t - theta_{t-1}) / dt`` ``[B]``."""
+    return wrap_angle(theta - theta_prev) / dt
+
+
+def leader_angular_acceleration(omega: torch.Tensor, omega_prev: torch.Tensor, dt: float) -> torch.Tensor:
+    """``alpha_t = (omega_t - omega_{t-1}) / dt`` ``[B]``."""
+    return (omega - omega_prev) / dt
+
+
+def _perp(offsets: torch.Tensor) -> torch.Tensor:
+    """``J r = [-Y, X]`` for ``offsets [..., 2]``: the direction a slot moves when the leader turns left."""
+    return torch.stack((-offsets[..., 1], offsets[..., 0]), dim=-1)
+
+
+def ff_linear(v: torch.Tensor, n: int) -> torch.Tensor:
+    """``v_lin = R(theta)^T [v cos theta, v sin theta] = [v, 0]``: ``v [B]`` -> ``[B, n, 2]``."""
+    return torch.stack((v, torch.zeros_like(v)), dim=-1).unsqueeze(-2).expand(*v.shape, n, 2)
+
+
+def ff_tangential(omega: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """``v_tan = omega [-Y, X]``: ``omega [B]``, ``offsets [N, 2]`` -> ``[B, N, 2]``."""
+    return omega[..., None, None] * _perp(offsets.to(omega))
+
+
+def ff_centripetal(omega: torch.Tensor, offsets: torch.Tensor, dt: float, signs: str = "derived",
+                   scale: float = 0.5) -> torch.Tensor:
+    """Centripetal term ``[B, N, 2]``.
+
+    ``derived``: ``-c omega^2 [X, Y] dt`` (the chord of a step of constant velocity toward a slot
+    on a circle gives ``c = 1/2``); ``paper``: the printed ``c omega^2 [-X, +Y] dt``.
+    """
+    r = offsets.to(omega)
+    sign = torch.tensor([-1.0, -1.0] if signs == "derived" else [-1.0, 1.0], dtype=r.dtype, device=r.device)
+    return scale * dt * (omega ** 2)[..., None, None] * sign * r
+
+
+def ff_euler(alpha: torch.Tensor, offsets: torch.Tensor, dt: float, signs: str = "derived") -> torch.Tensor:
+    """Euler term ``[B, N, 2]``: ``derived`` ``alpha [-Y, X] dt``; ``paper`` the printed ``alpha [Y, -X] dt``."""
+    sign = 1.0 if signs == "derived" else -1.0
+    return sign * dt * alpha[..., None, None] * _perp(offsets.to(alpha))
+
+
+def feedforward_terms(v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
+                      dt: float, cfg: ControlConfig) -> dict[str, torch.Tensor]:
+    """The four feed-forward terms ``lin, tan, cen, euler``, each ``[B, N, 2]`` in ``O_L``."""
+    n = offsets.shape[0]
+    return {
+        "lin": ff_linear(v, n),
+        "tan": ff_tangential(omega, offsets),
+        "cen": ff_centripetal(omega, offsets, dt, cfg.ff_signs, cfg.ff_centripetal_scale),
+        "euler": ff_euler(alpha, offsets, dt, cfg.ff_signs),
+    }
+
+
+def feedforward_velocity(v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
+                         dt: float, cfg: ControlConfig) -> torch.Tensor:
+    """``v_ff = v_lin + v_tan + v_cen + v_euler`` ``[B, N, 2]`` in ``O_L``."""
+    return sum(feedforward_terms(v, omega, alpha, offsets, dt, cfg).values())
+
+
+def position_error_local(p_follower: torch.Tensor, p_desired: torch.Tensor, leader_theta: torch.Tensor) -> torch.Tensor:
+    """``e = P_offset - P_actual`` in ``O_L``: world positions ``[B, N, 2]``, ``leader_theta [B]`` -> ``[B, N, 2]``."""
+    return world_to_local(p_desired - p_follower, leader_theta.unsqueeze(-1))
+
+
+def error_rate(e: torch.Tensor, e_prev: torch.Tensor, rate_prev: torch.Tensor, dt: float,
+               cfg: ControlConfig) -> torch.Tensor:
+    """Derivative estimate ``e_dot [B, N, 2]``.
+
+    ``raw``: ``(e_t - e_{t-1}) / dt`` (paper). ``filtered``: that difference through a first-order
+    low-pass of time constant ``T_f`` (backward Euler): ``d_t = b d_{t-1} + (1 - b) raw``,
+    ``b = T_f / (T_f + dt)``.
+    """
+    raw = (e - e_prev) / dt
+    if cfg.derivative == "raw":
+        return raw
+    b = cfg.filter_tau / (cfg.filter_tau + dt)
+    return b * rate_prev + (1.0 - b) * raw
+
+
+def pd_velocity(e: torch.Tensor, e_rate: torch.Tensor, kp: float, kd: float) -> torch.Tensor:
+    """Paper PD law ``v_pd = K_p e + K_d e_dot`` ``[B, N, 2]``."""
+    return kp * e + kd * e_rate
+
+
+def residual_velocity(action: torch.Tensor, a_scaling: float) -> torch.Tensor:
+    """RL residual ``v_rl = a_scaling * a``, ``a [B, N, 2]`` in ``[-1, 1]^2`` (clipped here), in ``O_L``."""
+    return a_scaling * action.clamp(-1.0, 1.0)
+
+
+def command_velocity(v_ff: torch.Tensor, v_pd: torch.Tensor, v_rl: torch.Tensor, leader_theta: torch.Tensor,
+                     control: ControlConfig, follower: FollowerConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Compose the enabled parts in ``O_L``, rotate to ``O_W`` and saturate: the one place this happens.
+
+    Returns ``(v_world [B, N, 2], v_local [B, N, 2])``; ``v_local`` is the unsaturated sum.
+    """
+    v_local = torch.zeros_like(v_ff)
+    if control.use_ff:
+        v_local = v_local + v_ff
+    if control.use_pd:
+        v_local = v_local + v_pd
+    if control.use_rl:
+        v_local = v_local + v_rl
+    v_world = rotate(v_local, leader_theta.unsqueeze(-1))
+    return saturate_follower_velocity(v_world, follower), v_local
+
+
+def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_theta: torch.Tensor,
+                   leader_v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
+                   action: torch.Tensor, dt: float, control: ControlConfig,
+                   follower: FollowerConfig) -> dict[str, torch.Tensor]:
+    """The full HM-DRL law for one step from the state at ``t`` (SPEC §5).
+
+    ``error``/``error_rate [B, N, 2]`` are ``e_t`` and its derivative estimate in ``O_L``, leader
+    values ``[B]``, ``action [B, N, 2]``. Returns ``v_world`` (the saturated command), ``v_local``
+    (the unsaturated sum), and the parts ``v_ff``, ``v_pd``, ``v_rl``, all ``[B, N, 2]``.
+    """
+    v_ff = feedforward_velocity(leader_v, omega, alpha, offsets, dt, control)
+    v_pd = pd_velocity(error, error_rate, control.kp, control.kd)
+    v_rl = residual_velocity(action, control.a_scaling)
+    v_world, v_local = command_velocity(v_ff, v_pd, v_rl, leader_theta, control, follower)
+    return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_pd, "v_rl": v_rl}
+
+
+def pd_closed_loop_matrix(kp: float, kd: float, dt: float, derivative: str = "filtered",
+                          filter_tau: float = 0.1) -> torch.Tensor:
+    """Closed-loop matrix ``[3, 3]`` of one error axis of a velocity-commanded point under PD alone.
+
+    State ``(e_t, e_{t-1}, d_{t-1})`` with ``e_{t+1} = e_t - dt (K_p e_t + K_d d_t)`` and ``d_t``
+    from :func:`error_rate` (``b = 0`` for ``raw``). The loop is stable iff the spectral radius < 1.
+    """
+    b = 0.0 if derivative == "raw" else filter_tau / (filter_tau + dt)
+    g = (1.0 - b) / dt
+    d_row = torch.tensor([g, -g, b], dtype=torch.float64)
+    e_row = torch.tensor([1.0 - dt * kp, 0.0, 0.0], dtype=torch.float64) - dt * kd * d_row
+    return torch.stack((e_row, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), d_row))

@@ -1,0 +1,99 @@
+"""Evaluation of formation controllers over B parallel episodes (SPEC §8 protocol)."""
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from .config import ControlConfig
+from .metrics import episode_metrics, formation_mean_errors, summarize
+
+CONTROLLERS = {
+    "ff+pd": dict(use_ff=True, use_pd=True, use_rl=False),
+    "pd": dict(use_ff=False, use_pd=True, use_rl=False),
+    "ff": dict(use_ff=True, use_pd=False, use_rl=False),
+    "hm-drl": dict(use_ff=True, use_pd=True, use_rl=True),
+}
+
+
+def controller_config(name: str, base: ControlConfig | None = None) -> ControlConfig:
+    """The ``ControlConfig`` of a named controller (``ff+pd``, ``pd``, ``ff``, ``hm-drl``)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
+    return (base or ControlConfig()).replace(**CONTROLLERS[name])
+
+
+class ZeroResidual(TensorDictModuleBase):
+    """The no-learning policy: writes ``("followers", "action") = 0`` of the env's action shape."""
+
+    def __init__(self, shape):
+        super().__init__()
+        self.shape = tuple(shape)
+        self.in_keys, self.out_keys = [], [("followers", "action")]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], torch.zeros(self.shape, device=tensordict.device))
+        return tensordict
+
+
+def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, seed: int = 0) -> dict:
+    """One episode in each of the env's ``B`` worlds, deterministic policies.
+
+    Returns per-episode metrics (``[B]`` tensors, see :func:`hhypidrl.metrics.episode_metrics`),
+    plus ``reached``, ``collided`` and ``trajectory`` (the first world's leader pose ``[T+1, 3]``,
+    follower and desired positions ``[T+1, N, 2]``, target ``[2]``) and the wall time.
+    """
+    base = env.base_env if hasattr(env, "base_env") else env
+    max_steps = base.config.world.max_steps
+    policy = policy or ZeroResidual(base.full_action_spec["followers", "action"].shape)
+    env.set_seed(seed)
+    t0 = time.perf_counter()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        first = env.reset()
+        ro = env.rollout(max_steps, policy, tensordict=first, auto_reset=False, break_when_any_done=False)
+    wall = time.perf_counter() - t0
+    nxt = ro.get("next")
+    done = nxt.get("done")[..., 0]
+    before = (done.long().cumsum(-1) - done.long()) > 0
+    valid = ~before
+    m_pos, m_sp = formation_mean_errors(nxt.get(("followers", "position_error"))[..., 0],
+                                        nxt.get(("followers", "spacing_error"))[..., 0])
+    reached = (nxt.get("reached")[..., 0] & valid).any(-1)
+    collided = (nxt.get("collision")[..., 0] & valid).any(-1)
+    cfg = base.config
+    out = episode_metrics(m_pos, m_sp, valid, reached, collided, cfg.success_window, cfg.success_threshold)
+    out.update(reached=reached, collided=collided, wall_s=wall)
+    t_k = int(out["steps"][0])
+    out["trajectory"] = {
+        "leader_pose": torch.cat((first["leader_pose"][:1], nxt["leader_pose"][0, :t_k])),
+        "positions": torch.cat((first["followers", "position"][:1], nxt["followers", "position"][0, :t_k])),
+        "desired": torch.cat((first["followers", "desired_position"][:1], nxt["followers", "desired_position"][0, :t_k])),
+        "target": first["leader_target"][0],
+    }
+    return out
+
+
+def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: int = 200) -> tuple[dict, dict]:
+    """Run ``episodes`` episodes in chunks of at most ``chunk`` parallel worlds.
+
+    ``env_factory(num_envs)`` builds an env; chunk ``k`` is seeded ``seed + k``. Returns the
+    summary (means with 95 % intervals, see :func:`hhypidrl.metrics.summarize`) and the first
+    chunk's trajectory.
+    """
+    parts, traj, wall = [], None, 0.0
+    done_eps, k = 0, 0
+    while done_eps < episodes:
+        b = min(chunk, episodes - done_eps)
+        res = run_episodes(env_factory(b), policy, seed=seed + k)
+        traj = traj or res["trajectory"]
+        wall += res["wall_s"]
+        parts.append({key: res[key] for key in ("avg_pos_err", "avg_dist_err", "success", "steps", "reached", "collided")})
+        done_eps, k = done_eps + b, k + 1
+    merged = {key: torch.cat([p[key] for p in parts]) for key in parts[0]}
+    summary = summarize(merged)
+    summary["rollout_wall_s"] = wall
+    return summary, traj
