@@ -104,18 +104,21 @@ def fig_success_rate(run_dir, path) -> Path:
     return _save(fig, path)
 
 
-def fig_eval_curves(runs: dict[str, Path], path) -> Path:
-    """Deterministic evaluation success, steps and reward against wall time for one or more runs."""
+def fig_eval_curves(runs: dict[str, Path], path, x: str = "updates") -> Path:
+    """Deterministic evaluation success, steps and reward of one or more runs against ``x``:
+    ``"updates"`` (gradient steps: a machine-independent clock), ``"frames"`` or ``"wall"`` (minutes)."""
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
     for label, run_dir in runs.items():
-        _, wall = read_scalar(run_dir, "eval/wall_s")
-        minutes = np.asarray(wall) / 60
+        frames, upd = read_scalar(run_dir, "eval/updates")
+        xs = {"updates": np.asarray(upd), "frames": np.asarray(frames),
+              "wall": np.asarray(read_scalar(run_dir, "eval/wall_s")[1]) / 60}[x]
         for ax, key in zip(axes, ("success_rate", "avg_steps", "avg_reward")):
             _, v = read_scalar(run_dir, f"eval/{key}")
-            ax.plot(minutes[:len(v)], v, marker=".", ms=3, lw=1, label=label)
+            ax.plot(xs[:len(v)], v, marker=".", ms=3, lw=1, label=label)
+    xlabel = {"updates": "gradient updates", "frames": "env frames", "wall": "wall time [min]"}[x]
     for ax, title in zip(axes, ("evaluation success rate", "evaluation steps per episode", "evaluation episode reward")):
         ax.set_title(title, fontsize=10)
-        ax.set_xlabel("wall time [min]")
+        ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     axes[0].set_ylim(-0.02, 1.02)
     axes[0].legend(fontsize=8)
@@ -132,3 +135,16 @@ def leader_run_figures(run_dir, evals: list[dict], world=(20.0, 20.0)) -> list[P
     if evals:
         out.append(fig_training_trajectories(evals, fig_dir / "fig4_trajectories.png", world))
     return out
+
+
+def fig_test_trajectories(rollout, stats: dict, path, n: int = 12, world=(20.0, 20.0)) -> Path:
+    """Paths of the first ``n`` test episodes of an evaluation rollout."""
+    paths = []
+    for i in range(min(n, rollout.shape[0])):
+        t = int(stats["steps"][i])
+        pose = np.concatenate([rollout["pose"][i, :1].cpu().numpy(), rollout["next", "pose"][i, :t].cpu().numpy()])
+        paths.append({"pose": pose, "target": rollout["target"][i, 0].cpu().numpy(), "success": bool(stats["success"][i])})
+    fig, ax = plt.subplots(figsize=(6, 6))
+    plot_paths(ax, paths, world)
+    ax.set_title(f"Leader test episodes (first {len(paths)}; dashed = failed)")
+    return _save(fig, path)
