@@ -73,13 +73,16 @@ def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observ
 def make_sac_agent(obs_dim: int, act_dim: int, *, hidden: int = 256, gamma: float = 0.99, tau: float = 0.005,
                    actor_lr: float = 1e-3, critic_lr: float = 1e-3, alpha: float = 1.0, learn_alpha: bool = True,
                    alpha_lr: float = 3e-4, target_entropy: float | str = "auto", obs_key="observation",
-                   device=None) -> SACAgent:
-    """SAC with its own optimiser per part (the paper gives actor and critic separate rates)."""
+                   loss_cls: type[SACLoss] = SACLoss, device=None) -> SACAgent:
+    """SAC with its own optimiser per part (the paper gives actor and critic separate rates).
+
+    ``loss_cls`` is ``SACLoss`` or a subclass (e.g. :class:`~hhypidrl.agents.per.CriticWeightedSACLoss`).
+    """
     actor = make_actor(obs_dim, act_dim, hidden, obs_key=obs_key, device=device)
     qnet = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
                activation_class=nn.ReLU, device=device)
     qvalue = ValueOperator(qnet, in_keys=[obs_key, "action"])
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, alpha_init=alpha, fixed_alpha=not learn_alpha,
+    loss = loss_cls(actor, qvalue, num_qvalue_nets=2, alpha_init=alpha, fixed_alpha=not learn_alpha,
                    target_entropy=target_entropy, action_spec=actor.spec, loss_function="l2")
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
     updater = SoftUpdate(loss, tau=tau)
