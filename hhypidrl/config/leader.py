@@ -115,7 +115,6 @@ class LeaderSACConfig(Config):
     eval_every_frames: int = param(4096, lo=1, doc="deterministic evaluation period [env frames]")
     eval_episodes: int = param(200, lo=1, doc="episodes per periodic evaluation")
     eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
-    snapshot_fractions: tuple = param((0.05, 0.2, 0.5, 1.0), doc="training points for the Fig. 4 trajectories")
     threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
 
     def validate(self) -> None:
@@ -124,8 +123,6 @@ class LeaderSACConfig(Config):
                               f"of num_envs = {self.num_envs}")
         if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
             raise ConfigError("LeaderSACConfig: set at least one of max_frames, max_episodes, max_minutes")
-        if not all(0.0 < f <= 1.0 for f in self.snapshot_fractions):
-            raise ConfigError(f"LeaderSACConfig.snapshot_fractions must lie in (0, 1], got {self.snapshot_fractions}")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {

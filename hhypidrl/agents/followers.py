@@ -1,0 +1,105 @@
+"""One independent SAC learner per follower, each with its own prioritised buffer (paper Algorithm 1).
+
+Construction choice: a list of ``N`` plain TorchRL ``SACLoss`` modules (one per follower) rather
+than one ``SACLoss`` over a ``MultiAgentMLP(share_params=False)``. Both keep the networks
+independent, but only the list gives each follower its own temperature (the paper learns one
+per agent toward entropy -1.5) and its own prioritised buffer with per-follower priorities; a
+single loss has one alpha and one priority per joint transition (TORCHRL_NOTES §6). The price is
+N smaller updates instead of one vmapped update (measured in benchmarks/sac_update.py).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
+from .sac import SACAgent, make_sac_agent
+
+GROUP = "followers"
+VIEW_KEYS = ("observation", "action")
+NEXT_KEYS = ("observation", "reward", "done", "terminated")
+
+
+def follower_view(batch: TensorDictBase, i: int, group: str = GROUP) -> TensorDictBase:
+    """Follower ``i``'s transitions as a flat single-agent tensordict (``[*batch]`` from ``[*batch, N]``)."""
+    view = batch.get(group)[..., i].select(*VIEW_KEYS)
+    view.set("next", batch.get(("next", group))[..., i].select(*NEXT_KEYS))
+    return view
+
+
+class FollowerPolicy(TensorDictModuleBase):
+    """Joint acting module: actor ``i`` maps ``(group, "observation")[..., i, :]`` to its action."""
+
+    def __init__(self, actors: list[nn.Module], group: str = GROUP):
+        super().__init__()
+        self.actors = nn.ModuleList(actors)
+        self.group = group
+        self.in_keys = [(group, "observation")]
+        self.out_keys = [(group, "action")]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get((self.group, "observation"))
+        actions = [actor(TensorDict(observation=obs[..., i, :], batch_size=obs.shape[:-2]))["action"]
+                   for i, actor in enumerate(self.actors)]
+        tensordict.set((self.group, "action"), torch.stack(actions, -2))
+        return tensordict
+
+
+class FollowerTeam:
+    """``N`` SAC learners and ``N`` prioritised buffers; ``update()`` does one step of each."""
+
+    def __init__(self, n_followers: int, obs_dim: int, *, hidden: int = 256, gamma: float = 0.99,
+                 tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
+                 alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
+                 buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
+                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, device=None):
+        if n_followers < 1:
+            raise ValueError(f"FollowerTeam needs n_followers >= 1, got {n_followers}")
+        self.beta = beta or BetaSchedule()
+        self.agents: list[SACAgent] = []
+        for _ in range(n_followers):
+            agent = make_sac_agent(obs_dim, 2, hidden=hidden, gamma=gamma, tau=tau, actor_lr=actor_lr,
+                                   critic_lr=critic_lr, alpha=alpha_init, learn_alpha=True, alpha_lr=alpha_lr,
+                                   target_entropy=target_entropy, loss_cls=CriticWeightedSACLoss, device=device)
+            if actor_init_scale != 1.0:
+                _scale_last_layer(agent, actor_init_scale)
+            self.agents.append(agent)
+        self.buffers = [make_per_buffer(buffer_size, batch_size, alpha=per_alpha, beta=self.beta.start,
+                                        eps=per_eps, device=device) for _ in range(n_followers)]
+        self.policy = FollowerPolicy([a.actor for a in self.agents])
+
+    def extend(self, batch: TensorDictBase) -> None:
+        """Store a ``[B, T]`` (or flat) batch from the formation env, one view per follower."""
+        flat = batch.reshape(-1)
+        for i, rb in enumerate(self.buffers):
+            rb.extend(follower_view(flat, i))
+
+    def update(self, step: int) -> list[dict[str, torch.Tensor]]:
+        """One optimisation step of every follower; priorities are refreshed right after each."""
+        out = []
+        for agent, rb in zip(self.agents, self.buffers):
+            self.beta.apply(rb, step)
+            batch = rb.sample()
+            out.append(agent.update(batch))
+            rb.update_tensordict_priority(batch)
+        return out
+
+    def __len__(self) -> int:
+        return len(self.agents)
+
+    def state_dict(self) -> dict:
+        return {"agents": [a.state_dict() for a in self.agents]}
+
+    def load_state_dict(self, state: dict) -> None:
+        for agent, s in zip(self.agents, state["agents"]):
+            agent.load_state_dict(s)
+
+
+def _scale_last_layer(agent: SACAgent, scale: float) -> None:
+    """Shrink the actor's output layer so the residual starts near zero (deterministic action tanh(loc))."""
+    last = [m for m in agent.actor.modules() if isinstance(m, nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.mul_(scale)
