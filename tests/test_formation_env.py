@@ -117,3 +117,25 @@ def test_default_leader_loads_lazily_or_fails_clearly():
         pytest.skip(f"the shipped leader checkpoint is missing: {exc}")
     td = env.rollout(3)
     assert td["leader_pose"].shape == (2, 3, 3)
+
+
+def test_evaluate_recipe_and_figures(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
+    path = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_followers.py"
+    spec = importlib.util.spec_from_file_location("evaluate_followers", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--leader", "pursuit", "--episodes", "4", "--json", str(tmp_path / "s.json"), "--no-figures"])
+    saved = json.loads((tmp_path / "s.json").read_text())
+    assert {"avg_pos_err", "avg_dist_err", "success_rate", "episodes"} <= set(saved) and saved["episodes"] == 4
+    assert out["avg_pos_err"] == saved["avg_pos_err"]
+    with pytest.raises(SystemExit, match="followers"):
+        mod.main(["--controller", "hm-drl", "--leader", "pursuit", "--followers", str(tmp_path / "none.pt")])
+    traj = {"leader_pose": torch.zeros(3, 3), "positions": torch.ones(3, 2, 2), "desired": torch.ones(3, 2, 2),
+            "target": torch.tensor([5.0, 5.0])}
+    assert fig_formation_trajectory(traj, tmp_path / "t.png").exists()
+    assert animate_formation(traj, tmp_path / "t.gif").exists()

@@ -1,0 +1,104 @@
+"""Evaluate a formation controller on deterministic batched episodes (SPEC §8; paper Tables 6-7).
+
+    python recipes/evaluate_followers.py --controller ff+pd --formation triangle --episodes 200 --seed 0 --json out/ffpd.json
+    python recipes/evaluate_followers.py --controller pd --formation line --leader pursuit
+
+Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
+avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
+a GIF of the first episode next to the JSON (or into --out).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
+from hhypidrl.envs import FormationEnv
+from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
+
+DEFAULT_FOLLOWERS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets" / "followers.pt"
+
+
+def load_residual_policy(path: Path, device):
+    """The trained follower residual (next issue); fails naming what is missing."""
+    if not path.exists():
+        raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
+                         "Train the residual first (follower SAC recipe) or pass --followers PATH.")
+    try:
+        from hhypidrl.agents.follower import load_follower_policy
+    except ImportError as exc:
+        raise SystemExit(f"error: --controller hm-drl needs hhypidrl.agents.follower.load_follower_policy, "
+                         f"which is not available ({exc})") from None
+    return load_follower_policy(path, device=device)
+
+
+def make_leader(kind: str, checkpoint, device):
+    if kind == "pursuit":
+        from hhypidrl.agents.scripted import PursuitLeader
+        return PursuitLeader()
+    from hhypidrl.agents.leader import load_leader_policy
+    return load_leader_policy(checkpoint, device=device)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="ff+pd")
+    p.add_argument("--formation", default="triangle", help="named formation (triangle, line, square, ...)")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--leader", choices=("shipped", "pursuit"), default="shipped",
+                   help="the shipped trained leader or the SPEC §10 pursuit leader")
+    p.add_argument("--leader-checkpoint", type=Path, default=None)
+    p.add_argument("--followers", type=Path, default=DEFAULT_FOLLOWERS, help="follower checkpoint for hm-drl")
+    p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
+    p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
+    p.add_argument("--ff-centripetal-scale", type=float, default=ControlConfig().ff_centripetal_scale)
+    p.add_argument("--kd", type=float, default=ControlConfig().kd)
+    p.add_argument("--max-speed", type=float, default=FollowerConfig().max_speed, help="follower speed limit [m/s]")
+    p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=None, help="folder for the figure and GIF (default: next to --json)")
+    p.add_argument("--no-figures", action="store_true")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        raise SystemExit("error: --episodes must be >= 1")
+    torch.set_num_threads(args.threads)
+    control = controller_config(args.controller, ControlConfig(
+        derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
+    config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
+                                follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
+    policy = load_residual_policy(args.followers, args.device) if args.controller == "hm-drl" else None
+    leader = make_leader(args.leader, args.leader_checkpoint, args.device)
+    t0 = time.perf_counter()
+    summary, traj = evaluate(lambda b: FormationEnv(config, batch_size=[b], device=args.device, leader_policy=leader),
+                             args.episodes, policy=policy, seed=args.seed)
+    summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
+                   leader=args.leader, seed=args.seed, config=config.to_dict())
+    print(f"{args.controller} / {args.formation} / leader={args.leader}: {summary['episodes']} episodes, seed {args.seed}")
+    print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")
+    print(f"  AvgDistErr {summary['avg_dist_err']:.3f} +- {summary['avg_dist_err_ci95']:.3f} m")
+    print(f"  success    {100 * summary['success_rate']:.1f} % [{100 * summary['success_rate_ci95_low']:.1f}, "
+          f"{100 * summary['success_rate_ci95_high']:.1f}]  (reached {100 * summary['reached_rate']:.1f} %, "
+          f"collided {100 * summary['collided_rate']:.1f} %, mean steps {summary['steps']:.1f})")
+    print(f"  wall time  {summary['wall_s']:.1f} s")
+    out = args.out or (args.json.parent if args.json else None)
+    if out is not None and not args.no_figures:
+        from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
+        stem = f"{args.controller}_{args.formation}".replace("+", "")
+        title = f"{args.controller}, {args.formation}, leader={args.leader}"
+        summary["figure"] = str(fig_formation_trajectory(traj, Path(out) / f"{stem}.png", title=title))
+        summary["animation"] = str(animate_formation(traj, Path(out) / f"{stem}.gif", title=title))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
