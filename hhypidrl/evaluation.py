@@ -5,10 +5,10 @@ import math
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .config import LeaderConfig, LeaderEnvConfig, WorldConfig
 from .envs.factory import make_leader_env
+from .rollouts import rollout_first_episodes
 from .stats import mean_ci, proportion_ci
 
 
@@ -34,10 +34,10 @@ def straight_line_steps(dist0: torch.Tensor, robot: LeaderConfig, world: WorldCo
 @torch.no_grad()
 def leader_rollout(policy, *, episodes: int, seed: int, config: LeaderEnvConfig | None = None,
                    device=None) -> TensorDictBase:
-    """``episodes`` deterministic episodes at once from seed ``seed``: a ``[episodes, max_steps]`` rollout."""
+    """``episodes`` deterministic episodes at once from seed ``seed``: a ``[episodes, T]`` rollout that
+    ends once every world has finished its first episode."""
     env = make_leader_env(config, num_envs=episodes, device=device, seed=seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return env.rollout(env.base_env.config.world.max_steps, policy, break_when_any_done=False)
+    return rollout_first_episodes(env, policy, env.base_env.config.world.max_steps)
 
 
 def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None = None) -> dict[str, torch.Tensor]:

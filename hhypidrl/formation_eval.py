@@ -7,9 +7,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .config import ControlConfig
+from .rollouts import rollout_first_episodes
 from .metrics import episode_metrics, formation_mean_errors, summarize
 
 CONTROLLERS = {
@@ -52,9 +52,9 @@ def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, se
     policy = policy or ZeroResidual(base.full_action_spec["followers", "action"].shape)
     env.set_seed(seed)
     t0 = time.perf_counter()
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    with torch.no_grad():
         first = env.reset()
-        ro = env.rollout(max_steps, policy, tensordict=first, auto_reset=False, break_when_any_done=False)
+    ro = rollout_first_episodes(env, policy, max_steps, tensordict=first)
     wall = time.perf_counter() - t0
     nxt = ro.get("next")
     done = nxt.get("done")[..., 0]

@@ -20,19 +20,15 @@ from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, Form
 from hhypidrl.envs import FormationEnv
 from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
 
-DEFAULT_FOLLOWERS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets" / "followers.pt"
 
 
-def load_residual_policy(path: Path, device):
-    """The trained follower residual (next issue); fails naming what is missing."""
-    if not path.exists():
+def load_residual_policy(path: Path | None, formation: str, device):
+    """The trained follower residual: ``path`` or the checkpoint shipped for ``formation``."""
+    from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
+    path = path or shipped_followers_path(formation)
+    if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
-                         "Train the residual first (follower SAC recipe) or pass --followers PATH.")
-    try:
-        from hhypidrl.agents.follower import load_follower_policy
-    except ImportError as exc:
-        raise SystemExit(f"error: --controller hm-drl needs hhypidrl.agents.follower.load_follower_policy, "
-                         f"which is not available ({exc})") from None
+                         "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
     return load_follower_policy(path, device=device)
 
 
@@ -53,7 +49,8 @@ def main(argv=None) -> dict:
     p.add_argument("--leader", choices=("shipped", "pursuit"), default="shipped",
                    help="the shipped trained leader or the SPEC §10 pursuit leader")
     p.add_argument("--leader-checkpoint", type=Path, default=None)
-    p.add_argument("--followers", type=Path, default=DEFAULT_FOLLOWERS, help="follower checkpoint for hm-drl")
+    p.add_argument("--followers", type=Path, default=None,
+                   help="follower checkpoint for hm-drl (default: the one shipped for the triangle)")
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
     p.add_argument("--ff-centripetal-scale", type=float, default=ControlConfig().ff_centripetal_scale)
@@ -73,7 +70,7 @@ def main(argv=None) -> dict:
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
-    policy = load_residual_policy(args.followers, args.device) if args.controller == "hm-drl" else None
+    policy = load_residual_policy(args.followers, "triangle", args.device) if args.controller == "hm-drl" else None
     leader = make_leader(args.leader, args.leader_checkpoint, args.device)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: FormationEnv(config, batch_size=[b], device=args.device, leader_policy=leader),

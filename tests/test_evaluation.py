@@ -5,7 +5,9 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from hhypidrl.config import LeaderConfig, WorldConfig
-from hhypidrl.evaluation import evaluate_leader, first_episode_mask, straight_line_steps
+from hhypidrl.envs import make_leader_env
+from hhypidrl.evaluation import evaluate_leader, first_episode_mask, leader_episode_stats, straight_line_steps
+from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.stats import mean_ci, proportion_ci
 
 
@@ -41,8 +43,19 @@ class GoStraight(torch.nn.Module):
 def test_evaluate_leader_with_a_scripted_pursuit_policy():
     policy = TensorDictModule(GoStraight(), in_keys=["observation"], out_keys=["action"])
     summary, ro = evaluate_leader(policy, episodes=16, seed=0)
-    assert summary["episodes"] == 16 and ro.shape == (16, 300)
+    assert summary["episodes"] == 16 and ro.shape[0] == 16 and ro.shape[1] < 300   # stopped early
+    assert ro["next", "done"].any(1).all()
     assert summary["success_rate"] > 0.5                 # pursuit at full throttle mostly arrives
     assert summary["avg_steps_success"] >= summary["avg_straight_line_steps_success"]
     again, _ = evaluate_leader(policy, episodes=16, seed=0)
     assert again == summary                              # fixed seed -> identical episodes
+
+
+def test_early_stopping_rollout_matches_the_full_horizon():
+    policy = TensorDictModule(GoStraight(), in_keys=["observation"], out_keys=["action"])
+    env = make_leader_env(num_envs=12, seed=5)
+    full = env.rollout(300, policy, break_when_any_done=False, auto_reset=False, tensordict=env.reset())
+    short = rollout_first_episodes(make_leader_env(num_envs=12, seed=5), policy, 300, chunk=20)
+    a, b = leader_episode_stats(full), leader_episode_stats(short)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

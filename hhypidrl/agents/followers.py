@@ -9,13 +9,15 @@ N smaller updates instead of one vmapped update (measured in benchmarks/sac_upda
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
-from .sac import SACAgent, make_sac_agent
+from .sac import SACAgent, make_actor, make_sac_agent
 
 GROUP = "followers"
 VIEW_KEYS = ("observation", "action")
@@ -103,3 +105,32 @@ def _scale_last_layer(agent: SACAgent, scale: float) -> None:
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.mul_(scale)
+
+
+SHIPPED_FOLLOWERS = Path(__file__).resolve().parent.parent / "assets"
+
+
+def shipped_followers_path(formation: str = "triangle") -> Path:
+    """Where the follower checkpoint shipped for ``formation`` lives (``assets/followers_<name>.pt``)."""
+    return SHIPPED_FOLLOWERS / f"followers_{formation}.pt"
+
+
+def follower_policy_state(team: FollowerTeam, *, hidden: int, env_config, meta: dict | None = None) -> dict:
+    """A small, self-describing file: each follower's actor weights and the env config trained on."""
+    return {"actors": [{k: v.detach().cpu() for k, v in a.actor.state_dict().items()} for a in team.agents],
+            "hidden": hidden, "obs_dim": team.agents[0].actor.module[0].module[0][0].in_features,
+            "env_config": env_config.to_dict(), "meta": meta or {}}
+
+
+def load_follower_policy(path: str | Path, device=None) -> FollowerPolicy:
+    """Load the joint follower policy (reads ``("followers", "observation")``, writes the residual)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"follower checkpoint not found: {path} (train one with recipes/sac_followers_per.py)")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    actors = []
+    for sd in state["actors"]:
+        actor = make_actor(state["obs_dim"], 2, state["hidden"], device=device)
+        actor.load_state_dict(sd)
+        actors.append(actor.eval())
+    return FollowerPolicy(actors)

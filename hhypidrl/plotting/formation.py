@@ -28,13 +28,12 @@ def _axes(ax, traj, world_size):
     ax.add_patch(Circle(traj["target"], 0.5, fill=False, ls="--", color="k", lw=0.8))
 
 
-def fig_formation_trajectory(traj: dict, path, *, title: str = "", world_size=(20.0, 20.0), every: int = 10) -> Path:
-    """Leader path, follower paths, and desired slots every ``every`` steps.
+def draw_formation(ax, traj: dict, *, world_size=(20.0, 20.0), every: int = 10) -> None:
+    """Leader path, follower paths and desired slots every ``every`` steps, on one axis.
 
     ``traj``: ``leader_pose [T+1, 3]``, ``positions``/``desired [T+1, N, 2]``, ``target [2]``.
     """
     t = _np(traj)
-    fig, ax = plt.subplots(figsize=(6, 6))
     _axes(ax, t, world_size)
     ax.plot(t["leader_pose"][:, 0], t["leader_pose"][:, 1], "k-", lw=2, label="leader")
     for i in range(t["positions"].shape[1]):
@@ -45,6 +44,12 @@ def fig_formation_trajectory(traj: dict, path, *, title: str = "", world_size=(2
         ring = np.concatenate((t["leader_pose"][k:k + 1, :2], t["desired"][k]), 0)
         ax.plot(ring[:, 0], ring[:, 1], ":", color="grey", lw=0.6)
     ax.plot([], [], "o", mfc="none", color="grey", label="desired slots")
+
+
+def fig_formation_trajectory(traj: dict, path, *, title: str = "", world_size=(20.0, 20.0), every: int = 10) -> Path:
+    """One episode's formation (see :func:`draw_formation`) as a PNG."""
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_formation(ax, traj, world_size=world_size, every=every)
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title)
     path = Path(path)

@@ -1,0 +1,62 @@
+"""Config of the per-follower SAC + PER training (paper Table 5, Algorithm 1; SPEC §7)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import Config, ConfigError, param
+
+
+@dataclass(frozen=True)
+class FollowerSACConfig(Config):
+    """One SAC learner and one prioritised buffer per follower.
+
+    Defaults are the quick preset for a 2-core CPU; ``FOLLOWER_PRESETS["paper"]`` holds Table 5 with
+    10 000 episodes.
+    """
+
+    num_envs: int = param(16, lo=1, doc="parallel worlds in the collector")
+    frames_per_batch: int = param(64, lo=1, doc="env frames (worlds x steps) per batch; multiple of num_envs")
+    updates_per_batch: int = param(4, lo=1, doc="optimisation steps of every follower after each batch")
+    init_random_frames: int = param(0, lo=0, doc="uniform-random residual frames before learning")
+    max_frames: int = param(0, lo=0, doc="stop after this many env frames (0 = no limit)")
+    max_episodes: int = param(0, lo=0, doc="stop after this many finished episodes (0 = no limit)")
+    max_minutes: float = param(14.0, lo=0.0, doc="stop after this wall time [min] (0 = no limit)")
+    batch_size: int = param(128, lo=1, doc="minibatch per follower")
+    buffer_size: int = param(800_000, lo=1, doc="capacity of each follower's buffer")
+    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount")
+    tau: float = param(0.005, lo=0.0, hi=1.0, lo_open=True, doc="soft target update rate")
+    actor_lr: float = param(3e-5, lo=0.0, lo_open=True, doc="actor learning rate")
+    critic_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="critic learning rate")
+    alpha_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="temperature learning rate (the table's 'beta')")
+    alpha_init: float = param(1.0, lo=0.0, lo_open=True, doc="initial temperature")
+    target_entropy: float = param(-1.5, doc="temperature target entropy")
+    hidden: int = param(256, lo=1, doc="width of the two hidden layers")
+    actor_init_scale: float = param(0.01, lo=0.0, lo_open=True,
+                                    doc="scale of the actor's output layer at init (< 1 starts the residual near 0)")
+    per_alpha: float = param(0.6, lo=0.0, hi=1.0, doc="priority exponent nu")
+    per_beta_start: float = param(0.4, lo=0.0, hi=1.0, doc="importance-weight exponent at the start")
+    per_beta_end: float = param(1.0, lo=0.0, hi=1.0, doc="importance-weight exponent at the end of annealing")
+    per_beta_updates: int = param(20_000, lo=1, doc="updates over which beta is annealed")
+    per_eps: float = param(1e-6, lo=0.0, lo_open=True, doc="priority offset eps in |delta| + eps")
+    eval_every_frames: int = param(16_384, lo=1, doc="deterministic evaluation period [env frames]")
+    eval_episodes: int = param(100, lo=1, doc="episodes per periodic evaluation")
+    eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
+    threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
+
+    def validate(self) -> None:
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(f"FollowerSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "
+                              f"of num_envs = {self.num_envs}")
+        if self.per_beta_start > self.per_beta_end:
+            raise ConfigError(f"FollowerSACConfig.per_beta_start = {self.per_beta_start} must be <= per_beta_end = "
+                              f"{self.per_beta_end}")
+        if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
+            raise ConfigError("FollowerSACConfig: set at least one of max_frames, max_episodes, max_minutes")
+
+
+FOLLOWER_PRESETS: dict[str, FollowerSACConfig] = {
+    "quick": FollowerSACConfig(),
+    "paper": FollowerSACConfig(num_envs=8, frames_per_batch=8, updates_per_batch=1, max_minutes=0.0,
+                               max_episodes=10_000, per_beta_updates=1_000_000, eval_every_frames=100_000,
+                               eval_episodes=200),
+}

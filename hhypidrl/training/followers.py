@@ -1,0 +1,153 @@
+"""Training of the HM-DRL residual: one SAC + PER learner per follower (paper Algorithm 1, Table 5).
+
+The leader is the frozen shipped policy, *sampled* during training (Algorithm 1: "sample the
+leader's action") and deterministic at evaluation (both configurable through
+``FormationEnvConfig.leader_deterministic``). Every evaluation also reports the no-learning
+FF + PD baseline on the same episodes, and ``best.pt`` keeps the residual with the highest success
+rate, then the lowest AvgPosErr: a residual that does not beat FF + PD is visible at once.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ..agents.followers import FollowerTeam, follower_policy_state
+from ..agents.leader import load_leader_policy
+from ..agents.per import BetaSchedule
+from ..config import FormationEnvConfig
+from ..config.follower_sac import FollowerSACConfig
+from ..envs.factory import make_formation_env
+from ..formation_eval import controller_config, evaluate
+from ..metrics import episode_metrics
+from .base import OffPolicyTrainer
+
+GROUP = "followers"
+
+
+class EpisodeTracker:
+    """Per-world running records of the episodes in flight, so finished training episodes can be
+    scored with the exact SPEC §8 rule (tail-window errors), vectorised over worlds."""
+
+    def __init__(self, num_envs: int, n_followers: int, max_steps: int, device):
+        self.pos = torch.zeros(num_envs, max_steps, device=device)
+        self.spacing = torch.zeros(num_envs, max_steps, device=device)
+        self.reward = torch.zeros(num_envs, n_followers, device=device)
+        self.t = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.rows = torch.arange(num_envs, device=device)
+
+    def add(self, nxt) -> list[dict[str, float]]:
+        """Record one step ``nxt`` (the ``"next"`` tensordict, batch ``[B]``); return finished episodes."""
+        self.pos[self.rows, self.t] = nxt.get((GROUP, "position_error"))[..., 0].mean(-1)
+        self.spacing[self.rows, self.t] = nxt.get((GROUP, "spacing_error"))[..., 0].mean(-1)
+        self.reward += nxt.get((GROUP, "reward"))[..., 0]
+        self.t += 1
+        done = nxt.get("done")[..., 0]
+        if not done.any():
+            return []
+        idx = done.nonzero().view(-1)
+        steps = self.t[idx]
+        valid = torch.arange(self.pos.shape[1], device=self.pos.device) < steps.unsqueeze(-1)
+        m = episode_metrics(self.pos[idx], self.spacing[idx], valid, nxt.get("reached")[idx, 0],
+                            nxt.get("collision")[idx, 0])
+        out = []
+        for k, row in enumerate(idx.tolist()):
+            ep = {"avg_pos_err": float(m["avg_pos_err"][k]), "avg_dist_err": float(m["avg_dist_err"][k]),
+                  "success": float(m["success"][k]), "steps": float(steps[k]),
+                  "collided": float(nxt.get("collision")[row, 0])}
+            ep.update({f"reward_f{i}": float(r) for i, r in enumerate(self.reward[row].tolist())})
+            out.append(ep)
+        self.t[idx] = 0
+        self.reward[idx] = 0.0
+        return out
+
+
+class FollowerTrainer(OffPolicyTrainer):
+    """``N`` independent SAC + PER learners on ``num_envs`` batched formation worlds."""
+
+    train_cfg_cls, env_cfg_cls, desc = FollowerSACConfig, FormationEnvConfig, "followers SAC+PER"
+
+    def __init__(self, *args, leader_policy=None, **kwargs):
+        self._leader = leader_policy
+        super().__init__(*args, **kwargs)
+
+    def build_learner(self) -> None:
+        c = self.cfg
+        self.leader = self._leader if self._leader is not None else load_leader_policy(device=self.device)
+        probe = make_formation_env(self.env_cfg, num_envs=1, device=self.device, leader_policy=self.leader)
+        self.n_followers, self.obs_dim = probe.base_env.n_followers, probe.base_env.obs_dim
+        self.team = FollowerTeam(self.n_followers, self.obs_dim, hidden=c.hidden, gamma=c.gamma, tau=c.tau,
+                                 actor_lr=c.actor_lr, critic_lr=c.critic_lr, alpha_lr=c.alpha_lr,
+                                 alpha_init=c.alpha_init, target_entropy=c.target_entropy, batch_size=c.batch_size,
+                                 buffer_size=c.buffer_size, per_alpha=c.per_alpha, per_eps=c.per_eps,
+                                 beta=BetaSchedule(c.per_beta_start, c.per_beta_end, c.per_beta_updates),
+                                 actor_init_scale=c.actor_init_scale, device=self.device)
+        self.tracker = EpisodeTracker(c.num_envs, self.n_followers, self.env_cfg.world.max_steps, self.device)
+        self.baseline: dict | None = None
+
+    def make_env(self, seed: int):
+        self.tracker.t.zero_()
+        self.tracker.reward.zero_()
+        return make_formation_env(self.env_cfg, num_envs=self.cfg.num_envs, device=self.device, seed=seed,
+                                  leader_policy=self.leader)
+
+    @property
+    def policy(self):
+        return self.team.policy
+
+    def store(self, batch) -> None:
+        self.team.extend(batch)
+
+    def update_step(self) -> dict:
+        per_agent = self.team.update(self.updates)
+        return {f"f{i}/{k}": v for i, losses in enumerate(per_agent) for k, v in losses.items()}
+
+    def finished_episodes(self, batch) -> list[dict[str, float]]:
+        nxt = batch.get("next")
+        out = []
+        for t in range(batch.shape[1]):
+            out += self.tracker.add(nxt[:, t])
+        return out
+
+    def _evaluate(self, control, policy):
+        cfg = self.env_cfg.replace(control=control, leader_deterministic=True)
+        summary, traj = evaluate(lambda b: make_formation_env(cfg, num_envs=b, device=self.device,
+                                                              leader_policy=self.leader),
+                                 self.cfg.eval_episodes, policy=policy, seed=self.cfg.eval_seed)
+        return summary, traj
+
+    def evaluate_policy(self):
+        if self.baseline is None:
+            self.baseline, _ = self._evaluate(controller_config("ff+pd", self.env_cfg.control), None)
+        summary, traj = self._evaluate(self.env_cfg.control, self.team.policy)
+        summary = {**summary, "ff_pd_avg_pos_err": self.baseline["avg_pos_err"],
+                   "ff_pd_avg_dist_err": self.baseline["avg_dist_err"],
+                   "ff_pd_success_rate": self.baseline["success_rate"]}
+        score = (summary["success_rate"], -summary["avg_pos_err"])
+        return summary, score, {"trajectory": {k: v.cpu() for k, v in traj.items()}}
+
+    def best_state(self, summary: dict) -> dict:
+        meta = {"frames": self.frames, "updates": self.updates, "wall_s": self.wall, "seed": self.seed,
+                "eval_seed": self.cfg.eval_seed,
+                "eval": {k: summary[k] for k in ("avg_pos_err", "avg_dist_err", "success_rate", "episodes",
+                                                  "ff_pd_avg_pos_err")}}
+        return follower_policy_state(self.team, hidden=self.cfg.hidden, env_config=self.env_cfg, meta=meta)
+
+    def learner_state(self) -> dict:
+        return self.team.state_dict()
+
+    def load_learner_state(self, state: dict) -> None:
+        self.team.load_state_dict(state)
+
+    def dump_buffers(self, path: str) -> None:
+        Path(path).mkdir(parents=True, exist_ok=True)
+        for i, rb in enumerate(self.team.buffers):
+            rb.dumps(f"{path}/f{i}")
+
+    def load_buffers(self, path: str) -> None:
+        for i, rb in enumerate(self.team.buffers):
+            rb.loads(f"{path}/f{i}")
+
+    def postfix(self, summary: dict) -> dict:
+        return {"pos_err": f"{summary['avg_pos_err']:.3f}", "ff+pd": f"{summary['ff_pd_avg_pos_err']:.3f}",
+                "success": f"{summary['success_rate']:.2f}", "upd": self.updates}
