@@ -77,6 +77,8 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {err}")
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress)
+    if args.resume and args.set:
+        trainer.extend_budget(**_overrides(args.set))
     result = trainer.run()
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates per "
           f"follower in {result['wall_s']:.0f} s; best eval score {result['best_score']}")

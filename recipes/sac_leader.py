@@ -30,7 +30,7 @@ def parse_args(argv=None):
     p.add_argument("--preset", choices=sorted(LEADER_PRESETS), default="quick")
     p.add_argument("--reward", choices=("paper", "potential"), default="paper", help="leader reward form")
     p.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/leader_<preset>_<reward>_s<seed>)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint (--set may then change only max_frames, max_episodes, max_minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
@@ -61,6 +61,8 @@ def main(argv=None) -> dict:
     env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
     trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
                             resume=args.resume, progress=not args.no_progress)
+    if args.resume and args.set:
+        trainer.extend_budget(**_parse_overrides(args.set))
     t0 = time.perf_counter()
     result = trainer.run()
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates "

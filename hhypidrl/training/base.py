@@ -117,6 +117,19 @@ class OffPolicyTrainer(ABC):
     def load_buffers(self, path: str) -> None:
         ...
 
+    BUDGET_FIELDS = ("max_frames", "max_episodes", "max_minutes")
+
+    def extend_budget(self, **budget) -> None:
+        """Change the stopping budget of a (resumed) run; other fields are fixed once a run exists."""
+        fixed = set(budget) - set(self.BUDGET_FIELDS)
+        if fixed:
+            raise ValueError(f"only {self.BUDGET_FIELDS} can change on resume, got {sorted(fixed)}")
+        self.cfg = self.cfg.replace(**budget)
+        path = self.run_dir / "config.json"
+        saved = json.loads(path.read_text())
+        saved["train"].update(budget)
+        write_json(saved, path)
+
     # ------------------------------------------------------------------ checkpoints
     def _save(self) -> None:
         atomic_dump_dir(self.dump_buffers, self.run_dir / "buffer")

@@ -124,7 +124,7 @@ class FollowerTrainer(OffPolicyTrainer):
                    "ff_pd_avg_dist_err": self.baseline["avg_dist_err"],
                    "ff_pd_success_rate": self.baseline["success_rate"]}
         score = (summary["success_rate"], -summary["avg_pos_err"])
-        return summary, score, {"trajectory": {k: v.cpu() for k, v in traj.items()}}
+        return summary, score, {"trajectory": {k: v.cpu().clone() for k, v in traj.items()}}
 
     def best_state(self, summary: dict) -> dict:
         meta = {"frames": self.frames, "updates": self.updates, "wall_s": self.wall, "seed": self.seed,

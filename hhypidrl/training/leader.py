@@ -35,7 +35,7 @@ def first_episode_paths(rollout, n: int) -> list[dict]:
     for i in range(min(n, rollout.shape[0])):
         t = int(stats["steps"][i])
         pose = torch.cat((rollout["pose"][i, :1], rollout["next", "pose"][i, :t]), 0)
-        paths.append({"pose": pose.cpu(), "target": rollout["target"][i, 0].cpu(), "success": bool(stats["success"][i])})
+        paths.append({"pose": pose.cpu(), "target": rollout["target"][i, 0].cpu().clone(), "success": bool(stats["success"][i])})
     return paths
 
 

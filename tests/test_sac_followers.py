@@ -1,0 +1,47 @@
+import json
+
+import torch
+
+from hhypidrl.agents.followers import FollowerPolicy, follower_view, load_follower_policy
+from hhypidrl.agents.scripted import PursuitLeader
+from hhypidrl.config.follower_sac import FollowerSACConfig
+from hhypidrl.envs.factory import make_formation_env
+from hhypidrl.runs import read_scalar
+from hhypidrl.training.followers import FollowerTrainer
+
+SMOKE = FollowerSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, max_frames=256, max_minutes=0.0,
+                          batch_size=16, buffer_size=4096, eval_every_frames=128, eval_episodes=4, hidden=16)
+
+
+def test_follower_view_splits_agents():
+    env = make_formation_env(num_envs=2, leader_policy=PursuitLeader())
+    ro = env.rollout(3, break_when_any_done=False).reshape(-1)
+    v = follower_view(ro, 1)
+    assert v.batch_size == torch.Size([6]) and v["observation"].shape == (6, 20)
+    assert torch.equal(v["action"], ro["followers", "action"][:, 1])
+    assert torch.equal(v["next", "reward"], ro["next", "followers", "reward"][:, 1])
+
+
+def test_smoke_train_three_independent_learners(tmp_path):
+    trainer = FollowerTrainer(tmp_path / "run", SMOKE, seed=0, progress=False, leader_policy=PursuitLeader())
+    team = trainer.team
+    assert len(team) == 3 and len({id(a.loss.log_alpha) for a in team.agents}) == 3
+    p0 = [a.actor.state_dict() for a in team.agents]
+    p0 = [{k: v.clone() for k, v in sd.items()} for sd in p0]
+    out = trainer.run()
+    assert out["frames"] == 256 and out["updates"] == 2 * 256 // 32
+    assert all(len(rb) == 256 for rb in team.buffers)
+    for before, agent in zip(p0, team.agents):
+        assert any(not torch.equal(before[k], v) for k, v in agent.actor.state_dict().items())
+    alphas = [float(a.loss.log_alpha.detach().exp()) for a in team.agents]
+    assert all(a != 1.0 for a in alphas)                     # each temperature learned
+    run = tmp_path / "run"
+    summary = trainer.evals[-1]["summary"]
+    assert {"avg_pos_err", "ff_pd_avg_pos_err", "success_rate"} <= set(summary)
+    steps, _ = read_scalar(run, "eval/ff_pd_avg_pos_err")
+    assert steps[-1] == 256
+    policy = load_follower_policy(run / "best.pt")
+    assert isinstance(policy, FollowerPolicy) and len(policy.actors) == 3
+    resumed = FollowerTrainer(run, resume=True, progress=False, leader_policy=PursuitLeader())
+    assert resumed.frames == 256 and all(len(rb) == 256 for rb in resumed.team.buffers)
+    assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 16
