@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl.agents.leader import LEADER_KINDS, make_leader_policy
 from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
 from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
@@ -32,22 +33,15 @@ def load_residual_policy(path: Path | None, formation: str, device):
     return load_follower_policy(path, device=device)
 
 
-def make_leader(kind: str, checkpoint, device):
-    if kind == "pursuit":
-        from hhypidrl.agents.scripted import PursuitLeader
-        return PursuitLeader()
-    from hhypidrl.agents.leader import load_leader_policy
-    return load_leader_policy(checkpoint, device=device)
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", choices=sorted(CONTROLLERS), default="ff+pd")
     p.add_argument("--formation", default="triangle", help="named formation (triangle, line, square, ...)")
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--leader", choices=("shipped", "pursuit"), default="shipped",
-                   help="the shipped trained leader or the SPEC §10 pursuit leader")
+    p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
+                   help="the shipped trained leader, the SPEC §10 pursuit leader, or the pursuit leader that "
+                        "slows while turning (reproduces SPEC §10's figures)")
     p.add_argument("--leader-checkpoint", type=Path, default=None)
     p.add_argument("--followers", type=Path, default=None,
                    help="follower checkpoint for hm-drl (default: the one shipped for the triangle)")
@@ -71,7 +65,7 @@ def main(argv=None) -> dict:
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
     policy = load_residual_policy(args.followers, "triangle", args.device) if args.controller == "hm-drl" else None
-    leader = make_leader(args.leader, args.leader_checkpoint, args.device)
+    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: FormationEnv(config, batch_size=[b], device=args.device, leader_policy=leader),
                              args.episodes, policy=policy, seed=args.seed)

@@ -43,3 +43,17 @@ def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
     if "policy" in state:
         state = state["policy"]
     return LeaderEnvConfig.from_dict(state["env_config"])
+
+
+LEADER_KINDS = ("shipped", "pursuit", "pursuit-slow")
+
+
+def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None):
+    """A leader by name: ``shipped`` (trained; ``checkpoint`` overrides the file), ``pursuit`` (SPEC §10's
+    scripted pursuit) or ``pursuit-slow`` (pursuit that slows while turning; reproduces SPEC §10's figures)."""
+    if kind not in LEADER_KINDS:
+        raise ValueError(f"unknown leader {kind!r}; known: {LEADER_KINDS}")
+    if kind == "shipped":
+        return load_leader_policy(checkpoint, device=device)
+    from .scripted import PursuitLeader
+    return PursuitLeader(turn_slowdown_floor=0.4 if kind == "pursuit-slow" else None)
