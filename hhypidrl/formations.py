@@ -125,7 +125,16 @@ def pairwise_distances(p: torch.Tensor) -> torch.Tensor:
 def collisions(p_follower: torch.Tensor, leader_pos: torch.Tensor, follower: FollowerConfig) -> torch.Tensor:
     """SPEC §3 collision flag per world ``[B]``: a follower pair closer than ``collide_follower`` or
     a follower closer than ``collide_leader`` to the leader. ``[B, N, 2]``, ``[B, 2]``."""
-    n = p_follower.shape[-2]
-    d_ff = pairwise_distances(p_follower) + torch.eye(n, dtype=p_follower.dtype, device=p_follower.device) * 1e9
-    d_fl = (p_follower - leader_pos.unsqueeze(-2)).norm(dim=-1)
-    return (d_ff < follower.collide_follower).flatten(-2).any(-1) | (d_fl < follower.collide_leader).any(-1)
+    return collisions_from_distances(pairwise_distances(p_follower), leader_distances(p_follower, leader_pos), follower)
+
+
+def leader_distances(p_follower: torch.Tensor, leader_pos: torch.Tensor) -> torch.Tensor:
+    """Follower-leader centre distances ``[B, N]`` from ``[B, N, 2]``, ``[B, 2]``."""
+    return (p_follower - leader_pos.unsqueeze(-2)).norm(dim=-1)
+
+
+def collisions_from_distances(d_ff: torch.Tensor, d_fl: torch.Tensor, follower: FollowerConfig) -> torch.Tensor:
+    """:func:`collisions` from precomputed distances ``d_ff [B, N, N]`` (diagonal ignored), ``d_fl [B, N]``."""
+    n = d_ff.shape[-1]
+    off_diag = ~torch.eye(n, dtype=torch.bool, device=d_ff.device)
+    return ((d_ff < follower.collide_follower) & off_diag).flatten(-2).any(-1) | (d_fl < follower.collide_leader).any(-1)

@@ -9,6 +9,7 @@ import math
 
 import torch
 
+from .formations import pairwise_distances
 from .stats import mean_ci, proportion_ci
 
 
@@ -22,12 +23,15 @@ def spacing_errors(p_follower: torch.Tensor, offsets: torch.Tensor) -> torch.Ten
 
     ``offsets [N, 2]`` give the desired distances; zero for a single follower.
     """
-    n = p_follower.shape[-2]
-    if n == 1:
-        return torch.zeros(p_follower.shape[:-1], dtype=p_follower.dtype, device=p_follower.device)
-    d = (p_follower.unsqueeze(-2) - p_follower.unsqueeze(-3)).norm(dim=-1)
     r = offsets.to(p_follower)
-    d_star = (r.unsqueeze(-2) - r.unsqueeze(-3)).norm(dim=-1)
+    return spacing_errors_from_distances(pairwise_distances(p_follower), pairwise_distances(r))
+
+
+def spacing_errors_from_distances(d: torch.Tensor, d_star: torch.Tensor) -> torch.Tensor:
+    """:func:`spacing_errors` from the pairwise distances ``d [..., N, N]`` and desired ones ``d_star [N, N]``."""
+    n = d.shape[-1]
+    if n == 1:
+        return torch.zeros(d.shape[:-1], dtype=d.dtype, device=d.device)
     return (d - d_star).abs().sum(-1) / (n - 1)
 
 

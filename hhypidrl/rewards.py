@@ -47,18 +47,21 @@ def leader_potential(dist: torch.Tensor, psi: torch.Tensor, cfg: LeaderRewardCon
 
 
 def leader_reward_terms(*, dist: torch.Tensor, psi: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
-                        phi_prev: torch.Tensor, dist_prev: torch.Tensor, psi_prev: torch.Tensor,
+                        phi_prev: torch.Tensor, dist_prev: torch.Tensor | None, psi_prev: torch.Tensor | None,
                         reached: torch.Tensor, out_of_bounds: torch.Tensor, cfg: LeaderRewardConfig,
                         robot: LeaderConfig) -> dict[str, torch.Tensor]:
     """All leader reward terms at the post-step state, tensors ``[B]``; their sum is the reward.
 
     In ``mode="potential"`` the ``dist`` and ``align`` entries hold the shaped terms
-    ``gamma Phi_part(s') - Phi_part(s)`` with the potential zero at terminal states.
+    ``gamma Phi_part(s') - Phi_part(s)`` with the potential zero at terminal states; only this mode
+    reads ``dist_prev, psi_prev`` (``None`` is accepted in ``mode="paper"``).
     """
     terminal = reached | out_of_bounds
     if cfg.mode == "paper":
         r_dist, r_align = leader_dist_reward(dist, cfg), leader_align_reward(psi, cfg)
     else:
+        if dist_prev is None or psi_prev is None:
+            raise ValueError("leader_reward_terms in mode='potential' needs dist_prev and psi_prev")
         keep = (~terminal).to(dist.dtype)
         r_dist = cfg.gamma * keep * leader_dist_reward(dist, cfg) - leader_dist_reward(dist_prev, cfg)
         r_align = cfg.gamma * keep * leader_align_reward(psi, cfg) - leader_align_reward(psi_prev, cfg)

@@ -26,7 +26,7 @@ Keys (``B`` worlds, ``N`` followers; ``followers`` has batch size ``[B, N]``):
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -35,14 +35,15 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..config import FormationEnvConfig
 from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, leader_angular_velocity,
                        position_error_local)
-from ..formations import (collisions, desired_positions, formation_offsets, pairwise_distances,
-                          sample_follower_positions)
+from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
+                          pairwise_distances, sample_follower_positions)
 from ..geometry import world_to_local
 from ..kinematics import ackermann_step, omni_step
-from ..metrics import position_errors, spacing_errors
+from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
 from ..spawn import sample_start_and_target
+from ._tensordict import fast_tensordict
 
 FOLLOWER_REWARD_TERMS = ("pos", "spacing", "holding", "progress", "proximity", "terminal")
 GROUP = "followers"
@@ -74,7 +75,9 @@ class FormationEnv(EnvBase):
             raise TypeError(f"config must be a FormationEnvConfig, got {type(self.config).__name__}")
         offsets = formation_offsets(self.config.formation, self.config.follower).to(self.device)
         self.offsets = offsets
+        self.d_star = pairwise_distances(offsets)
         self.n_followers = int(offsets.shape[0])
+        self._group_batch = torch.Size([*batch_size, self.n_followers])
         self._make_peer_index(self.n_followers)
         self.leader_policy = leader_policy if leader_policy is not None else _default_leader_policy(self.device)
         self.rng = torch.Generator()
@@ -126,51 +129,61 @@ class FormationEnv(EnvBase):
         self.rng.manual_seed(0 if seed is None else int(seed))
 
     def _follower_features(self, p: torch.Tensor, vel: torch.Tensor, pose: torch.Tensor, v: torch.Tensor,
-                           omega: torch.Tensor, accel: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per-follower raw features at one state; tensors as in the module docstring."""
-        n = self.n_followers
-        p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets)
-        e = position_error_local(p, p_d, pose[:, 2])
+                           omega: torch.Tensor, accel: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Per-follower raw features at one state (tensors as in the module docstring), and the
+        follower-follower distances ``[B, N, N]`` they were computed from (reused by the step)."""
+        b, n = p.shape[:2]
+        theta = pose[:, 2]
+        p_d = desired_positions(pose[:, :2], theta, self.offsets)
+        e = position_error_local(p, p_d, theta)
         lead_vel = torch.stack((v, torch.zeros_like(v)), -1).unsqueeze(-2)
-        rel_vel = world_to_local(vel, pose[:, 2].unsqueeze(-1)) - lead_vel
+        rel_vel = world_to_local(vel, theta.unsqueeze(-1)) - lead_vel
         lead = torch.stack((v, omega, accel, v * omega), -1).unsqueeze(-2).expand(-1, n, 4)
-        d_p = p[:, self.peer_index] - p.unsqueeze(-2)
-        d_v = vel[:, self.peer_index] - vel.unsqueeze(-2)
-        peers = torch.cat((d_p, d_v), -1).flatten(-2)
-        return {"desired_position": p_d, "error": e, "rel_velocity": rel_vel, "leader_state": lead.contiguous(),
-                "peers": peers, "position_error": position_errors(p, p_d).unsqueeze(-1),
-                "spacing_error": spacing_errors(p, self.offsets).unsqueeze(-1)}
+        pv = torch.cat((p, vel), -1)
+        peers = (pv.index_select(1, self.peer_index.flatten()).view(b, n, n - 1, 4) - pv.unsqueeze(-2)).flatten(-2)
+        d_ff = pairwise_distances(p)
+        feats = {"desired_position": p_d, "error": e, "rel_velocity": rel_vel, "leader_state": lead.contiguous(),
+                 "peers": peers, "position_error": position_errors(p, p_d).unsqueeze(-1),
+                 "spacing_error": spacing_errors_from_distances(d_ff, self.d_star).unsqueeze(-1)}
+        return feats, d_ff
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        cfg = self.config
-        B, n, dev = self.batch_size[0], self.n_followers, self.device
+        """Fresh worlds for the rows in ``"_reset"`` (all without it). Only those rows are drawn and
+        computed; the other rows of the returned tensordict are zeros, which ``EnvBase.reset`` discards."""
+        cfg, B, dev = self.config, self.batch_size[0], self.device
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        rows = torch.arange(B) if mask is None else mask.view(-1).nonzero().view(-1).cpu()
-        start, target, heading = sample_start_and_target(rows.numel(), cfg.world, cfg.leader, self.rng)
-        pose, goal = torch.zeros(B, 3), torch.zeros(B, 2)
-        pose[rows, :2], pose[rows, 2], goal[rows] = start, heading, target
-        p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets.cpu())
-        p = p_d.clone()
-        p[rows] = sample_follower_positions(p_d[rows], pose[rows, :2], cfg.follower, self.rng, cfg.spawn_tries)
-        pose, goal, p = pose.to(dev), goal.to(dev), p.to(dev)
-        zeros = torch.zeros(B, device=dev)
-        vel = torch.zeros(B, n, 2, device=dev)
-        feats = self._follower_features(p, vel, pose, zeros, zeros, zeros)
+        rows = None if mask is None else mask.view(-1).nonzero().view(-1)
+        k = B if rows is None else rows.numel()
+        start, target, heading = sample_start_and_target(k, cfg.world, cfg.leader, self.rng)
+        p_d = desired_positions(start, heading, self.offsets.cpu())
+        p = sample_follower_positions(p_d, start, cfg.follower, self.rng, cfg.spawn_tries)
+        pose = torch.cat((start, heading.unsqueeze(-1)), -1).to(dev)
+        state = self._initial_state(pose, target.to(dev), p.to(dev))
+        if rows is not None:
+            state = _scatter_rows(state, rows, B)
+        return fast_tensordict({**state, GROUP: fast_tensordict(state[GROUP], self._group_batch, dev)},
+                               self.batch_size, dev)
+
+    def _initial_state(self, pose: torch.Tensor, goal: torch.Tensor, p: torch.Tensor) -> dict:
+        """The reset state of ``k`` worlds as a nested dict: leader at rest at ``pose [k, 3]``
+        heading for ``goal [k, 2]``, followers at ``p [k, N, 2]``."""
+        k, n, dev = pose.shape[0], self.n_followers, self.device
+        zeros = torch.zeros(k, device=dev)
+        vel = torch.zeros(k, n, 2, device=dev)
+        feats, _ = self._follower_features(p, vel, pose, zeros, zeros, zeros)
         z1 = zeros.unsqueeze(-1)
-        no = torch.zeros(B, 1, dtype=torch.bool, device=dev)
-        no_n = torch.zeros(B, n, 1, dtype=torch.bool, device=dev)
-        followers = TensorDict(
-            position=p, velocity=vel, error_rate=torch.zeros_like(vel), **feats,
-            reward_terms=TensorDict({k: torch.zeros(B, n, 1, device=dev) for k in FOLLOWER_REWARD_TERMS},
-                                    batch_size=[B, n]),
-            done=no_n, terminated=no_n.clone(), truncated=no_n.clone(), batch_size=[B, n], device=dev)
-        return TensorDict(
-            leader_pose=pose, leader_speed=z1, leader_steer=z1.clone(), leader_target=goal,
-            leader_omega=z1.clone(), leader_alpha=z1.clone(), leader_accel=z1.clone(),
-            leader_observation=leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros, goal),
-            step_count=torch.zeros(B, 1, dtype=torch.int64, device=dev), reached=no, collision=no.clone(),
-            followers=followers, done=no.clone(), terminated=no.clone(), truncated=no.clone(),
-            batch_size=self.batch_size, device=dev)
+        no = torch.zeros(k, 1, dtype=torch.bool, device=dev)
+        no_n = torch.zeros(k, n, 1, dtype=torch.bool, device=dev)
+        zn = torch.zeros(k, n, 1, device=dev)
+        followers = {"position": p, "velocity": vel, "error_rate": torch.zeros_like(vel), **feats,
+                     "reward_terms": {t: zn.clone() for t in FOLLOWER_REWARD_TERMS},
+                     "done": no_n, "terminated": no_n.clone(), "truncated": no_n.clone()}
+        return {"leader_pose": pose, "leader_speed": z1, "leader_steer": z1.clone(), "leader_target": goal,
+                "leader_omega": z1.clone(), "leader_alpha": z1.clone(), "leader_accel": z1.clone(),
+                "leader_observation": leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros, goal),
+                "step_count": torch.zeros(k, 1, dtype=torch.int64, device=dev), "reached": no,
+                "collision": no.clone(), GROUP: followers, "done": no.clone(), "terminated": no.clone(),
+                "truncated": no.clone()}
 
     def leader_action(self, leader_observation: torch.Tensor) -> torch.Tensor:
         """Run the leader policy on the normalised observation ``[B, 8]`` -> action ``[B, 2]``."""
@@ -178,7 +191,7 @@ class FormationEnv(EnvBase):
         obs = normalize_leader_observation(leader_observation, cfg.world, cfg.leader)
         mode = ExplorationType.DETERMINISTIC if cfg.leader_deterministic else ExplorationType.RANDOM
         with torch.no_grad(), set_exploration_type(mode):
-            out = self.leader_policy(TensorDict(observation=obs, batch_size=self.batch_size, device=self.device))
+            out = self.leader_policy(fast_tensordict({"observation": obs}, self.batch_size, self.device))
         return out.get("action").clamp(-1.0, 1.0)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -188,11 +201,13 @@ class FormationEnv(EnvBase):
         v, phi = tensordict.get("leader_speed")[:, 0], tensordict.get("leader_steer")[:, 0]
         omega, alpha = tensordict.get("leader_omega")[:, 0], tensordict.get("leader_alpha")[:, 0]
         f = tensordict.get(GROUP)
+        e_t = f.get("error")
         # followers: command from the state at t
-        cmd = hm_drl_command(error=f.get("error"), error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
+        cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
                              leader_v=v, omega=omega, alpha=alpha, offsets=self.offsets, action=f.get("action"),
                              dt=dt, control=cfg.control, follower=fol)
-        p = omni_step(f.get("position"), cmd["v_world"], dt)
+        vel = cmd["v_world"]
+        p = omni_step(f.get("position"), vel, dt)
         # leader: action from the state at t
         a = self.leader_action(tensordict.get("leader_observation"))
         x, y, th, v1, phi1 = ackermann_step(
@@ -203,17 +218,17 @@ class FormationEnv(EnvBase):
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
         alpha1 = leader_angular_acceleration(omega1, omega, dt)
         accel1 = (v1 - v) / dt
-        feats = self._follower_features(p, cmd["v_world"], pose1, v1, omega1, accel1)
-        rate1 = error_rate(feats["error"], f.get("error"), f.get("error_rate"), dt, cfg.control)
+        feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1)
+        rate1 = error_rate(feats["error"], e_t, f.get("error_rate"), dt, cfg.control)
         # events and rewards at t+1
         lobs = leader_raw_observation(x, y, th, v1, target)
         reached = lobs[:, 6] < lead.target_radius
         outside = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
-        collided = collisions(p, pose1[:, :2], fol)
-        e = feats["position_error"][..., 0]
+        d_fl = leader_distances(p, pose1[:, :2])
+        collided = collisions_from_distances(d_ff, d_fl, fol)
         terms = follower_reward_terms(
-            e=e, e_prev=f.get("position_error")[..., 0], e_dist=feats["spacing_error"][..., 0],
-            d_leader=(p - pose1[:, None, :2]).norm(dim=-1), d_peers=pairwise_distances(p),
+            e=feats["position_error"][..., 0], e_prev=f.get("position_error")[..., 0],
+            e_dist=feats["spacing_error"][..., 0], d_leader=d_fl, d_peers=d_ff,
             collided=collided, reached=reached, cfg=cfg.reward)
         reward = torch.stack(tuple(terms.values()), 0).sum(0).unsqueeze(-1)
         steps = tensordict.get("step_count") + 1
@@ -221,14 +236,27 @@ class FormationEnv(EnvBase):
         truncated = (steps >= world.max_steps) & ~terminated
         done = terminated | truncated
         expand = lambda t: t.unsqueeze(-2).expand(-1, n, 1).clone()  # noqa: E731
-        followers = TensorDict(
-            position=p, velocity=cmd["v_world"], error_rate=rate1, **feats,
-            reward_terms=TensorDict({k: t.unsqueeze(-1) for k, t in terms.items()}, batch_size=[*self.batch_size, n]),
-            reward=reward, done=expand(done), terminated=expand(terminated), truncated=expand(truncated),
-            batch_size=[*self.batch_size, n], device=self.device)
-        return TensorDict(
-            leader_pose=pose1, leader_speed=v1.unsqueeze(-1), leader_steer=phi1.unsqueeze(-1), leader_target=target,
-            leader_omega=omega1.unsqueeze(-1), leader_alpha=alpha1.unsqueeze(-1), leader_accel=accel1.unsqueeze(-1),
-            leader_observation=lobs, step_count=steps, reached=reached.unsqueeze(-1),
-            collision=collided.unsqueeze(-1), followers=followers,
-            done=done, terminated=terminated, truncated=truncated, batch_size=self.batch_size, device=self.device)
+        followers = fast_tensordict(
+            {"position": p, "velocity": vel, "error_rate": rate1, **feats,
+             "reward_terms": {k: t.unsqueeze(-1) for k, t in terms.items()},
+             "reward": reward, "done": expand(done), "terminated": expand(terminated),
+             "truncated": expand(truncated)}, self._group_batch, self.device)
+        return fast_tensordict({
+            "leader_pose": pose1, "leader_speed": v1.unsqueeze(-1), "leader_steer": phi1.unsqueeze(-1),
+            "leader_target": target, "leader_omega": omega1.unsqueeze(-1), "leader_alpha": alpha1.unsqueeze(-1),
+            "leader_accel": accel1.unsqueeze(-1), "leader_observation": lobs, "step_count": steps,
+            "reached": reached.unsqueeze(-1), "collision": collided.unsqueeze(-1), GROUP: followers,
+            "done": done, "terminated": terminated, "truncated": truncated}, self.batch_size, self.device)
+
+
+def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:
+    """Place the ``[k, ...]`` tensors of a nested dict at ``rows`` of zero ``[B, ...]`` tensors."""
+    out = {}
+    for key, value in state.items():
+        if isinstance(value, dict):
+            out[key] = _scatter_rows(value, rows, B)
+        else:
+            full = value.new_zeros((B, *value.shape[1:]))
+            full[rows] = value
+            out[key] = full
+    return out

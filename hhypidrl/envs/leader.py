@@ -19,7 +19,7 @@ Keys (``B`` worlds):
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -28,6 +28,7 @@ from ..kinematics import ackermann_step
 from ..observations import leader_raw_observation
 from ..rewards import leader_reward_terms
 from ..spawn import sample_start_and_target
+from ._tensordict import fast_tensordict
 
 REWARD_TERMS = ("dist", "align", "speed", "steer", "time", "reach", "boundary")
 
@@ -78,12 +79,11 @@ class AckermannNavEnv(EnvBase):
         zeros = torch.zeros(B, 1, device=self.device)
         no = torch.zeros(B, 1, dtype=torch.bool, device=self.device)
         obs = leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros[:, 0], goal)
-        return TensorDict(
-            observation=obs, pose=pose, speed=zeros, steer=zeros.clone(), target=goal,
-            step_count=torch.zeros(B, 1, dtype=torch.int64, device=self.device), reached=no,
-            reward_terms=TensorDict({k: zeros.clone() for k in REWARD_TERMS}, batch_size=self.batch_size),
-            done=no.clone(), terminated=no.clone(), truncated=no.clone(),
-            batch_size=self.batch_size, device=self.device)
+        return fast_tensordict({
+            "observation": obs, "pose": pose, "speed": zeros, "steer": zeros.clone(), "target": goal,
+            "step_count": torch.zeros(B, 1, dtype=torch.int64, device=self.device), "reached": no,
+            "reward_terms": {k: zeros.clone() for k in REWARD_TERMS},
+            "done": no.clone(), "terminated": no.clone(), "truncated": no.clone()}, self.batch_size, self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, world, robot = self.config, self.config.world, self.config.robot
@@ -96,20 +96,23 @@ class AckermannNavEnv(EnvBase):
             max_speed=robot.max_speed, max_accel=robot.max_accel, max_steer=robot.max_steer,
             max_steer_rate=robot.max_steer_rate)
         obs = leader_raw_observation(x, y, th, v1, target)
-        prev = leader_raw_observation(x0, y0, th0, v, target)
         dist, psi = obs[:, 6], obs[:, 7]
+        dist_prev = psi_prev = None
+        if cfg.reward.mode != "paper":
+            prev = leader_raw_observation(x0, y0, th0, v, target)
+            dist_prev, psi_prev = prev[:, 6], prev[:, 7]
         reached = dist < robot.target_radius
         out = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
-        terms = leader_reward_terms(dist=dist, psi=psi, v=v1, phi=phi1, phi_prev=phi, dist_prev=prev[:, 6],
-                                    psi_prev=prev[:, 7], reached=reached, out_of_bounds=out,
+        terms = leader_reward_terms(dist=dist, psi=psi, v=v1, phi=phi1, phi_prev=phi, dist_prev=dist_prev,
+                                    psi_prev=psi_prev, reached=reached, out_of_bounds=out,
                                     cfg=cfg.reward, robot=robot)
         reward = torch.stack(tuple(terms.values()), 0).sum(0)
         steps = tensordict.get("step_count") + 1
         terminated = (reached | out).unsqueeze(-1)
         truncated = (steps >= world.max_steps) & ~terminated
-        return TensorDict(
-            observation=obs, pose=torch.stack((x, y, th), -1), speed=v1.unsqueeze(-1), steer=phi1.unsqueeze(-1),
-            target=target, step_count=steps, reached=reached.unsqueeze(-1),
-            reward_terms=TensorDict({k: t.unsqueeze(-1) for k, t in terms.items()}, batch_size=self.batch_size),
-            reward=reward.unsqueeze(-1), done=terminated | truncated, terminated=terminated, truncated=truncated,
-            batch_size=self.batch_size, device=self.device)
+        return fast_tensordict({
+            "observation": obs, "pose": torch.stack((x, y, th), -1), "speed": v1.unsqueeze(-1),
+            "steer": phi1.unsqueeze(-1), "target": target, "step_count": steps, "reached": reached.unsqueeze(-1),
+            "reward_terms": {k: t.unsqueeze(-1) for k, t in terms.items()}, "reward": reward.unsqueeze(-1),
+            "done": terminated | truncated, "terminated": terminated, "truncated": truncated},
+            self.batch_size, self.device)

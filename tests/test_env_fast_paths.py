@@ -1,0 +1,97 @@
+"""Regression tests for the performance rewrite of the env hot paths (issue 5).
+
+Each fast path is pinned to the formula it replaced, and seeded rollouts are pinned to digests
+recorded with the code before the rewrite (commit c7090a7).
+"""
+import pytest
+import torch
+
+from hhypidrl.agents.scripted import PursuitLeader
+from hhypidrl.config import FollowerConfig, LeaderEnvConfig
+from hhypidrl.envs import FormationEnv, make_formation_env, make_leader_env
+from hhypidrl.formations import collisions, collisions_from_distances, leader_distances, pairwise_distances
+from hhypidrl.metrics import spacing_errors
+from hhypidrl.rewards import leader_reward_terms
+
+
+def test_collisions_from_distances_matches_eye_padding_formula():
+    g = torch.Generator().manual_seed(0)
+    p, lead, f = torch.rand(500, 3, 2, generator=g) * 2, torch.rand(500, 2, generator=g) * 2, FollowerConfig()
+    d_ff = pairwise_distances(p) + torch.eye(3) * 1e9
+    old = (d_ff < f.collide_follower).flatten(-2).any(-1) | ((p - lead[:, None]).norm(dim=-1) < f.collide_leader).any(-1)
+    assert old.any() and not old.all()
+    assert torch.equal(collisions(p, lead, f), old)
+    assert torch.equal(collisions_from_distances(pairwise_distances(p), leader_distances(p, lead), f), old)
+
+
+def test_spacing_errors_match_inline_formula():
+    p, r = torch.randn(64, 3, 2), torch.randn(3, 2)
+    d = (p.unsqueeze(-2) - p.unsqueeze(-3)).norm(dim=-1)
+    d_star = (r.unsqueeze(-2) - r.unsqueeze(-3)).norm(dim=-1)
+    assert torch.equal(spacing_errors(p, r), (d - d_star).abs().sum(-1) / 2)
+
+
+def test_peer_features_match_advanced_indexing():
+    env = FormationEnv(batch_size=[16], leader_policy=PursuitLeader())
+    p, vel = torch.randn(16, 3, 2), torch.randn(16, 3, 2)
+    zeros = torch.zeros(16)
+    feats, _ = env._follower_features(p, vel, torch.randn(16, 3), zeros, zeros, zeros)
+    idx = env.peer_index
+    old = torch.cat((p[:, idx] - p.unsqueeze(-2), vel[:, idx] - vel.unsqueeze(-2)), -1).flatten(-2)
+    assert torch.equal(feats["peers"], old)
+
+
+def test_partial_reset_redraws_only_masked_rows():
+    env = make_formation_env(num_envs=6, leader_policy=PursuitLeader())
+    td = env.reset()
+    before = td.clone()
+    mask = torch.tensor([True, False, False, True, False, False]).unsqueeze(-1)
+    td.set("_reset", mask)
+    after = env.reset(td)
+    keep = ~mask[:, 0]
+    assert torch.equal(after["leader_pose"][keep], before["leader_pose"][keep])
+    assert not torch.equal(after["leader_pose"][~keep], before["leader_pose"][~keep])
+    assert (after["followers", "observation"][~keep].abs().sum(-1) > 0).all()
+
+
+def test_leader_reward_terms_potential_mode_needs_previous_values():
+    t = torch.zeros(2)
+    cfg = LeaderEnvConfig().reward
+    pot = type(cfg).from_dict({**cfg.to_dict(), "mode": "potential"})
+    kw = dict(dist=t, psi=t, v=t, phi=t, phi_prev=t, reached=t.bool(), out_of_bounds=t.bool(), robot=LeaderEnvConfig().robot)
+    leader_reward_terms(dist_prev=None, psi_prev=None, cfg=cfg, **kw)
+    with pytest.raises(ValueError, match="potential"):
+        leader_reward_terms(dist_prev=None, psi_prev=None, cfg=pot, **kw)
+
+
+def _digest_rollout(env, key, shape):
+    g = torch.Generator().manual_seed(1)
+
+    def policy(td):
+        return td.set(key, torch.rand(*shape, generator=g) * 2 - 1)
+
+    with torch.no_grad():
+        return env.rollout(120, policy, break_when_any_done=False)
+
+
+def _sums(ro, keys):
+    return [float(ro[k].double().sum()) for k in keys]
+
+
+@pytest.mark.parametrize("mode, reward_sum", [("paper", -6316.5117), ("potential", -12166.4054)])
+def test_leader_seeded_rollout_matches_pre_rewrite_digest(mode, reward_sum):
+    d = LeaderEnvConfig().to_dict()
+    cfg = LeaderEnvConfig.from_dict({**d, "reward": {**d["reward"], "mode": mode}})
+    ro = _digest_rollout(make_leader_env(cfg, num_envs=8, seed=3), "action", (8, 2))
+    got = _sums(ro, [("next", "reward"), ("next", "observation"), ("next", "pose")])
+    assert got == pytest.approx([reward_sum, 957.127, 16795.9307], abs=2e-3)
+    assert int(ro["next", "done"].sum()) == 4
+
+
+def test_formation_seeded_rollout_matches_pre_rewrite_digest():
+    env = make_formation_env(num_envs=8, seed=3, leader_policy=PursuitLeader())
+    ro = _digest_rollout(env, ("followers", "action"), (8, 3, 2))
+    got = _sums(ro, [("next", "followers", "reward"), ("next", "followers", "observation"),
+                     ("next", "followers", "position"), ("next", "leader_pose"), ("followers", "observation")])
+    assert got == pytest.approx([36773.5442, 3298.7335, 50487.6514, 18034.6387, 3331.5459], abs=2e-3)
+    assert int(ro["next", "done"].sum()) == 12
