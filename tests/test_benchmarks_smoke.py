@@ -1,0 +1,85 @@
+"""Tiny runs of each benchmark script, and the numpy baseline checked against FormationEnv."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hhypidrl.agents.scripted import PursuitLeader
+from hhypidrl.envs import make_formation_env
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+from numpy_formation_env import NumpyFormationEnv  # noqa: E402
+
+
+def _run(script: str, *args: str) -> None:
+    subprocess.run([sys.executable, str(BENCH / script), *args], check=True, capture_output=True, timeout=240)
+
+
+def test_env_throughput_writes_rows(tmp_path):
+    out = tmp_path / "env.json"
+    _run("env_throughput.py", "--sizes", "2", "--seconds", "0.05", "--repeats", "1", "--device", "cpu",
+         "--json", str(out))
+    rows = json.loads(out.read_text())
+    kinds = {(r["env"], r["transforms"], r["leader_policy"]) for r in rows}
+    assert ("formation", True, "mlp") in kinds and ("formation", False, "none") in kinds
+    assert ("leader", True, "none") in kinds and any(r["env"] == "numpy_baseline" for r in rows)
+    assert all(r["env_steps_per_s"] > 0 and {"B", "loadavg"} <= set(r) for r in rows)
+
+
+def test_sac_update_writes_times(tmp_path):
+    out = tmp_path / "sac.json"
+    _run("sac_update.py", "--iters", "2", "--batch", "16", "--follower-batch", "8", "--hidden", "16",
+         "--collector-batches", "1", "--json", str(out))
+    res = json.loads(out.read_text())
+    for key in ("torchrl_ms", "plain_torch_ms", "followers_ms", "collector_frames_per_s"):
+        assert res[key] > 0
+
+
+def _fake_run(root: Path, logs: dict) -> Path:
+    for name, rows in logs.items():
+        path = root / "logs" / "scalars" / f"{name}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(f"{s},{v}\n" for s, v in rows))
+    return root
+
+
+def test_time_to_success_reads_first_hit(tmp_path):
+    leader = _fake_run(tmp_path / "l", {"eval/success_rate": [(64, 0.0), (128, 0.995), (192, 1.0)],
+                                        "eval/wall_s": [(64, 1.0), (128, 2.0), (192, 3.0)],
+                                        "eval/updates": [(64, 0), (128, 10), (192, 20)]})
+    fol = _fake_run(tmp_path / "f", {"eval/avg_pos_err": [(10, 0.5), (20, 0.3)],
+                                     "eval/ff_pd_avg_pos_err": [(10, 0.4), (20, 0.4)],
+                                     "eval/wall_s": [(10, 5.0), (20, 9.0)], "eval/updates": [(10, 1), (20, 2)]})
+    sys.path.insert(0, str(BENCH))
+    import time_to_success
+    rows = time_to_success.main(["--leader", str(leader), "--followers", str(fol)])
+    assert (rows[0]["frames"], rows[0]["wall_s"], rows[0]["updates"]) == (128, 2.0, 10)
+    assert (rows[1]["frames"], rows[1]["wall_s"]) == (20, 9.0)
+
+
+@pytest.mark.parametrize("residual", [0.0, 0.7])
+def test_numpy_baseline_matches_formation_env(residual):
+    env = make_formation_env(num_envs=1, seed=2, leader_policy=PursuitLeader())
+    td = env.reset()
+    ref = NumpyFormationEnv()
+    obs = ref.set_state(td["leader_pose"][0].tolist(), td["leader_target"][0].tolist(),
+                        td["followers", "position"][0].tolist())
+    np.testing.assert_allclose(obs, td["followers", "observation"][0].numpy(), atol=1e-5)
+    action = np.full((3, 2), residual, np.float32)
+    with torch.no_grad():
+        for _ in range(40):
+            td.set(("followers", "action"), torch.as_tensor(action).unsqueeze(0))
+            out, td = env.step_and_maybe_reset(td)
+            obs, reward, term, trunc, _ = ref.step(action)
+            nxt = out["next"]
+            np.testing.assert_allclose(obs, nxt["followers", "observation"][0].numpy(), atol=2e-4)
+            np.testing.assert_allclose(reward, nxt["followers", "reward"][0, :, 0].numpy(), rtol=1e-4, atol=2e-4)
+            assert term == bool(nxt["terminated"][0, 0])
+            if term:
+                break
