@@ -121,6 +121,11 @@ def fig_eval_curves(runs: dict[str, Path], path, x: str = "updates") -> Path:
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     axes[0].set_ylim(-0.02, 1.02)
+    rewards = np.concatenate([np.asarray(read_scalar(d, "eval/avg_reward")[1][1:]) for d in runs.values()] or [[0.0]])
+    if rewards.size:
+        lo, hi = np.percentile(rewards, [2, 100])
+        axes[2].set_ylim(lo - 0.1 * (hi - lo + 1), hi + 0.1 * (hi - lo + 1))
+    axes[2].set_title("evaluation episode reward (each run's own reward)", fontsize=10)
     axes[0].legend(fontsize=8)
     return _save(fig, path)
 
