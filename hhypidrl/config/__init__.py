@@ -9,3 +9,6 @@ from .follower import (ControlConfig, FollowerConfig, FollowerRewardConfig, Form
                        FormationEnvConfig)
 
 __all__ += ["FollowerConfig", "FormationConfig", "ControlConfig", "FollowerRewardConfig", "FormationEnvConfig"]
+from .disturbance import DISTURBANCE_PRESETS, DisturbanceConfig, disturbance_preset
+
+__all__ += ["DisturbanceConfig", "DISTURBANCE_PRESETS", "disturbance_preset"]

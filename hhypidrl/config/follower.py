@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from .base import Config, ConfigError, param
+from .disturbance import DisturbanceConfig
 from .leader import LeaderConfig, WorldConfig
 
 
@@ -104,6 +105,7 @@ class FormationEnvConfig(Config):
     formation: FormationConfig = field(default_factory=FormationConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     reward: FollowerRewardConfig = field(default_factory=FollowerRewardConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     leader_deterministic: bool = param(True, doc="run the leader policy deterministically (False: sample it)")
     success_window: float = param(0.3, lo=0.0, hi=1.0, lo_open=True, doc="final fraction of steps checked by the success rule")
     success_threshold: float = param(0.5, lo=0.0, doc="success: mean position and spacing error below this [m]")

@@ -22,6 +22,12 @@ Keys (``B`` worlds, ``N`` followers; ``followers`` has batch size ``[B, N]``):
     ``action [B, N, 2]``        residual in ``[-1, 1]^2`` (``O_L``); ``reward [B, N, 1]``
     ``("reward_terms", k) [B, N, 1]`` for k in pos, spacing, holding, progress, proximity, terminal
     ``done``, ``terminated``, ``truncated [B, N, 1]`` (copies of the root flags)
+With follower actuation disturbances on (``config.disturbance``, docs/disturbances.md), also
+``drift [B, 2]``, ``("followers", "gain") [B, N, 1]`` and ``("followers", "motor_velocity") [B, N, 2]``
+(the lag state; ``velocity`` is then the actual velocity); with leader sensing disturbances on,
+``leader_history [B, K+1, 4]`` (true ``(x, y, theta, v)``, newest first) and ``leader_sensed [B, 7]``
+(what the followers' law and observation use; ``error``, ``rel_velocity`` and ``leader_state`` are
+then computed from it, while ``desired_position``, ``position_error`` and rewards stay true).
 """
 from __future__ import annotations
 
@@ -33,6 +39,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..config import FormationEnvConfig
+from .. import disturbances as dist
 from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, leader_angular_velocity,
                        position_error_local)
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
@@ -80,6 +87,9 @@ class FormationEnv(EnvBase):
         self._group_batch = torch.Size([*batch_size, self.n_followers])
         self._make_peer_index(self.n_followers)
         self.leader_policy = leader_policy if leader_policy is not None else _default_leader_policy(self.device)
+        d = self.config.disturbance
+        self._actuation, self._sensing = d.actuation_enabled, d.sensing_enabled
+        self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
         self.rng = torch.Generator()
         self._make_specs()
         self.set_seed(0 if seed is None else seed)
@@ -107,13 +117,20 @@ class FormationEnv(EnvBase):
             peers=flt(*na, 4 * (n - 1)), position_error=flt(*na, 1), spacing_error=flt(*na, 1),
             reward_terms=Composite({k: flt(*na, 1) for k in FOLLOWER_REWARD_TERMS}, shape=na, device=dev),
             shape=na, device=dev)
+        extra = {}
+        if self._actuation:
+            followers["gain"], followers["motor_velocity"] = flt(*na, 1), flt(*na, 2)
+            extra["drift"] = flt(*bs, 2)
+        if self._sensing:
+            extra["leader_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 4)
+            extra["leader_sensed"] = flt(*bs, len(dist.SENSED_FIELDS))
         self.full_observation_spec = Composite(
             leader_pose=flt(*bs, 3), leader_speed=flt(*bs, 1), leader_steer=flt(*bs, 1), leader_target=flt(*bs, 2),
             leader_omega=flt(*bs, 1), leader_alpha=flt(*bs, 1), leader_accel=flt(*bs, 1),
             leader_observation=flt(*bs, 8),
             step_count=Unbounded(shape=(*bs, 1), dtype=torch.int64, device=dev),
             reached=flag(*bs, 1), collision=flag(*bs, 1),
-            followers=followers, shape=bs, device=dev)
+            followers=followers, **extra, shape=bs, device=dev)
         self.full_action_spec = Composite(
             followers=Composite(action=Bounded(low=-1.0, high=1.0, shape=(*na, 2), device=dev), shape=na, device=dev),
             shape=bs, device=dev)
@@ -129,12 +146,18 @@ class FormationEnv(EnvBase):
         self.rng.manual_seed(0 if seed is None else int(seed))
 
     def _follower_features(self, p: torch.Tensor, vel: torch.Tensor, pose: torch.Tensor, v: torch.Tensor,
-                           omega: torch.Tensor, accel: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                           omega: torch.Tensor, accel: torch.Tensor,
+                           sensed: torch.Tensor | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Per-follower raw features at one state (tensors as in the module docstring), and the
-        follower-follower distances ``[B, N, N]`` they were computed from (reused by the step)."""
+        follower-follower distances ``[B, N, N]`` they were computed from (reused by the step).
+        ``sensed [B, 7]`` (leader sensing on) replaces the true leader in the controller's features."""
         b, n = p.shape[:2]
+        p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets)
+        p_true = p_d
+        if sensed is not None:
+            pose, v, omega, accel = sensed[:, :3], sensed[:, 3], sensed[:, 4], sensed[:, 6]
+            p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets)
         theta = pose[:, 2]
-        p_d = desired_positions(pose[:, :2], theta, self.offsets)
         e = position_error_local(p, p_d, theta)
         lead_vel = torch.stack((v, torch.zeros_like(v)), -1).unsqueeze(-2)
         rel_vel = world_to_local(vel, theta.unsqueeze(-1)) - lead_vel
@@ -142,8 +165,8 @@ class FormationEnv(EnvBase):
         pv = torch.cat((p, vel), -1)
         peers = (pv.index_select(1, self.peer_index.flatten()).view(b, n, n - 1, 4) - pv.unsqueeze(-2)).flatten(-2)
         d_ff = pairwise_distances(p)
-        feats = {"desired_position": p_d, "error": e, "rel_velocity": rel_vel, "leader_state": lead.contiguous(),
-                 "peers": peers, "position_error": position_errors(p, p_d).unsqueeze(-1),
+        feats = {"desired_position": p_true, "error": e, "rel_velocity": rel_vel, "leader_state": lead.contiguous(),
+                 "peers": peers, "position_error": position_errors(p, p_true).unsqueeze(-1),
                  "spacing_error": spacing_errors_from_distances(d_ff, self.d_star).unsqueeze(-1)}
         return feats, d_ff
 
@@ -158,27 +181,55 @@ class FormationEnv(EnvBase):
         p_d = desired_positions(start, heading, self.offsets.cpu())
         p = sample_follower_positions(p_d, start, cfg.follower, self.rng, cfg.spawn_tries)
         pose = torch.cat((start, heading.unsqueeze(-1)), -1).to(dev)
-        state = self._initial_state(pose, target.to(dev), p.to(dev))
+        state = self._initial_state(pose, target.to(dev), p.to(dev), self._initial_disturbances(pose))
         if rows is not None:
             state = _scatter_rows(state, rows, B)
         return fast_tensordict({**state, GROUP: fast_tensordict(state[GROUP], self._group_batch, dev)},
                                self.batch_size, dev)
 
-    def _initial_state(self, pose: torch.Tensor, goal: torch.Tensor, p: torch.Tensor) -> dict:
+    def _randn(self, *shape: int, std: float | torch.Tensor) -> torch.Tensor:
+        """Gaussian noise of ``std`` from the env's generator, on the env's device."""
+        return (torch.randn(*shape, generator=self.rng) * std).to(self.device)
+
+    def _initial_disturbances(self, pose: torch.Tensor) -> tuple[dict, dict]:
+        """Per-episode disturbance state of ``k`` fresh worlds: ``(root keys, follower keys)``."""
+        d, k, n, dev = self.config.disturbance, pose.shape[0], self.n_followers, self.device
+        root, group = {}, {}
+        if self._actuation:
+            group["gain"] = dist.sample_gains(k, n, d.gain_spread, self.rng).to(dev)
+            group["motor_velocity"] = torch.zeros(k, n, 2, device=dev)
+            root["drift"] = dist.sample_drift(k, d.drift_speed, self.rng).to(dev)
+        if self._sensing:
+            msg = torch.cat((pose, torch.zeros(k, 1, device=dev)), -1)
+            root["leader_history"] = msg.unsqueeze(1).expand(k, d.leader_delay + 1, 4).clone()
+            root["leader_sensed"] = dist.sensed_leader_state(self._sense(dist.delayed(root["leader_history"])), None,
+                                                             self.config.world.dt)
+        return root, group
+
+    def _sense(self, message: torch.Tensor) -> torch.Tensor:
+        """The leader message ``[B, 4]`` as the followers sense it: plus noise, if any."""
+        d = self.config.disturbance
+        std = torch.tensor([d.leader_pos_noise, d.leader_pos_noise, d.leader_heading_noise, d.leader_speed_noise])
+        return dist.noisy_message(message, self._randn(*message.shape, std=std) if bool(std.any()) else None)
+
+    def _initial_state(self, pose: torch.Tensor, goal: torch.Tensor, p: torch.Tensor,
+                       disturbance: tuple[dict, dict] = ({}, {})) -> dict:
         """The reset state of ``k`` worlds as a nested dict: leader at rest at ``pose [k, 3]``
-        heading for ``goal [k, 2]``, followers at ``p [k, N, 2]``."""
+        heading for ``goal [k, 2]``, followers at ``p [k, N, 2]``, disturbance state from
+        :meth:`_initial_disturbances`."""
         k, n, dev = pose.shape[0], self.n_followers, self.device
+        d_root, d_group = disturbance
         zeros = torch.zeros(k, device=dev)
         vel = torch.zeros(k, n, 2, device=dev)
-        feats, _ = self._follower_features(p, vel, pose, zeros, zeros, zeros)
+        feats, _ = self._follower_features(p, vel, pose, zeros, zeros, zeros, d_root.get("leader_sensed"))
         z1 = zeros.unsqueeze(-1)
         no = torch.zeros(k, 1, dtype=torch.bool, device=dev)
         no_n = torch.zeros(k, n, 1, dtype=torch.bool, device=dev)
         zn = torch.zeros(k, n, 1, device=dev)
         followers = {"position": p, "velocity": vel, "error_rate": torch.zeros_like(vel), **feats,
                      "reward_terms": {t: zn.clone() for t in FOLLOWER_REWARD_TERMS},
-                     "done": no_n, "terminated": no_n.clone(), "truncated": no_n.clone()}
-        return {"leader_pose": pose, "leader_speed": z1, "leader_steer": z1.clone(), "leader_target": goal,
+                     "done": no_n, "terminated": no_n.clone(), "truncated": no_n.clone(), **d_group}
+        return {**d_root, "leader_pose": pose, "leader_speed": z1, "leader_steer": z1.clone(), "leader_target": goal,
                 "leader_omega": z1.clone(), "leader_alpha": z1.clone(), "leader_accel": z1.clone(),
                 "leader_observation": leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros, goal),
                 "step_count": torch.zeros(k, 1, dtype=torch.int64, device=dev), "reached": no,
@@ -202,11 +253,17 @@ class FormationEnv(EnvBase):
         omega, alpha = tensordict.get("leader_omega")[:, 0], tensordict.get("leader_alpha")[:, 0]
         f = tensordict.get(GROUP)
         e_t = f.get("error")
-        # followers: command from the state at t
-        cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
-                             leader_v=v, omega=omega, alpha=alpha, offsets=self.offsets, action=f.get("action"),
-                             dt=dt, control=cfg.control, follower=fol)
+        # followers: command from the state at t (as sensed, with leader sensing disturbances)
+        s = tensordict.get("leader_sensed") if self._sensing else None
+        lead_c = (pose[:, 2], v, omega, alpha) if s is None else (s[:, 2], s[:, 3], s[:, 4], s[:, 5])
+        cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
+                             leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
+                             action=f.get("action"), dt=dt, control=cfg.control, follower=fol)
         vel = cmd["v_world"]
+        d_root, d_group = {}, {}
+        if self._actuation:
+            vel, d_group = self._actuate(vel, tensordict)
+            d_root["drift"] = tensordict.get("drift")
         p = omni_step(f.get("position"), vel, dt)
         # leader: action from the state at t
         a = self.leader_action(tensordict.get("leader_observation"))
@@ -218,7 +275,9 @@ class FormationEnv(EnvBase):
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
         alpha1 = leader_angular_acceleration(omega1, omega, dt)
         accel1 = (v1 - v) / dt
-        feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1)
+        if self._sensing:
+            d_root.update(self._sense_step(tensordict, pose1, v1))
+        feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1, d_root.get("leader_sensed"))
         rate1 = error_rate(feats["error"], e_t, f.get("error_rate"), dt, cfg.control)
         # events and rewards at t+1
         lobs = leader_raw_observation(x, y, th, v1, target)
@@ -240,13 +299,31 @@ class FormationEnv(EnvBase):
             {"position": p, "velocity": vel, "error_rate": rate1, **feats,
              "reward_terms": {k: t.unsqueeze(-1) for k, t in terms.items()},
              "reward": reward, "done": expand(done), "terminated": expand(terminated),
-             "truncated": expand(truncated)}, self._group_batch, self.device)
-        return fast_tensordict({
+             "truncated": expand(truncated), **d_group}, self._group_batch, self.device)
+        return fast_tensordict({**d_root, 
             "leader_pose": pose1, "leader_speed": v1.unsqueeze(-1), "leader_steer": phi1.unsqueeze(-1),
             "leader_target": target, "leader_omega": omega1.unsqueeze(-1), "leader_alpha": alpha1.unsqueeze(-1),
             "leader_accel": accel1.unsqueeze(-1), "leader_observation": lobs, "step_count": steps,
             "reached": reached.unsqueeze(-1), "collision": collided.unsqueeze(-1), GROUP: followers,
             "done": done, "terminated": terminated, "truncated": truncated}, self.batch_size, self.device)
+
+
+    def _actuate(self, v_cmd: torch.Tensor, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """Follower actuation disturbances: gain, lag, drift, noise on the commands ``[B, N, 2]``.
+        Returns the actual velocities and the new follower-group disturbance state."""
+        d, f = self.config.disturbance, tensordict.get(GROUP)
+        noise = self._randn(*v_cmd.shape, std=d.velocity_noise) if d.velocity_noise else None
+        vel, motor = dist.actuate(v_cmd, f.get("motor_velocity"), f.get("gain"), tensordict.get("drift"), noise,
+                                  self._lag_a)
+        return vel, {"gain": f.get("gain"), "motor_velocity": motor}
+
+    def _sense_step(self, tensordict: TensorDictBase, pose1: torch.Tensor, v1: torch.Tensor) -> dict:
+        """Leader sensing disturbances: push the true leader at ``t+1`` into the history and sense the
+        delayed, noisy message. Returns the new ``leader_history`` and ``leader_sensed``."""
+        history = dist.push_history(tensordict.get("leader_history"), torch.cat((pose1, v1.unsqueeze(-1)), -1))
+        sensed = dist.sensed_leader_state(self._sense(dist.delayed(history)), tensordict.get("leader_sensed"),
+                                          self.config.world.dt)
+        return {"leader_history": history, "leader_sensed": sensed}
 
 
 def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:
