@@ -1,9 +1,7 @@
-"""Batched TorchRL environments."""
-from .leader import REWARD_TERMS, AckermannNavEnv
-from .factory import make_leader_env
-
-__all__ = ["AckermannNavEnv", "REWARD_TERMS", "make_leader_env"]
+"""Batched TorchRL environments and the factories that stack their transforms."""
+from .factory import make_formation_env, make_leader_env
 from .formation import FOLLOWER_REWARD_TERMS, FormationEnv
-from .factory import make_formation_env
+from .leader import REWARD_TERMS, AckermannNavEnv
 
-__all__ += ["FormationEnv", "FOLLOWER_REWARD_TERMS", "make_formation_env"]
+__all__ = ["AckermannNavEnv", "REWARD_TERMS", "make_leader_env", "FormationEnv", "FOLLOWER_REWARD_TERMS",
+           "make_formation_env"]

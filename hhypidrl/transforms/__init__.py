@@ -1,7 +1,6 @@
 """Reusable TorchRL transforms for the paper's observation features."""
+from .follower import ErrorHistory, FollowerObservationNorm, FormationErrorFeature, follower_obs_scale
 from .leader import LeaderObservationNorm
 
-__all__ = ["LeaderObservationNorm"]
-from .follower import ErrorHistory, FollowerObservationNorm, FormationErrorFeature, follower_obs_scale
-
-__all__ += ["ErrorHistory", "FormationErrorFeature", "FollowerObservationNorm", "follower_obs_scale"]
+__all__ = ["LeaderObservationNorm", "ErrorHistory", "FormationErrorFeature", "FollowerObservationNorm",
+           "follower_obs_scale"]
