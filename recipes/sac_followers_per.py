@@ -21,6 +21,7 @@ import torch
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig
+from hhypidrl.config.base import with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
 from hhypidrl.formation_eval import controller_config, evaluate
@@ -39,6 +40,8 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
+    p.add_argument("--env-set", nargs="*", default=[], metavar="PATH=VALUE",
+                   help="override FormationEnvConfig fields by dotted path, e.g. control.ff_signs=paper control.kd=0")
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
@@ -72,7 +75,8 @@ def main(argv=None) -> dict:
     run_dir = args.run_dir or Path("runs") / f"followers_{args.preset}_{args.formation}_s{args.seed}"
     try:
         train_cfg = FOLLOWER_PRESETS[args.preset].replace(**_overrides(args.set))
-        env_cfg = FormationEnvConfig(formation=FormationConfig(name=args.formation), leader_deterministic=False)
+        env_cfg = with_overrides(FormationEnvConfig(formation=FormationConfig(name=args.formation),
+                                                    leader_deterministic=False), _overrides(args.env_set))
     except ConfigError as err:
         raise SystemExit(f"error: {err}")
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device, resume=args.resume,

@@ -56,3 +56,17 @@ def test_round_trip_and_unknown_keys():
     with pytest.raises(ConfigError, match="has no field"):
         LeaderSACConfig().replace(batchsize=3)
     assert LeaderSACConfig().replace(num_envs=4, frames_per_batch=16).num_envs == 4
+
+
+def test_dotted_overrides():
+    from hhypidrl.config import ControlConfig, FormationEnvConfig
+    from hhypidrl.config.base import with_overrides
+    cfg = with_overrides(FormationEnvConfig(), {"control.ff_signs": "paper", "world.dt": 0.05, "success_window": 0.5})
+    assert cfg.control.ff_signs == "paper" and cfg.world.dt == 0.05 and cfg.success_window == 0.5
+    assert cfg.control.kp == ControlConfig().kp
+    with pytest.raises(ConfigError, match="no field"):
+        with_overrides(FormationEnvConfig(), {"control.kpp": 1.0})
+    with pytest.raises(ConfigError, match="no nested config"):
+        with_overrides(FormationEnvConfig(), {"success_window.x": 1.0})
+    with pytest.raises(ConfigError, match="ControlConfig.kp"):
+        with_overrides(FormationEnvConfig(), {"control.kp": -1.0})

@@ -98,6 +98,23 @@ class Config:
         return cls(**kwargs)
 
 
+def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """Apply dotted overrides to a nested config: ``{"control.ff_signs": "paper", "world.dt": 0.05}``.
+
+    Every level is validated as it is rebuilt; an unknown name raises ``ConfigError``.
+    """
+    for dotted, value in overrides.items():
+        head, _, rest = dotted.partition(".")
+        if rest:
+            child = getattr(cfg, head, None)
+            if not isinstance(child, Config):
+                raise ConfigError(f"{type(cfg).__name__} has no nested config {head!r} (in override {dotted!r})")
+            cfg = cfg.replace(**{head: with_overrides(child, {rest: value})})
+        else:
+            cfg = cfg.replace(**{head: value})
+    return cfg
+
+
 def describe(cfg_cls: type[Config]) -> list[tuple[str, Any, str, str]]:
     """Rows ``(field, default, allowed range, doc)`` for documentation and ``--help`` texts."""
     rows = []
