@@ -45,3 +45,15 @@ def test_smoke_train_three_independent_learners(tmp_path):
     resumed = FollowerTrainer(run, resume=True, progress=False, leader_policy=PursuitLeader())
     assert resumed.frames == 256 and all(len(rb) == 256 for rb in resumed.team.buffers)
     assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 16
+
+
+def test_leader_caused_ends_are_not_terminal_for_the_followers():
+    env = make_formation_env(num_envs=8, leader_policy=PursuitLeader(), seed=0)
+    ro = env.rollout(120, break_when_any_done=False).reshape(-1)
+    ended = ro["next", "done"][:, 0] & ~ro["next", "collision"][:, 0]
+    assert ended.any()
+    plain, boot = follower_view(ro, 0), follower_view(ro, 0, terminal_key="collision")
+    assert plain["next", "terminated"][ended].any()                    # env: reaching the target terminates
+    assert not boot["next", "terminated"][ended].any()                 # followers: bootstrapped through
+    assert torch.equal(boot["next", "terminated"], ro["next", "collision"])
+    assert torch.equal(boot["next", "done"], plain["next", "done"])

@@ -24,10 +24,18 @@ VIEW_KEYS = ("observation", "action")
 NEXT_KEYS = ("observation", "reward", "done", "terminated")
 
 
-def follower_view(batch: TensorDictBase, i: int, group: str = GROUP) -> TensorDictBase:
-    """Follower ``i``'s transitions as a flat single-agent tensordict (``[*batch]`` from ``[*batch, N]``)."""
+def follower_view(batch: TensorDictBase, i: int, group: str = GROUP, terminal_key=None) -> TensorDictBase:
+    """Follower ``i``'s transitions as a flat single-agent tensordict (``[*batch]`` from ``[*batch, N]``).
+
+    With ``terminal_key`` (e.g. ``"collision"``, a root ``[*batch, 1]`` flag) only that flag marks a
+    terminal state for the value target; other episode ends (the leader reaching its target or
+    leaving the region) are then bootstrapped through like time limits.
+    """
     view = batch.get(group)[..., i].select(*VIEW_KEYS)
-    view.set("next", batch.get(("next", group))[..., i].select(*NEXT_KEYS))
+    nxt = batch.get(("next", group))[..., i].select(*NEXT_KEYS)
+    if terminal_key is not None:
+        nxt.set("terminated", batch.get(("next", terminal_key)).clone())
+    view.set("next", nxt)
     return view
 
 
@@ -56,10 +64,11 @@ class FollowerTeam:
                  tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
                  alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
                  buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
-                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, device=None):
+                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, terminal_key=None, device=None):
         if n_followers < 1:
             raise ValueError(f"FollowerTeam needs n_followers >= 1, got {n_followers}")
         self.beta = beta or BetaSchedule()
+        self.terminal_key = terminal_key
         self.agents: list[SACAgent] = []
         for _ in range(n_followers):
             agent = make_sac_agent(obs_dim, 2, hidden=hidden, gamma=gamma, tau=tau, actor_lr=actor_lr,
@@ -76,7 +85,7 @@ class FollowerTeam:
         """Store a ``[B, T]`` (or flat) batch from the formation env, one view per follower."""
         flat = batch.reshape(-1)
         for i, rb in enumerate(self.buffers):
-            rb.extend(follower_view(flat, i))
+            rb.extend(follower_view(flat, i, terminal_key=self.terminal_key))
 
     def update(self, step: int) -> list[dict[str, torch.Tensor]]:
         """One optimisation step of every follower; priorities are refreshed right after each."""

@@ -33,6 +33,9 @@ class FollowerSACConfig(Config):
     hidden: int = param(256, lo=1, doc="width of the two hidden layers")
     actor_init_scale: float = param(0.01, lo=0.0, lo_open=True,
                                     doc="scale of the actor's output layer at init (< 1 starts the residual near 0)")
+    bootstrap_leader_end: bool = param(True, doc="value targets bootstrap through episode ends caused by the "
+                                             "leader (target reached, region left): only collisions are terminal "
+                                             "for the followers, who cannot observe the leader's progress")
     per_alpha: float = param(0.6, lo=0.0, hi=1.0, doc="priority exponent nu")
     per_beta_start: float = param(0.4, lo=0.0, hi=1.0, doc="importance-weight exponent at the start")
     per_beta_end: float = param(1.0, lo=0.0, hi=1.0, doc="importance-weight exponent at the end of annealing")
