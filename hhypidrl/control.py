@@ -9,7 +9,6 @@ from __future__ import annotations
 import torch
 
 from .config import ControlConfig, FollowerConfig
-from .formations import desired_positions
 from .geometry import rotate, world_to_local, wrap_angle
 from .kinematics import saturate_follower_velocity
 

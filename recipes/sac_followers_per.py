@@ -13,7 +13,6 @@ to test the paper's scalability claim, on the other of triangle / line; results 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
@@ -21,7 +20,7 @@ import torch
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig
-from hhypidrl.config.base import with_overrides
+from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
 from hhypidrl.formation_eval import controller_config, evaluate
@@ -47,17 +46,6 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _overrides(pairs):
-    out = {}
-    for pair in pairs:
-        key, _, raw = pair.partition("=")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
-
-
 def test_on(env_cfg: FormationEnvConfig, policy, leader, episodes: int, device) -> dict:
     """HM-DRL and FF + PD on the same ``episodes`` test episodes (seed 0)."""
     out = {}
@@ -74,15 +62,15 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     run_dir = args.run_dir or Path("runs") / f"followers_{args.preset}_{args.formation}_s{args.seed}"
     try:
-        train_cfg = FOLLOWER_PRESETS[args.preset].replace(**_overrides(args.set))
+        train_cfg = FOLLOWER_PRESETS[args.preset].replace(**parse_overrides(args.set))
         env_cfg = with_overrides(FormationEnvConfig(formation=FormationConfig(name=args.formation),
-                                                    leader_deterministic=False), _overrides(args.env_set))
+                                                    leader_deterministic=False), parse_overrides(args.env_set))
     except ConfigError as err:
         raise SystemExit(f"error: {err}")
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress)
     if args.resume and args.set:
-        trainer.extend_budget(**_overrides(args.set))
+        trainer.extend_budget(**parse_overrides(args.set))
     result = trainer.run()
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates per "
           f"follower in {result['wall_s']:.0f} s; best eval score {result['best_score']}")

@@ -11,7 +11,6 @@ by evaluation), evals.pt, figures/ and final_eval.json (200 test episodes, seed 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import torch
 
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import LEADER_PRESETS, ConfigError, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config.base import parse_overrides
 from hhypidrl.evaluation import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
 from hhypidrl.runs import write_json
@@ -40,29 +40,18 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _parse_overrides(pairs):
-    out = {}
-    for pair in pairs:
-        key, _, raw = pair.partition("=")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
-
-
 def main(argv=None) -> dict:
     args = parse_args(argv)
     run_dir = args.run_dir or Path("runs") / f"leader_{args.preset}_{args.reward}_s{args.seed}"
     try:
-        train_cfg = LEADER_PRESETS[args.preset].replace(**_parse_overrides(args.set))
+        train_cfg = LEADER_PRESETS[args.preset].replace(**parse_overrides(args.set))
     except ConfigError as err:
         raise SystemExit(f"error: {err}")
     env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
     trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
                             resume=args.resume, progress=not args.no_progress)
     if args.resume and args.set:
-        trainer.extend_budget(**_parse_overrides(args.set))
+        trainer.extend_budget(**parse_overrides(args.set))
     t0 = time.perf_counter()
     result = trainer.run()
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates "

@@ -7,6 +7,7 @@ and what is allowed; nothing is clamped silently. Unknown keys in ``from_dict`` 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import typing
 from dataclasses import dataclass, field
@@ -96,6 +97,20 @@ class Config:
                 value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
             kwargs[key] = value
         return cls(**kwargs)
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``["a=1", "b.c=paper", "d=[1, 2]"]`` -> ``{"a": 1, "b.c": "paper", "d": [1, 2]}`` (JSON values, else strings)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {pair!r} must look like FIELD=VALUE")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
 
 
 def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
