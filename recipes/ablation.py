@@ -29,6 +29,7 @@ from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FormationConfig, FormationEnvConfig,
                              disturbance_preset)
+from hhypidrl.config.base import parse_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
 from hhypidrl.formation_eval import evaluate
@@ -73,20 +74,9 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _overrides(pairs):
-    out = {}
-    for pair in pairs:
-        key, _, raw = pair.partition("=")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
-
-
 def study_runs(args) -> list[Run]:
     """Learned cases x seeds, and the non-learning baselines once, for every formation and condition."""
-    train = {"max_minutes": args.minutes_per_run, "threads": 1, **_overrides(args.set)}
+    train = {"max_minutes": args.minutes_per_run, "threads": 1, **parse_overrides(args.set)}
     FOLLOWER_PRESETS["quick"].replace(**train)
     formations = [(f, {"formation": f}) for f in args.formations]
     conditions = [(c, {"condition": c}) for c in args.conditions]
