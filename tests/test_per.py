@@ -79,3 +79,16 @@ def test_beta_schedule():
     rb = make_per_buffer(10, 2)
     s.apply(rb, 50)
     assert rb.sampler.beta == 0.7
+
+
+def test_critic_only_update_and_critic_bias():
+    agent = _agent()
+    batch = _data(torch.arange(0, N, 20))[:64]
+    actor0 = {k: v.clone() for k, v in agent.actor.state_dict().items()}
+    q0 = agent.loss.qvalue_network_params.flatten_keys()["module.0.weight"].clone()
+    agent.update(batch.clone(), critic_only=True)
+    assert all(torch.equal(actor0[k], v) for k, v in agent.actor.state_dict().items())
+    assert not torch.equal(q0, agent.loss.qvalue_network_params.flatten_keys()["module.0.weight"])
+    agent.set_critic_bias(123.0)
+    assert torch.all(agent.loss.qvalue_network_params.flatten_keys()["module.4.bias"] == 123.0)
+    assert torch.all(agent.loss.target_qvalue_network_params.flatten_keys()["module.4.bias"] == 123.0)

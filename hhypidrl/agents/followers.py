@@ -87,15 +87,24 @@ class FollowerTeam:
         for i, rb in enumerate(self.buffers):
             rb.extend(follower_view(flat, i, terminal_key=self.terminal_key))
 
-    def update(self, step: int) -> list[dict[str, torch.Tensor]]:
+    def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:
         """One optimisation step of every follower; priorities are refreshed right after each."""
         out = []
         for agent, rb in zip(self.agents, self.buffers):
             self.beta.apply(rb, step)
             batch = rb.sample()
-            out.append(agent.update(batch))
+            out.append(agent.update(batch, critic_only=critic_only))
             rb.update_tensordict_priority(batch)
         return out
+
+    def init_critics_from_data(self, gamma: float) -> list[float]:
+        """Start each follower's critics at ``mean(reward) / (1 - gamma)`` of its buffer."""
+        levels = []
+        for agent, rb in zip(self.agents, self.buffers):
+            level = float(rb[: len(rb)]["next", "reward"].mean()) / (1.0 - gamma)
+            agent.set_critic_bias(level)
+            levels.append(level)
+        return levels
 
     def __len__(self) -> int:
         return len(self.agents)

@@ -30,23 +30,36 @@ class SACAgent:
             opts["alpha"] = self.optim_alpha
         return opts
 
-    def update(self, batch) -> dict[str, torch.Tensor]:
+    def update(self, batch, *, critic_only: bool = False) -> dict[str, torch.Tensor]:
         """One gradient step of actor, critics (and alpha), then the soft target update.
 
+        ``critic_only`` steps the critics alone (critic warm-up: the policy stays as it is).
         Writes ``"td_error"`` into ``batch`` (for prioritised replay) and returns the detached
         scalar losses (tensors, so no device sync happens here).
         """
         out = self.loss(batch)
-        total = out["loss_actor"] + out["loss_qvalue"]
-        if self.optim_alpha is not None:
-            total = total + out["loss_alpha"]
+        opts = {"critic": self.optim_critic} if critic_only else self.optimizers()
+        total = out["loss_qvalue"]
+        if not critic_only:
+            total = total + out["loss_actor"]
+            if self.optim_alpha is not None:
+                total = total + out["loss_alpha"]
         for opt in self.optimizers().values():
             opt.zero_grad(set_to_none=True)
         total.backward()
-        for opt in self.optimizers().values():
+        for opt in opts.values():
             opt.step()
         self.target_updater.step()
         return {k: v.detach() for k, v in out.items() if v.numel() == 1}
+
+    @torch.no_grad()
+    def set_critic_bias(self, value: float) -> None:
+        """Set the output bias of both Q-nets and their targets to ``value`` (e.g. the discounted
+        mean reward), so the critics start at the right level instead of climbing to it slowly."""
+        for params in (self.loss.qvalue_network_params, self.loss.target_qvalue_network_params):
+            flat = params.flatten_keys()
+            last = [k for k in flat.keys() if k.endswith("bias")][-1]
+            flat[last].fill_(value)
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(),

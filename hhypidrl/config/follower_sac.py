@@ -36,6 +36,10 @@ class FollowerSACConfig(Config):
     bootstrap_leader_end: bool = param(True, doc="value targets bootstrap through episode ends caused by the "
                                              "leader (target reached, region left): only collisions are terminal "
                                              "for the followers, who cannot observe the leader's progress")
+    critic_warmup_updates: int = param(2000, lo=0, doc="updates that train only the critics, the residual held at "
+                                                    "its near-zero start (residual RL's critic burn-in)")
+    critic_init_from_data: bool = param(True, doc="start the critics' output bias at mean(reward) / (1 - gamma) "
+                                                  "of the first stored data (with bootstrap_leader_end)")
     per_alpha: float = param(0.6, lo=0.0, hi=1.0, doc="priority exponent nu")
     per_beta_start: float = param(0.4, lo=0.0, hi=1.0, doc="importance-weight exponent at the start")
     per_beta_end: float = param(1.0, lo=0.0, hi=1.0, doc="importance-weight exponent at the end of annealing")

@@ -100,7 +100,10 @@ class FollowerTrainer(OffPolicyTrainer):
         self.team.extend(batch)
 
     def update_step(self) -> dict:
-        per_agent = self.team.update(self.updates)
+        c = self.cfg
+        if self.updates == 0 and c.critic_init_from_data and c.bootstrap_leader_end:
+            self.team.init_critics_from_data(c.gamma)
+        per_agent = self.team.update(self.updates, critic_only=self.updates < c.critic_warmup_updates)
         return {f"f{i}/{k}": v for i, losses in enumerate(per_agent) for k, v in losses.items()}
 
     def finished_episodes(self, batch) -> list[dict[str, float]]:
