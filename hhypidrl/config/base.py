@@ -99,6 +99,19 @@ class Config:
         return cls(**kwargs)
 
 
+class LoopConfig(Config):
+    """Checks shared by the training-loop configs (which declare ``num_envs``, ``frames_per_batch``
+    and the budgets ``max_frames``, ``max_episodes``, ``max_minutes``)."""
+
+    def validate(self) -> None:
+        name = type(self).__name__
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(f"{name}.frames_per_batch = {self.frames_per_batch} must be a multiple "
+                              f"of num_envs = {self.num_envs}")
+        if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
+            raise ConfigError(f"{name}: set at least one of max_frames, max_episodes, max_minutes")
+
+
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     """``["a=1", "b.c=paper", "d=[1, 2]"]`` -> ``{"a": 1, "b.c": "paper", "d": [1, 2]}`` (JSON values, else strings)."""
     out: dict[str, Any] = {}

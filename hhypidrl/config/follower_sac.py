@@ -3,11 +3,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import Config, ConfigError, param
+from .base import ConfigError, LoopConfig, param
 
 
 @dataclass(frozen=True)
-class FollowerSACConfig(Config):
+class FollowerSACConfig(LoopConfig):
     """One SAC learner and one prioritised buffer per follower.
 
     Defaults are the quick preset for a 2-core CPU; ``FOLLOWER_PRESETS["paper"]`` holds Table 5 with
@@ -51,14 +51,10 @@ class FollowerSACConfig(Config):
     threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
 
     def validate(self) -> None:
-        if self.frames_per_batch % self.num_envs:
-            raise ConfigError(f"FollowerSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "
-                              f"of num_envs = {self.num_envs}")
+        super().validate()
         if self.per_beta_start > self.per_beta_end:
             raise ConfigError(f"FollowerSACConfig.per_beta_start = {self.per_beta_start} must be <= per_beta_end = "
                               f"{self.per_beta_end}")
-        if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
-            raise ConfigError("FollowerSACConfig: set at least one of max_frames, max_episodes, max_minutes")
 
 
 FOLLOWER_PRESETS: dict[str, FollowerSACConfig] = {

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .base import Config, ConfigError, param
+from .base import Config, ConfigError, LoopConfig, param
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class LeaderEnvConfig(Config):
 
 
 @dataclass(frozen=True)
-class LeaderSACConfig(Config):
+class LeaderSACConfig(LoopConfig):
     """SAC training of the leader (paper Table 1) plus the loop's own knobs.
 
     The defaults are the quick preset for a 2-core CPU; ``PRESETS["paper"]`` holds Table 1 with
@@ -116,13 +116,6 @@ class LeaderSACConfig(Config):
     eval_episodes: int = param(200, lo=1, doc="episodes per periodic evaluation")
     eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
     threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
-
-    def validate(self) -> None:
-        if self.frames_per_batch % self.num_envs:
-            raise ConfigError(f"LeaderSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "
-                              f"of num_envs = {self.num_envs}")
-        if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
-            raise ConfigError("LeaderSACConfig: set at least one of max_frames, max_episodes, max_minutes")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {
