@@ -62,32 +62,29 @@ def _episode_series(run_dir, name):
     return np.asarray(steps), np.asarray(values)
 
 
-def fig_episode_reward(run_dir, path) -> Path:
-    """Fig. 5: episode reward with its 100-episode moving average."""
-    ep, r = _episode_series(run_dir, "reward")
+def _series_with_average(ep, values, label: str, ylabel: str, path) -> Path:
+    """One training series per episode with its 100-episode moving average (paper Figs. 5 and 6)."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(ep, r, color="tab:blue", lw=0.5, alpha=0.6, label="episode reward")
-    ax.plot(ep, moving_average(r), color="tab:red", lw=1.5, label="100-episode average")
+    ax.plot(ep, values, color="tab:blue", lw=0.5, alpha=0.6, label=label)
+    ax.plot(ep, moving_average(values), color="tab:red", lw=1.5, label="100-episode average")
     ax.set_xlabel("training episode")
-    ax.set_ylabel("reward")
+    ax.set_ylabel(ylabel)
     ax.legend()
     ax.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def fig_episode_reward(run_dir, path) -> Path:
+    """Fig. 5: episode reward with its 100-episode moving average."""
+    ep, r = _episode_series(run_dir, "reward")
+    return _series_with_average(ep, r, "episode reward", "reward", path)
 
 
 def fig_episode_steps(run_dir, path) -> Path:
     """Fig. 6: steps to reach the target (successful episodes), with a 100-episode average."""
     ep, s = _episode_series(run_dir, "steps")
-    _, ok = _episode_series(run_dir, "success")
-    ok = ok.astype(bool)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(ep[ok], s[ok], color="tab:blue", lw=0.5, alpha=0.6, label="steps (reached)")
-    ax.plot(ep[ok], moving_average(s[ok]), color="tab:red", lw=1.5, label="100-episode average")
-    ax.set_xlabel("training episode")
-    ax.set_ylabel("steps to target")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
+    ok = _episode_series(run_dir, "success")[1].astype(bool)
+    return _series_with_average(ep[ok], s[ok], "steps (reached)", "steps to target", path)
 
 
 def fig_success_rate(run_dir, path) -> Path:
