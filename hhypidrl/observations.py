@@ -32,3 +32,8 @@ def leader_obs_scale(world: WorldConfig, robot: LeaderConfig) -> torch.Tensor:
 def normalize_leader_observation(obs: torch.Tensor, world: WorldConfig, robot: LeaderConfig) -> torch.Tensor:
     """Paper §IV-A normalisation of ``[..., 8]`` raw leader observations."""
     return obs / leader_obs_scale(world, robot).to(obs)
+
+
+def follower_obs_dim(n_followers: int) -> int:
+    """Length of the SPEC §6 follower observation: ``12 + 4 (N - 1)`` (20 for N = 3)."""
+    return 12 + 4 * (n_followers - 1)

@@ -47,7 +47,7 @@ from ..formations import (collisions_from_distances, desired_positions, formatio
 from ..geometry import world_to_local
 from ..kinematics import ackermann_step, omni_step
 from ..metrics import position_errors, spacing_errors_from_distances
-from ..observations import leader_raw_observation, normalize_leader_observation
+from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
 from ..spawn import sample_start_and_target
 from ._tensordict import fast_tensordict
@@ -103,7 +103,7 @@ class FormationEnv(EnvBase):
     @property
     def obs_dim(self) -> int:
         """Length of the follower observation built by the transforms: ``12 + 4(N-1)``."""
-        return 12 + 4 * (self.n_followers - 1)
+        return follower_obs_dim(self.n_followers)
 
     def _make_specs(self) -> None:
         bs, n = self.batch_size, self.n_followers

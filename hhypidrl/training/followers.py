@@ -19,7 +19,9 @@ from ..config import FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..formation_eval import controller_config, evaluate
+from ..formations import formation_offsets
 from ..metrics import episode_metrics
+from ..observations import follower_obs_dim
 from .base import OffPolicyTrainer
 
 GROUP = "followers"
@@ -74,8 +76,8 @@ class FollowerTrainer(OffPolicyTrainer):
     def build_learner(self) -> None:
         c = self.cfg
         self.leader = self._leader if self._leader is not None else load_leader_policy(device=self.device)
-        probe = make_formation_env(self.env_cfg, num_envs=1, device=self.device, leader_policy=self.leader)
-        self.n_followers, self.obs_dim = probe.base_env.n_followers, probe.base_env.obs_dim
+        self.n_followers = int(formation_offsets(self.env_cfg.formation, self.env_cfg.follower).shape[0])
+        self.obs_dim = follower_obs_dim(self.n_followers)
         self.team = FollowerTeam(self.n_followers, self.obs_dim, hidden=c.hidden, gamma=c.gamma, tau=c.tau,
                                  actor_lr=c.actor_lr, critic_lr=c.critic_lr, alpha_lr=c.alpha_lr,
                                  alpha_init=c.alpha_init, target_entropy=c.target_entropy, batch_size=c.batch_size,
