@@ -1,6 +1,6 @@
 """Ablation and robustness study (paper Table 7; SPEC §8, §9) as a resumable sweep of Ray tasks.
 
-    python recipes/ablation.py --out docs/results/ablation                 # the full study (hours of CPU)
+    python recipes/ablation.py --study docs/results/ablation/study --out docs/results/ablation   # the full study (hours of CPU)
     python recipes/ablation.py --seeds 1 --minutes-per-run 0.2 --episodes 20 --study runs/ablation_smoke
     python recipes/ablation.py --address auto                               # on a running Ray cluster
     python recipes/ablation.py --report-only                                # table and figure from finished runs
@@ -75,7 +75,8 @@ def parse_args(argv=None):
 
 
 def study_runs(args) -> list[Run]:
-    """Learned cases x seeds, and the non-learning baselines once, for every formation and condition."""
+    """The non-learning baselines once (first: they take seconds), then learned cases x seeds, for every
+    formation and condition."""
     train = {"max_minutes": args.minutes_per_run, "threads": 1, **parse_overrides(args.set)}
     FOLLOWER_PRESETS["quick"].replace(**train)
     formations = [(f, {"formation": f}) for f in args.formations]
@@ -83,7 +84,7 @@ def study_runs(args) -> list[Run]:
     learned = [(c, {"case": c}) for c in args.cases if c in LEARNED]
     baselines = [(c, {"case": c, "seed": 0}) for c in args.cases if c not in LEARNED]
     seeds = [(f"s{s}", {"seed": s}) for s in range(args.seeds)]
-    runs = grid(formations, conditions, learned, seeds) + grid(formations, conditions, baselines)
+    runs = grid(formations, conditions, baselines) + grid(formations, conditions, learned, seeds)
     common = {"episodes": args.episodes, "test_seed": args.test_seed, "train": train}
     return [Run(r.name, {**r.params, **common}) for r in runs]
 
@@ -95,7 +96,8 @@ def env_config(params: dict) -> FormationEnvConfig:
 
 
 def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -> tuple:
-    """Train (or resume) one learned case; ``trained.json`` marks a finished training."""
+    """Train (or resume) one learned case; ``trained.json`` marks a finished training, after which the
+    replay buffer (needed only to resume) is deleted."""
     marker = train_dir / "trained.json"
     if not marker.exists():
         resume = (train_dir / "last.pt").exists()
@@ -108,6 +110,7 @@ def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -
             trainer.extend_budget(**{k: v for k, v in params["train"].items() if k in trainer.BUDGET_FIELDS})
         res = trainer.run()
         write_json({k: res[k] for k in ("frames", "episodes", "updates", "wall_s", "best_score")}, marker)
+        shutil.rmtree(train_dir / "buffer", ignore_errors=True)  # only needed to resume; ~0.5 GB per run
     return load_follower_policy(train_dir / "best.pt"), json.loads(marker.read_text())
 
 
