@@ -95,3 +95,52 @@ def test_formation_seeded_rollout_matches_pre_rewrite_digest():
                      ("next", "followers", "position"), ("next", "leader_pose"), ("followers", "observation")])
     assert got == pytest.approx([36773.5442, 3298.7335, 50487.6514, 18034.6387, 3331.5459], abs=2e-3)
     assert int(ro["next", "done"].sum()) == 12
+
+
+def _partial_reset_inputs(env, rows, batch):
+    """A post-``step_mdp`` tensordict with a partial ``_reset`` at ``rows``, and the env's reset output."""
+    with torch.no_grad():
+        nxt = env._step_mdp(env.step(env.rand_action(env.reset())))
+    mask = torch.zeros(batch, dtype=torch.bool)
+    mask[rows] = True
+    for key in env.reset_keys:
+        done_key = "done" if key == "_reset" else (*key[:-1], "done")
+        shape = nxt.get(done_key).shape
+        nxt.set(key, mask.view(batch, *[1] * (len(shape) - 1)).expand(shape).clone())
+    nxt.set("only_in_input", torch.randn(batch, 5))
+    with torch.no_grad():
+        reset = env._reset(nxt.select(*env.reset_keys).clone())
+    reset.set("only_in_reset", torch.ones(batch, 2))
+    return nxt, reset
+
+
+@pytest.mark.parametrize("make", [lambda: make_formation_env(num_envs=32, leader_policy=PursuitLeader()),
+                                  lambda: make_leader_env(num_envs=32)], ids=["formation", "leader"])
+def test_row_merge_equals_torchrl_where_merge(make):
+    from torchrl.envs.utils import _update_during_reset
+    from hhypidrl.envs._reset_merge import merge_reset_rows, partial_reset_rows
+    env = make()
+    nxt, reset = _partial_reset_inputs(env, [3, 17, 30], 32)
+    snapshot = nxt.clone()
+    ref = _update_during_reset(reset.clone(), nxt.clone(), env.reset_keys)
+    rows = partial_reset_rows(nxt, env.reset_keys)
+    assert rows.tolist() == [3, 17, 30]
+    out = merge_reset_rows(nxt.clone(False), reset, rows, env.reset_keys)
+    assert set(out.keys(True, True)) == set(ref.keys(True, True))
+    for key in ref.keys(True, True):
+        assert torch.equal(out.get(key), ref.get(key)), key
+    assert torch.equal(out["only_in_input"][rows], torch.zeros(3, 5))
+    assert torch.equal(out["only_in_reset"].sum(-1), torch.isin(torch.arange(32), rows).float() * 2)
+    for key in snapshot.keys(True, True):  # out of place: the input's tensors are untouched
+        assert torch.equal(nxt.get(key), snapshot.get(key)), key
+
+
+def test_row_merge_leaves_full_and_missing_resets_to_torchrl():
+    from hhypidrl.envs._reset_merge import partial_reset_rows
+    env = make_leader_env(num_envs=4)
+    td = env.reset()
+    assert partial_reset_rows(td, env.reset_keys) is None
+    td.set("_reset", torch.ones(4, 1, dtype=torch.bool))
+    assert partial_reset_rows(td, env.reset_keys) is None
+    td.set("_reset", torch.tensor([[False], [True], [False], [False]]))
+    assert partial_reset_rows(td, env.reset_keys).tolist() == [1]

@@ -1,22 +1,23 @@
 """Factories returning ready-to-train environment stacks."""
 from __future__ import annotations
 
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose
 
 from ..config import LeaderEnvConfig
 from ..transforms import LeaderObservationNorm
+from ._reset_merge import RowMergeTransformedEnv
 from .leader import AckermannNavEnv
 
 
 def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1, device=None,
-                    seed: int | None = None) -> TransformedEnv:
+                    seed: int | None = None) -> RowMergeTransformedEnv:
     """``AckermannNavEnv`` with the paper's normalised observation under ``"observation"``."""
     base = AckermannNavEnv(config, batch_size=[num_envs], device=device, seed=seed)
-    return TransformedEnv(base, LeaderObservationNorm(base.config.world, base.config.robot))
+    return RowMergeTransformedEnv(base, LeaderObservationNorm(base.config.world, base.config.robot))
 
 
 def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,
-                       leader_policy=None) -> TransformedEnv:
+                       leader_policy=None) -> RowMergeTransformedEnv:
     """``FormationEnv`` with the SPEC §6 follower observation under ``("followers", "observation")``.
 
     ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by :class:`ErrorHistory`,
@@ -25,5 +26,5 @@ def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int
     from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature
     from .formation import FormationEnv
     base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy)
-    return TransformedEnv(base, Compose(ErrorHistory(), FormationErrorFeature(),
+    return RowMergeTransformedEnv(base, Compose(ErrorHistory(), FormationErrorFeature(),
                                         FollowerObservationNorm(base.config, base.n_followers)))

@@ -50,6 +50,7 @@ from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
 from ..spawn import sample_start_and_target
+from ._reset_merge import RowResetMerge
 from ._tensordict import fast_tensordict
 
 FOLLOWER_REWARD_TERMS = ("pos", "spacing", "holding", "progress", "proximity", "terminal")
@@ -61,7 +62,7 @@ def _default_leader_policy(device):
     return load_leader_policy(path=None, device=device)
 
 
-class FormationEnv(EnvBase):
+class FormationEnv(RowResetMerge, EnvBase):
     """``B`` independent leader-follower worlds stepped as tensors.
 
     ``leader_policy`` maps a TensorDict (batch ``[B]``) holding the normalised 8-value

@@ -28,12 +28,13 @@ from ..kinematics import ackermann_step
 from ..observations import leader_raw_observation
 from ..rewards import leader_reward_terms
 from ..spawn import sample_start_and_target
+from ._reset_merge import RowResetMerge
 from ._tensordict import fast_tensordict
 
 REWARD_TERMS = ("dist", "align", "speed", "steer", "time", "reach", "boundary")
 
 
-class AckermannNavEnv(EnvBase):
+class AckermannNavEnv(RowResetMerge, EnvBase):
     """``B`` independent leader worlds stepped as tensors: drive to a random target."""
 
     batch_locked = True
