@@ -11,6 +11,8 @@ shipped trained leader), each raw and with the full transform stack (``make_lead
 through the plain numpy ``gymnasium.Env`` of ``benchmarks/numpy_formation_env.py``, and the ratio
 to it. A step is ``policy`` + ``env.step_and_maybe_reset`` (what a collector does per step, partial
 resets included, no trajectory stacking), median of ``--repeats`` timed windows after a warm-up.
+For B in ``--compile-sizes`` the transformed formation env is also timed with ``compile_step=True``
+(``compiled`` column; its compile time in ``compile_s``).
 Every row records ``os.getloadavg()``: on a shared machine, compare ratios from one run.
 """
 from __future__ import annotations
@@ -106,17 +108,24 @@ def leader_rows(sizes, device, seconds, repeats) -> list[dict]:
     return rows
 
 
-def formation_rows(sizes, device, seconds, repeats, leader_policies=("none", "mlp")) -> list[dict]:
+def formation_rows(sizes, device, seconds, repeats, leader_policies=("none", "mlp"),
+                   compile_sizes=()) -> list[dict]:
+    """Raw and transformed, each leader policy; with ``compile_step=True`` too for B in ``compile_sizes``
+    (transformed only; the compile time is reported, not timed into the rate)."""
     rows = []
     for B in sizes:
         for lp in leader_policies:
-            for transforms in (False, True):
+            for transforms, compiled in ((False, False), (True, False)) + (((True, True),) if B in compile_sizes else ()):
                 leader = PursuitLeader() if lp == "none" else load_leader_policy(device=device)
-                env = (make_formation_env(num_envs=B, device=device, leader_policy=leader) if transforms
-                       else FormationEnv(batch_size=[B], device=device, leader_policy=leader))
+                env = (make_formation_env(num_envs=B, device=device, leader_policy=leader, compile_step=compiled)
+                       if transforms else FormationEnv(batch_size=[B], device=device, leader_policy=leader))
                 policy = ZeroResidual(env.full_action_spec["followers", "action"].shape)
-                rows.append({"env": "formation", "B": B, "transforms": transforms, "leader_policy": lp,
-                             "env_steps_per_s": _calibrated(env, policy, seconds, repeats)})
+                t0 = time.perf_counter()
+                if compiled:
+                    time_steps(env, policy, 1, 1)
+                row = {"env": "formation", "B": B, "transforms": transforms, "leader_policy": lp,
+                       "compiled": compiled, "compile_s": time.perf_counter() - t0 if compiled else 0.0}
+                rows.append({**row, "env_steps_per_s": _calibrated(env, policy, seconds, repeats)})
     return rows
 
 
@@ -129,6 +138,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--device", nargs="+", default=["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
     p.add_argument("--only", choices=["leader", "formation", "numpy"], nargs="+",
                    default=["leader", "formation", "numpy"])
+    p.add_argument("--compile-sizes", type=int, nargs="*", default=[4096],
+                   help="B values that also get a FormationEnv(compile_step=True) row")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -136,10 +147,11 @@ def main(argv=None) -> list[dict]:
             "machine": f"{platform.machine()} {os.cpu_count()} cores", "torch": torch.__version__}
     rows: list[dict] = []
     for dev in map(torch.device, args.device):
-        for kind, fn in (("leader", leader_rows), ("formation", formation_rows)):
-            if kind in args.only:
-                for r in fn(args.sizes, dev, args.seconds, args.repeats):
-                    rows.append({**r, "device": str(dev), "loadavg": os.getloadavg()[0], **meta})
+        kinds = {"leader": leader_rows(args.sizes, dev, args.seconds, args.repeats) if "leader" in args.only else [],
+                 "formation": formation_rows(args.sizes, dev, args.seconds, args.repeats,
+                                             compile_sizes=args.compile_sizes) if "formation" in args.only else []}
+        for r in kinds["leader"] + kinds["formation"]:
+            rows.append({**r, "device": str(dev), "loadavg": os.getloadavg()[0], **meta})
     if "numpy" in args.only:
         rate = time_numpy(_steps_for(1, args.seconds / args.repeats, 1e-4), args.repeats)
         rows.append({"env": "numpy_baseline", "B": 1, "transforms": True, "leader_policy": "none", "device": "cpu",
@@ -147,11 +159,12 @@ def main(argv=None) -> list[dict]:
         for r in rows:
             if r["env"] == "formation":
                 r["ratio_to_numpy"] = r["env_steps_per_s"] / rate
-    print(f"{'env':15s} {'device':6s} {'B':>6s} {'transforms':>10s} {'leader':>6s} {'env-steps/s':>14s} "
+    print(f"{'env':15s} {'device':6s} {'B':>6s} {'transforms':>10s} {'leader':>6s} {'compiled':>8s} {'env-steps/s':>14s} "
           f"{'x numpy':>8s} {'load':>5s}   ({meta['machine']}, {args.threads} thread(s), {meta['date']})")
     for r in rows:
         ratio = f"{r['ratio_to_numpy']:8.1f}" if "ratio_to_numpy" in r else " " * 8
         print(f"{r['env']:15s} {r['device']:6s} {r['B']:6d} {str(r['transforms']):>10s} {r['leader_policy']:>6s} "
+              f"{str(r.get('compiled', '')):>8s} "
               f"{r['env_steps_per_s']:14,.0f} {ratio} {r['loadavg']:5.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -144,3 +144,25 @@ def test_row_merge_leaves_full_and_missing_resets_to_torchrl():
     assert partial_reset_rows(td, env.reset_keys) is None
     td.set("_reset", torch.tensor([[False], [True], [False], [False]]))
     assert partial_reset_rows(td, env.reset_keys).tolist() == [1]
+
+
+def test_compiled_step_matches_eager_step():
+    from hhypidrl.config import FormationEnvConfig
+    cfg = FormationEnvConfig()
+    cfg = cfg.replace(world=cfg.world.replace(max_steps=10))  # truncations: resets inside the window
+    envs = [make_formation_env(cfg, num_envs=8, seed=5, leader_policy=PursuitLeader(), compile_step=c)
+            for c in (False, True)]
+    actions = torch.rand(25, 8, 3, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    outs = []
+    for env in envs:
+        td, steps = env.reset(), []
+        with torch.no_grad():
+            for a in actions:
+                td.set(("followers", "action"), a)
+                out, td = env.step_and_maybe_reset(td)
+                steps.append(out["next"].select(("followers", "observation"), ("followers", "reward"), "done"))
+        outs.append(torch.stack(steps))
+    assert outs[0]["done"].any()  # resets happened inside the window
+    assert torch.equal(outs[0]["done"], outs[1]["done"])
+    for key in (("followers", "observation"), ("followers", "reward")):
+        torch.testing.assert_close(outs[1][key], outs[0][key], rtol=1e-4, atol=1e-4)

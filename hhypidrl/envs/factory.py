@@ -17,14 +17,16 @@ def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1,
 
 
 def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,
-                       leader_policy=None) -> RowMergeTransformedEnv:
+                       leader_policy=None, compile_step: bool = False) -> RowMergeTransformedEnv:
     """``FormationEnv`` with the SPEC §6 follower observation under ``("followers", "observation")``.
 
     ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by :class:`ErrorHistory`,
-    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`.
+    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`. ``compile_step``: see
+    :class:`FormationEnv`.
     """
     from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature
     from .formation import FormationEnv
-    base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy)
+    base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy,
+                        compile_step=compile_step)
     return RowMergeTransformedEnv(base, Compose(ErrorHistory(), FormationErrorFeature(),
                                         FollowerObservationNorm(base.config, base.n_followers)))

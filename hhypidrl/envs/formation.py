@@ -67,13 +67,16 @@ class FormationEnv(RowResetMerge, EnvBase):
 
     ``leader_policy`` maps a TensorDict (batch ``[B]``) holding the normalised 8-value
     ``"observation"`` to ``"action" [B, 2]`` in ``[-1, 1]``; by default the shipped trained leader
-    (``hhypidrl.agents.leader.load_leader_policy``).
+    (``hhypidrl.agents.leader.load_leader_policy``). ``compile_step=True`` runs ``_step`` (dynamics,
+    leader policy, rewards) through ``torch.compile`` as one graph: faster at large ``B``
+    (docs/performance.md), equal to the eager step up to float rounding, a few seconds to compile.
     """
 
     batch_locked = True
 
     def __init__(self, config: FormationEnvConfig | None = None, *, batch_size=(1,), device=None,
-                 seed: int | None = None, leader_policy: TensorDictModuleBase | None = None):
+                 seed: int | None = None, leader_policy: TensorDictModuleBase | None = None,
+                 compile_step: bool = False):
         batch_size = torch.Size(batch_size if not isinstance(batch_size, int) else [batch_size])
         if len(batch_size) != 1 or batch_size[0] < 1:
             raise ValueError(f"FormationEnv needs batch_size=[B] with B >= 1, got {list(batch_size)}")
@@ -94,6 +97,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.rng = torch.Generator()
         self._make_specs()
         self.set_seed(0 if seed is None else seed)
+        if compile_step:
+            self._step = torch.compile(self._step, dynamic=False)
 
     def _make_peer_index(self, n: int) -> None:
         """``peer_index [N, N-1]``: the other followers of each follower, in index order."""
@@ -301,13 +306,12 @@ class FormationEnv(RowResetMerge, EnvBase):
              "reward_terms": {k: t.unsqueeze(-1) for k, t in terms.items()},
              "reward": reward, "done": expand(done), "terminated": expand(terminated),
              "truncated": expand(truncated), **d_group}, self._group_batch, self.device)
-        return fast_tensordict({**d_root, 
-            "leader_pose": pose1, "leader_speed": v1.unsqueeze(-1), "leader_steer": phi1.unsqueeze(-1),
+        return fast_tensordict({
+            **d_root, "leader_pose": pose1, "leader_speed": v1.unsqueeze(-1), "leader_steer": phi1.unsqueeze(-1),
             "leader_target": target, "leader_omega": omega1.unsqueeze(-1), "leader_alpha": alpha1.unsqueeze(-1),
             "leader_accel": accel1.unsqueeze(-1), "leader_observation": lobs, "step_count": steps,
             "reached": reached.unsqueeze(-1), "collision": collided.unsqueeze(-1), GROUP: followers,
             "done": done, "terminated": terminated, "truncated": truncated}, self.batch_size, self.device)
-
 
     def _actuate(self, v_cmd: torch.Tensor, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """Follower actuation disturbances: gain, lag, drift, noise on the commands ``[B, N, 2]``.
@@ -334,7 +338,5 @@ def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:
         if isinstance(value, dict):
             out[key] = _scatter_rows(value, rows, B)
         else:
-            full = value.new_zeros((B, *value.shape[1:]))
-            full[rows] = value
-            out[key] = full
+            out[key] = value.new_zeros((B, *value.shape[1:])).index_copy_(0, rows, value)
     return out
