@@ -40,6 +40,23 @@ class ZeroResidual(TensorDictModuleBase):
         return tensordict
 
 
+class DampingResidual(TensorDictModuleBase):
+    """A hand-written residual ``a = clip(-c * e_dot, -1, 1)`` from the PD's derivative estimate
+    ``("followers", "error_rate")``: it removes ``c * a_scaling`` of the derivative gain ``K_d``, as far
+    as the residual's authority allows. A reference point for what a learned residual could reach
+    (docs/followers.md); it reads the controller's state, which the learned actor sees only through its
+    observation."""
+
+    def __init__(self, c: float = 1.0):
+        super().__init__()
+        self.c = float(c)
+        self.in_keys, self.out_keys = [("followers", "error_rate")], [("followers", "action")]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], (-self.c * tensordict.get(self.in_keys[0])).clamp(-1.0, 1.0))
+        return tensordict
+
+
 def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, seed: int = 0) -> dict:
     """One episode in each of the env's ``B`` worlds, deterministic policies.
 

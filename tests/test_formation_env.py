@@ -139,3 +139,22 @@ def test_evaluate_recipe_and_figures(tmp_path):
             "target": torch.tensor([5.0, 5.0])}
     assert fig_formation_trajectory(traj, tmp_path / "t.png").exists()
     assert animate_formation(traj, tmp_path / "t.gif").exists()
+
+
+def test_damping_residual_cancels_part_of_the_derivative_gain():
+    """FF + PD + DampingResidual(c) (a_scaling 1, unsaturated) commands what FF + PD with K_d - c commands."""
+    from tensordict import TensorDict
+    from hhypidrl.control import hm_drl_command
+    from hhypidrl.config import ControlConfig, FollowerConfig
+    from hhypidrl.formation_eval import DampingResidual
+    rate = torch.tensor([[[0.3, -0.2], [2.0, -5.0], [0.0, 0.1]]])
+    td = DampingResidual(0.5)(TensorDict({"followers": TensorDict(error_rate=rate, batch_size=[1, 3])}, batch_size=[1]))
+    action = td["followers", "action"]
+    assert torch.allclose(action, torch.tensor([[[-0.15, 0.1], [-1.0, 1.0], [0.0, -0.05]]]))  # clipped to [-1, 1]
+    small = rate[:, [0, 2]]
+    kw = dict(error=torch.full_like(small, 0.05), error_rate=small, leader_theta=torch.zeros(1), leader_v=torch.ones(1),
+              omega=torch.zeros(1), alpha=torch.zeros(1), offsets=torch.tensor([[-1.0, 1.0], [-1.0, -1.0]]), dt=0.1,
+              follower=FollowerConfig())
+    with_res = hm_drl_command(action=action[:, [0, 2]], control=ControlConfig(), **kw)["v_local"]
+    lower_kd = hm_drl_command(action=torch.zeros_like(small), control=ControlConfig(kd=1.0), **kw)["v_local"]
+    assert torch.allclose(with_res, lower_kd, atol=1e-6)
