@@ -83,3 +83,13 @@ def test_numpy_baseline_matches_formation_env(residual):
             assert term == bool(nxt["terminated"][0, 0])
             if term:
                 break
+
+
+def test_formation_step_profile_reports_every_part(tmp_path):
+    out = tmp_path / "profile.json"
+    _run("formation_step_profile.py", "--B", "8", "--reset-rows", "2", "--calls", "2", "--repeats", "1",
+         "--no-compile", "--json", str(out))
+    rep = json.loads(out.read_text())
+    parts = {"base_step_ms", "env_step_ms", "base_reset_ms", "torchrl_where_merge_ms", "row_merge_ms",
+             "maybe_reset_ms", "step_and_maybe_reset_ms"}
+    assert parts <= set(rep) and all(rep[k] > 0 for k in parts)
