@@ -33,9 +33,9 @@ def test_smoke_train_resume_and_load(tmp_path):
         LeaderTrainer(run, SMOKE, progress=False)
     resumed = LeaderTrainer(run, resume=True, progress=False)
     assert resumed.frames == 320 and len(resumed.buffer) == 320
-    with pytest.raises(ValueError, match="only"):
-        resumed.extend_budget(batch_size=64)
-    resumed.extend_budget(max_frames=480)
+    with pytest.raises(ValueError, match="batch_size"):
+        resumed.extend_budget(batch_size=resumed.cfg.batch_size + 1)
+    resumed.extend_budget(max_frames=480, batch_size=resumed.cfg.batch_size)  # repeating a fixed value is fine
     assert json.loads((run / "config.json").read_text())["train"]["max_frames"] == 480
     out = resumed.run()
     assert out["frames"] == 480 and out["updates"] == 18 + 2 * 160 // 32

@@ -117,13 +117,18 @@ class OffPolicyTrainer(ABC):
     def load_buffers(self, path: str) -> None:
         ...
 
-    BUDGET_FIELDS = ("max_frames", "max_episodes", "max_minutes")
+    BUDGET_FIELDS = ("max_frames", "max_episodes", "max_minutes", "threads")
 
     def extend_budget(self, **budget) -> None:
-        """Change the stopping budget of a (resumed) run; other fields are fixed once a run exists."""
-        fixed = set(budget) - set(self.BUDGET_FIELDS)
+        """Change the stopping budget (or the thread count) of a (resumed) run; other fields are fixed
+        once a run exists: repeating their current value is allowed, changing it is an error."""
+        current = self.cfg.to_dict()
+        fixed = {k for k in set(budget) - set(self.BUDGET_FIELDS) if current.get(k, object()) != budget[k]}
         if fixed:
-            raise ValueError(f"only {self.BUDGET_FIELDS} can change on resume, got {sorted(fixed)}")
+            raise ValueError(f"only {self.BUDGET_FIELDS} can change on resume, got changed {sorted(fixed)}")
+        budget = {k: v for k, v in budget.items() if k in self.BUDGET_FIELDS}
+        if budget.get("threads"):
+            torch.set_num_threads(budget["threads"])
         self.cfg = self.cfg.replace(**budget)
         path = self.run_dir / "config.json"
         saved = json.loads(path.read_text())
