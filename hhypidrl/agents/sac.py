@@ -1,15 +1,18 @@
-"""SAC built from TorchRL parts: TanhNormal ``ProbabilisticActor``, twin Q ``ValueOperator``,
-``SACLoss`` (TD(0) target) and ``SoftUpdate``."""
+"""SAC built from TorchRL parts: TanhNormal ``ProbabilisticActor``, twin Q-nets, ``SACLoss``
+(TD(0) target) and ``SoftUpdate``. The networks sit in :class:`~._modules.TensorOutModule`, a
+``TensorDictModule`` without a slow per-output path of tensordict 0.14 (docs/performance.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor
 from torch import nn
 from torchrl.data import Bounded
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+
+from ._modules import TensorOutModule
 
 
 @dataclass
@@ -17,7 +20,7 @@ class SACAgent:
     """The parts of one SAC learner. ``actor`` acts; ``loss`` owns every parameter and target."""
 
     actor: ProbabilisticActor
-    qvalue: ValueOperator
+    qvalue: TensorOutModule
     loss: SACLoss
     target_updater: SoftUpdate
     optim_actor: torch.optim.Optimizer
@@ -77,7 +80,7 @@ def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observ
     net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[hidden, hidden],
                             activation_class=nn.ReLU, device=device), NormalParamExtractor())
     spec = Bounded(low=-1.0, high=1.0, shape=(act_dim,), device=device)
-    return ProbabilisticActor(TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"]),
+    return ProbabilisticActor(TensorOutModule(net, in_keys=[obs_key], out_keys=["loc", "scale"]),
                               in_keys=["loc", "scale"], out_keys=[action_key], spec=spec,
                               distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0},
                               return_log_prob=False)
@@ -94,7 +97,7 @@ def make_sac_agent(obs_dim: int, act_dim: int, *, hidden: int = 256, gamma: floa
     actor = make_actor(obs_dim, act_dim, hidden, obs_key=obs_key, device=device)
     qnet = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
                activation_class=nn.ReLU, device=device)
-    qvalue = ValueOperator(qnet, in_keys=[obs_key, "action"])
+    qvalue = TensorOutModule(qnet, in_keys=[obs_key, "action"], out_keys=["state_action_value"])
     loss = loss_cls(actor, qvalue, num_qvalue_nets=2, alpha_init=alpha, fixed_alpha=not learn_alpha,
                    target_entropy=target_entropy, action_spec=actor.spec, loss_function="l2")
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
