@@ -23,7 +23,8 @@ class FollowerSACConfig(LoopConfig):
     max_minutes: float = param(14.0, lo=0.0, doc="stop after this wall time [min] (0 = no limit)")
     batch_size: int = param(128, lo=1, doc="minibatch per follower")
     buffer_size: int = param(800_000, lo=1, doc="capacity of each follower's buffer")
-    gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount")
+    gamma: float = param(0.8, lo=0.0, hi=1.0, doc="discount (Table 5: 0.99; the quick preset uses 0.8, the "
+                                                    "horizon at which the residual learns: docs/followers.md)")
     tau: float = param(0.005, lo=0.0, hi=1.0, lo_open=True, doc="soft target update rate")
     actor_lr: float = param(3e-5, lo=0.0, lo_open=True, doc="actor learning rate")
     critic_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="critic learning rate")
@@ -59,7 +60,7 @@ class FollowerSACConfig(LoopConfig):
 
 FOLLOWER_PRESETS: dict[str, FollowerSACConfig] = {
     "quick": FollowerSACConfig(),
-    "paper": FollowerSACConfig(num_envs=8, frames_per_batch=8, updates_per_batch=1, max_minutes=0.0,
+    "paper": FollowerSACConfig(num_envs=8, frames_per_batch=8, updates_per_batch=1, max_minutes=0.0, gamma=0.99,
                                max_episodes=10_000, per_beta_updates=1_000_000, eval_every_frames=100_000,
                                eval_episodes=200),
 }
