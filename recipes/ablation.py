@@ -75,8 +75,8 @@ def parse_args(argv=None):
 
 
 def study_runs(args) -> list[Run]:
-    """The non-learning baselines once (first: they take seconds), then learned cases x seeds, for every
-    formation and condition."""
+    """The non-learning baselines once (first: they take seconds), then every learned case of every
+    formation and condition for seed 0, then for seed 1, ..."""
     train = {"max_minutes": args.minutes_per_run, "threads": 1, **parse_overrides(args.set)}
     FOLLOWER_PRESETS["quick"].replace(**train)
     formations = [(f, {"formation": f}) for f in args.formations]
@@ -84,7 +84,8 @@ def study_runs(args) -> list[Run]:
     learned = [(c, {"case": c}) for c in args.cases if c in LEARNED]
     baselines = [(c, {"case": c, "seed": 0}) for c in args.cases if c not in LEARNED]
     seeds = [(f"s{s}", {"seed": s}) for s in range(args.seeds)]
-    runs = grid(formations, conditions, baselines) + grid(formations, conditions, learned, seeds)
+    learned_runs = sorted(grid(formations, conditions, learned, seeds), key=lambda r: r.params["seed"])
+    runs = grid(formations, conditions, baselines) + learned_runs  # seed by seed: a partial study covers every cell
     common = {"episodes": args.episodes, "test_seed": args.test_seed, "train": train}
     return [Run(r.name, {**r.params, **common}) for r in runs]
 
