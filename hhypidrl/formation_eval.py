@@ -11,6 +11,7 @@ from torchrl.envs import EnvBase
 from .config import ControlConfig
 from .rollouts import rollout_first_episodes
 from .metrics import episode_metrics, formation_mean_errors, summarize
+from .stats import mean_ci
 
 CONTROLLERS = {
     "ff+pd": dict(use_ff=True, use_pd=True, use_rl=False),
@@ -94,12 +95,15 @@ def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, se
     return out
 
 
-def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: int = 200) -> tuple[dict, dict]:
+def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: int = 200,
+             keep_episodes: bool = False) -> tuple[dict, dict]:
     """Run ``episodes`` episodes in chunks of at most ``chunk`` parallel worlds.
 
     ``env_factory(num_envs)`` builds an env; chunk ``k`` is seeded ``seed + k``. Returns the
     summary (means with 95 % intervals, see :func:`hhypidrl.metrics.summarize`) and the first
-    chunk's trajectory.
+    chunk's trajectory. ``keep_episodes`` adds ``summary["per_episode"]``: each episode's
+    ``avg_pos_err``, ``avg_dist_err`` and ``success`` as lists, for paired comparisons of
+    controllers on the same seeded episodes.
     """
     parts, traj, wall = [], None, 0.0
     done_eps, k = 0, 0
@@ -113,4 +117,15 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     merged = {key: torch.cat([p[key] for p in parts]) for key in parts[0]}
     summary = summarize(merged)
     summary["rollout_wall_s"] = wall
+    if keep_episodes:
+        summary["per_episode"] = {k: merged[k].tolist() for k in ("avg_pos_err", "avg_dist_err", "success")}
     return summary, traj
+
+
+def paired_difference(a: dict, b: dict, key: str = "avg_pos_err") -> tuple[float, float]:
+    """Mean and 95 % half-width of ``a - b`` over the same episodes (summaries made with
+    ``keep_episodes=True`` from the same seed): tighter than comparing the two intervals."""
+    x, y = torch.tensor(a["per_episode"][key]), torch.tensor(b["per_episode"][key])
+    if x.shape != y.shape:
+        raise ValueError(f"paired_difference needs the same episodes, got {x.numel()} and {y.numel()}")
+    return mean_ci(x - y)

@@ -18,19 +18,20 @@ import torch
 
 from hhypidrl.agents.leader import LEADER_KINDS, make_leader_policy
 from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
-from hhypidrl.envs import FormationEnv
+from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
 
 
-
 def load_residual_policy(path: Path | None, formation: str, device):
-    """The trained follower residual: ``path`` or the checkpoint shipped for ``formation``."""
+    """The trained follower residual (``path`` or the checkpoint shipped for ``formation``) and the
+    residual scale ``a_scaling`` it was trained with."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     path = path or shipped_followers_path(formation)
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
-    return load_follower_policy(path, device=device)
+    trained = torch.load(path, map_location="cpu", weights_only=False)["env_config"]["control"]
+    return load_follower_policy(path, device=device), trained["a_scaling"]
 
 
 def main(argv=None) -> dict:
@@ -62,12 +63,15 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
+    policy = None
+    if args.controller == "hm-drl":
+        policy, a_scaling = load_residual_policy(args.followers, "triangle", args.device)
+        control = control.replace(a_scaling=a_scaling)
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
-    policy = load_residual_policy(args.followers, "triangle", args.device) if args.controller == "hm-drl" else None
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)
     t0 = time.perf_counter()
-    summary, traj = evaluate(lambda b: FormationEnv(config, batch_size=[b], device=args.device, leader_policy=leader),
+    summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),
                              args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
                    leader=args.leader, seed=args.seed, config=config.to_dict())

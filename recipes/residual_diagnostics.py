@@ -5,8 +5,10 @@
 
 Part 1 (always), shipped leader, deterministic, nominal: on the test episodes (``--episodes`` from
 ``--seed``) and on the trainers' validation episodes (100 from seed 12345), for triangle and line:
-FF + PD; FF + PD plus the hand-written :class:`~hhypidrl.formation_eval.DampingResidual`
-``a = clip(-c e_dot, -1, 1)`` for each ``--damping c``; FF + PD with other gains (``--gains kp:kd``).
+FF + PD; the learned residual ``--followers`` (default: the shipped one);
+FF + PD plus the hand-written :class:`~hhypidrl.formation_eval.DampingResidual`
+``a = clip(-c e_dot, -1, 1)`` for each ``--damping c``; FF + PD with other gains (``--gains kp:kd``); each with its paired difference to FF + PD on the
+same test episodes (mean and 95 % interval of the per-episode differences).
 Then the per-follower returns (reward summed over the episode, and per reward term) of FF + PD and of
 the first damping residual on 100 episodes of seed 7 (triangle): is the reward aligned with AvgPosErr?
 
@@ -27,12 +29,12 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from hhypidrl.agents.followers import FollowerTeam
+from hhypidrl.agents.followers import FollowerTeam, load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
-from hhypidrl.formation_eval import DampingResidual, ZeroResidual, evaluate
+from hhypidrl.formation_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
 
@@ -48,6 +50,8 @@ def _cfg(formation: str, **control) -> FormationEnvConfig:
 def controllers(args) -> list[tuple[str, dict, object]]:
     """(label, ControlConfig overrides, policy) for every row of part 1."""
     rows = [("FF + PD", {"use_rl": False}, None)]
+    if args.followers is not None and args.followers.exists():
+        rows.append((f"FF + PD + learned residual ({args.followers.name})", {}, load_follower_policy(args.followers)))
     rows += [(f"FF + PD + damping residual c = {c:g}", {}, DampingResidual(c)) for c in args.damping]
     for pair in args.gains:
         kp, kd = (float(x) for x in pair.split(":"))
@@ -56,17 +60,23 @@ def controllers(args) -> list[tuple[str, dict, object]]:
 
 
 def part1(args, leader) -> list[dict]:
+    """Every controller on both episode sets, with its paired difference to FF + PD on the test episodes."""
     out = []
     for formation in ("triangle", "line"):
+        base = None
         for label, control, policy in controllers(args):
             cfg = _cfg(formation, **control)
             row = {"formation": formation, "controller": label}
             for tag, (n, seed) in (("test", (args.episodes, args.seed)), ("validation", VALIDATION)):
                 t0 = time.perf_counter()
                 s, _ = evaluate(lambda b: make_formation_env(cfg, num_envs=b, leader_policy=leader), n,
-                                policy=policy, seed=seed)
+                                policy=policy, seed=seed, keep_episodes=True)
                 row[tag] = {k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate")}
                 row[tag]["wall_s"] = time.perf_counter() - t0
+                if tag == "test":
+                    base = base or s
+                    for key in ("avg_pos_err", "avg_dist_err"):
+                        row[tag][f"{key}_minus_ff_pd"] = paired_difference(s, base, key)
             out.append(row)
             t = row["test"]
             print(f"{formation:8s} {label:40s} test AvgPosErr {t['avg_pos_err']:.3f} AvgDistErr {t['avg_dist_err']:.3f} "
@@ -136,12 +146,15 @@ def markdown(report: dict) -> str:
     lines = [f"Command: `{report['command']}` ({report['wall_s']:.0f} s, {report['threads']} thread). Shipped leader, "
              "deterministic; nominal conditions.", "",
              f"| formation | controller | test AvgPosErr [m] ({report['episodes']} eps, seed {report['seed']}) | "
-             "test AvgDistErr [m] | test success [%] | validation AvgPosErr [m] (100 eps, seed 12345) |",
-             "|---|---|---|---|---|---|"]
+             "− FF + PD, paired [m] | test AvgDistErr [m] | − FF + PD, paired [m] | test success [%] | "
+             "validation AvgPosErr [m] (100 eps, seed 12345) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in report["controllers"]:
         t, v = r["test"], r["validation"]
+        dp, dd = t["avg_pos_err_minus_ff_pd"], t["avg_dist_err_minus_ff_pd"]
         lines.append(f"| {r['formation']} | {r['controller']} | {t['avg_pos_err']:.3f} ± {t['avg_pos_err_ci95']:.3f} | "
-                     f"{t['avg_dist_err']:.3f} | {100 * t['success_rate']:.1f} | {v['avg_pos_err']:.3f} |")
+                     f"{dp[0]:+.3f} ± {dp[1]:.3f} | {t['avg_dist_err']:.3f} | {dd[0]:+.3f} ± {dd[1]:.3f} | "
+                     f"{100 * t['success_rate']:.1f} | {v['avg_pos_err']:.3f} |")
     lines += ["", "Per-follower return (triangle, 100 episodes, seed 7):", "",
               "| policy | follower 1 | follower 2 | follower 3 | " + " | ".join(FOLLOWER_REWARD_TERMS) + " |",
               "|---|---|---|---|" + "---|" * len(FOLLOWER_REWARD_TERMS)]
@@ -170,6 +183,8 @@ def main(argv=None) -> dict:
     p.add_argument("--damping", type=float, nargs="+", default=[1.0, 0.5], help="c of the damping residual rows")
     p.add_argument("--gains", nargs="*", default=["5:0.5", "7.5:1.5", "7.5:0.5"], metavar="KP:KD")
     p.add_argument("--critic", type=Path, nargs="*", default=[], help="trainer checkpoints (last.pt) to probe")
+    p.add_argument("--followers", type=Path, default=shipped_followers_path(),
+                   help="a learned residual to test beside the others (default: the shipped one, if any)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)

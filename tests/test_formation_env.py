@@ -135,6 +135,11 @@ def test_evaluate_recipe_and_figures(tmp_path):
     assert out["avg_pos_err"] == saved["avg_pos_err"]
     with pytest.raises(SystemExit, match="followers"):
         mod.main(["--controller", "hm-drl", "--leader", "pursuit", "--followers", str(tmp_path / "none.pt")])
+    from hhypidrl.agents.followers import shipped_followers_path
+    if shipped_followers_path().exists():  # the shipped residual is applied: the result differs from FF + PD's
+        args = ["--leader", "pursuit", "--episodes", "4", "--no-figures"]
+        hm = mod.main(["--controller", "hm-drl", *args])
+        assert hm["config"]["control"]["use_rl"] and hm["avg_pos_err"] != mod.main(args)["avg_pos_err"]
     traj = {"leader_pose": torch.zeros(3, 3), "positions": torch.ones(3, 2, 2), "desired": torch.ones(3, 2, 2),
             "target": torch.tensor([5.0, 5.0])}
     assert fig_formation_trajectory(traj, tmp_path / "t.png").exists()
