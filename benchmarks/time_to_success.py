@@ -1,10 +1,11 @@
 """Time-to-success of finished runs, read from their logs (trains nothing).
 
-    python benchmarks/time_to_success.py --leader runs/q1 --followers runs/f1 [--json OUT]
+    python benchmarks/time_to_success.py --leader runs/q1 --followers runs/f1 runs/g8 [--json OUT]
 
 Leader: the first evaluation whose ``eval/success_rate`` reaches ``--leader-threshold`` (99 %).
 Followers: the first evaluation whose ``eval/avg_pos_err`` is below the FF+PD baseline's
-``eval/ff_pd_avg_pos_err`` logged beside it. Each reports the trainer's wall time
+``eval/ff_pd_avg_pos_err`` logged beside it (``criterion = first``), and the first after which every
+later evaluation stays below it (``criterion = sustained``). Each reports the trainer's wall time
 (``eval/wall_s``), env frames (the log step) and optimisation steps (``eval/updates``) at that
 evaluation, or ``None`` where the run never got there (with its best value).
 """
@@ -35,31 +36,37 @@ def leader_time_to_success(run_dir, threshold: float = 0.99) -> dict:
     return {**row, **(_at(run_dir, hit) if hit is not None else {"frames": None, "wall_s": None, "updates": None})}
 
 
-def followers_time_to_success(run_dir) -> dict:
+def followers_time_to_success(run_dir, sustained: bool = False) -> dict:
     steps, err = read_scalar(run_dir, "eval/avg_pos_err")
     base_steps, base = read_scalar(run_dir, "eval/ff_pd_avg_pos_err")
     if not steps or not base_steps:
         raise FileNotFoundError(f"no eval/avg_pos_err and eval/ff_pd_avg_pos_err logs under {run_dir}")
     baseline = dict(zip(base_steps, base))
     pairs = [(s, e, baseline[s]) for s, e in zip(steps, err) if s in baseline]
-    row = {"run": str(run_dir), "criterion": "eval avg_pos_err < ff_pd_avg_pos_err", "evals": len(pairs),
+    rule = "from then on" if sustained else "first"
+    row = {"run": str(run_dir), "criterion": f"eval avg_pos_err < ff_pd_avg_pos_err ({rule})", "evals": len(pairs),
            "best": min(e for _, e, _ in pairs), "ff_pd_avg_pos_err": pairs[-1][2]}
-    hit = next((s for s, e, b in pairs if e < b), None)
+    below = [e < b for _, e, b in pairs]
+    if sustained:
+        hit = next((pairs[i][0] for i in range(len(pairs)) if all(below[i:])), None)
+    else:
+        hit = next((s for (s, _, _), ok in zip(pairs, below) if ok), None)
     return {**row, **(_at(run_dir, hit) if hit is not None else {"frames": None, "wall_s": None, "updates": None})}
 
 
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--leader", type=Path, default=None, help="a finished leader run folder")
-    p.add_argument("--followers", type=Path, default=None, help="a finished follower run folder")
+    p.add_argument("--followers", type=Path, nargs="*", default=[], help="finished follower run folders")
     p.add_argument("--leader-threshold", type=float, default=0.99)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     rows = []
     if args.leader:
         rows.append({"learner": "leader", **leader_time_to_success(args.leader, args.leader_threshold)})
-    if args.followers:
-        rows.append({"learner": "followers", **followers_time_to_success(args.followers)})
+    for run in args.followers:
+        for sustained in (False, True):
+            rows.append({"learner": "followers", **followers_time_to_success(run, sustained)})
     fmt = lambda v, f: "never" if v is None else format(v, f)  # noqa: E731
     print(f"{'learner':10s} {'run':18s} {'wall s':>8s} {'frames':>9s} {'updates':>8s} {'evals':>5s} {'best':>7s}  criterion")
     for r in rows:

@@ -53,14 +53,16 @@ def test_time_to_success_reads_first_hit(tmp_path):
     leader = _fake_run(tmp_path / "l", {"eval/success_rate": [(64, 0.0), (128, 0.995), (192, 1.0)],
                                         "eval/wall_s": [(64, 1.0), (128, 2.0), (192, 3.0)],
                                         "eval/updates": [(64, 0), (128, 10), (192, 20)]})
-    fol = _fake_run(tmp_path / "f", {"eval/avg_pos_err": [(10, 0.5), (20, 0.3)],
-                                     "eval/ff_pd_avg_pos_err": [(10, 0.4), (20, 0.4)],
-                                     "eval/wall_s": [(10, 5.0), (20, 9.0)], "eval/updates": [(10, 1), (20, 2)]})
+    fol = _fake_run(tmp_path / "f", {"eval/avg_pos_err": [(10, 0.5), (20, 0.3), (30, 0.45), (40, 0.35), (50, 0.3)],
+                                     "eval/ff_pd_avg_pos_err": [(s, 0.4) for s in (10, 20, 30, 40, 50)],
+                                     "eval/wall_s": [(10, 5.0), (20, 9.0), (30, 13.0), (40, 17.0), (50, 21.0)],
+                                     "eval/updates": [(10, 1), (20, 2), (30, 3), (40, 4), (50, 5)]})
     sys.path.insert(0, str(BENCH))
     import time_to_success
     rows = time_to_success.main(["--leader", str(leader), "--followers", str(fol)])
     assert (rows[0]["frames"], rows[0]["wall_s"], rows[0]["updates"]) == (128, 2.0, 10)
-    assert (rows[1]["frames"], rows[1]["wall_s"]) == (20, 9.0)
+    assert (rows[1]["frames"], rows[1]["wall_s"]) == (20, 9.0)  # first evaluation below FF + PD
+    assert (rows[2]["frames"], rows[2]["wall_s"]) == (40, 17.0)  # below at every evaluation from then on
 
 
 @pytest.mark.parametrize("residual", [0.0, 0.7])
