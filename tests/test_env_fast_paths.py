@@ -166,3 +166,16 @@ def test_compiled_step_matches_eager_step():
     assert torch.equal(outs[0]["done"], outs[1]["done"])
     for key in (("followers", "observation"), ("followers", "reward")):
         torch.testing.assert_close(outs[1][key], outs[0][key], rtol=1e-4, atol=1e-4)
+
+
+def test_raw_env_reset_merge_equals_torchrl_reset_processing():
+    from torchrl.envs import EnvBase
+    env = FormationEnv(batch_size=[6], leader_policy=PursuitLeader())
+    nxt, _ = _partial_reset_inputs(env, [0, 4], 6)
+    with torch.no_grad():
+        fresh = env._reset(nxt.select(*env.reset_keys).clone())
+    ours = env._reset_proc_data(nxt.clone(False), fresh.clone())
+    ref = EnvBase._reset_proc_data(env, nxt.clone(False), fresh.clone())
+    assert set(ours.keys(True, True)) == set(ref.keys(True, True))
+    for key in ref.keys(True, True):
+        assert torch.equal(ours.get(key), ref.get(key)), key
