@@ -59,3 +59,15 @@ def test_early_stopping_rollout_matches_the_full_horizon():
     a, b = leader_episode_stats(full), leader_episode_stats(short)
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_paired_difference_uses_the_same_episodes():
+    from hhypidrl.formation_eval import paired_difference
+    a = {"per_episode": {"avg_pos_err": [1.0, 2.0, 3.0, 4.0]}}
+    b = {"per_episode": {"avg_pos_err": [0.5, 1.5, 2.5, 3.0]}}
+    mean, half = paired_difference(a, b)
+    diffs = torch.tensor([0.5, 0.5, 0.5, 1.0], dtype=torch.float64)
+    assert mean == pytest.approx(0.625)
+    assert half == pytest.approx(1.959963984540054 * float(diffs.std()) / 2.0)
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_difference(a, {"per_episode": {"avg_pos_err": [1.0]}})
