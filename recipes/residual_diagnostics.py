@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -191,8 +192,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     leader = load_leader_policy()
-    report = {"command": "python recipes/residual_diagnostics.py " + " ".join(argv if argv is not None else
-                                                                              __import__("sys").argv[1:]),
+    report = {"command": "python recipes/residual_diagnostics.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "episodes": args.episodes, "seed": args.seed, "threads": args.threads,
               "controllers": part1(args, leader)}
     ro0, valid0 = probe_rollout(leader, None)
