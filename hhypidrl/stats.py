@@ -8,14 +8,50 @@ import torch
 Z95 = 1.959963984540054
 
 
-def mean_ci(values) -> tuple[float, float]:
-    """Mean and half-width of its normal-approximation 95 % interval (``1.96 s / sqrt(n)``)."""
+def t_quantile(p: float, df: int) -> float:
+    """Quantile of Student's t with ``df`` degrees of freedom (``0.5 < p < 1``), by bisection on its CDF.
+
+    The CDF is the integral of the density from 0, by Simpson's rule on 4 001 points after the substitution
+    ``t = tan(u)`` (bounded integrand); accurate to ≈ 1e-9, enough for interval half-widths.
+    """
+    if not 0.5 < p < 1.0:
+        raise ValueError(f"t_quantile: p must be in (0.5, 1), got {p}")
+    if df < 1:
+        raise ValueError(f"t_quantile: df must be >= 1, got {df}")
+    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+
+    def cdf_above_half(x: float) -> float:
+        u = torch.linspace(0.0, math.atan(x), 4001, dtype=torch.float64)
+        t = torch.tan(u)
+        f = torch.exp(log_c - (df + 1) / 2 * torch.log1p(t * t / df)) * (1 + t * t)
+        w = torch.ones_like(u)
+        w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+        return float((w * f).sum() * (u[1] - u[0]) / 3)
+
+    lo, hi = 0.0, 1.0
+    while cdf_above_half(hi) < p - 0.5:
+        lo, hi = hi, 2 * hi
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if cdf_above_half(mid) < p - 0.5 else (lo, mid)
+    return (lo + hi) / 2
+
+
+def mean_ci(values, dist: str = "normal") -> tuple[float, float]:
+    """Mean and half-width of its 95 % interval, ``q s / sqrt(n)``.
+
+    ``dist="normal"`` (``q = 1.96``) for many samples (test episodes); ``dist="t"`` (Student's ``q`` with
+    ``n - 1`` degrees of freedom: 4.30 for 3 values) for a few, e.g. means over training seeds.
+    """
+    if dist not in ("normal", "t"):
+        raise ValueError(f"mean_ci: dist must be 'normal' or 't', got {dist!r}")
     x = torch.as_tensor(values, dtype=torch.float64).flatten()
     if x.numel() == 0:
         raise ValueError("mean_ci needs at least one value")
     if x.numel() == 1:
         return float(x[0]), float("nan")
-    return float(x.mean()), float(Z95 * x.std(unbiased=True) / math.sqrt(x.numel()))
+    q = Z95 if dist == "normal" else t_quantile(0.975, x.numel() - 1)
+    return float(x.mean()), float(q * x.std(unbiased=True) / math.sqrt(x.numel()))
 
 
 def proportion_ci(successes: int, n: int) -> tuple[float, float, float]:

@@ -131,8 +131,8 @@ def train_and_test(params: dict, run_dir: Path) -> dict:
 
 
 def aggregate(results: dict[str, dict]) -> list[dict]:
-    """One row per (formation, condition, case): mean and 95 % interval over seeds of each metric
-    (for a single run, the interval over its test episodes)."""
+    """One row per (formation, condition, case): mean and 95 % interval over seeds of each metric (Student's t:
+    3 seeds are too few for the normal one), or for a single run the interval over its test episodes."""
     groups: dict[tuple, list[dict]] = {}
     for res in results.values():
         p = res["params"]
@@ -148,7 +148,7 @@ def aggregate(results: dict[str, dict]) -> list[dict]:
         for key, _, _ in METRICS:
             values = [r["test"][key] for r in runs]
             if len(runs) > 1:
-                row[key], row[key + "_ci95"] = mean_ci(values)
+                row[key], row[key + "_ci95"] = mean_ci(values, dist="t")
             elif key == "success_rate":
                 t = runs[0]["test"]
                 row[key], row[key + "_ci95"] = t[key], (t["success_rate_ci95_high"] - t["success_rate_ci95_low"]) / 2
@@ -181,8 +181,9 @@ def markdown_table(rows: list[dict], args) -> str:
         lines.append(f"| {r['formation']} | {r['condition']} | {label} | {ctrl} | {r['runs']} ({r['over']}) | "
                      + " | ".join(_fmt(r, k, s) for k, _, s in METRICS) + f" | {ptxt} | {r['train_min_per_run']:.1f} |")
     note = (f"\n{args.episodes} test episodes per run from seed {args.test_seed}; intervals are 95 %: over training "
-            "seeds (normal) where a case has several runs, else over that run's test episodes (normal for errors, "
-            "Wilson for success). The paper's figures are one run of 20 episodes, triangle, nominal.\n")
+            "seeds (Student's t, n − 1 degrees of freedom) where a case has several runs, else over that run's "
+            "test episodes (normal for errors, Wilson for success). The paper's figures are one run of 20 "
+            "episodes, triangle, nominal.\n")
     return "\n".join(lines) + "\n" + note + _full_vs_ffpd(rows)
 
 

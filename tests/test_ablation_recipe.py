@@ -35,3 +35,23 @@ def test_ablation_smoke_study_runs_and_resumes(tmp_path):
     stamp = (run / "result.json").stat().st_mtime_ns
     again = abl.main(argv)
     assert again["rows"] == report["rows"] and (run / "result.json").stat().st_mtime_ns == stamp
+
+
+def _fake(case: str, seed: int, err: float) -> dict:
+    test = {"avg_pos_err": err, "avg_pos_err_ci95": 0.01, "avg_dist_err": err / 2, "avg_dist_err_ci95": 0.01,
+            "success_rate": 1.0, "success_rate_ci95_low": 0.98, "success_rate_ci95_high": 1.0}
+    return {"params": {"formation": "triangle", "condition": "nominal", "case": case, "seed": seed}, "test": test}
+
+
+def test_aggregate_uses_student_t_over_seeds_and_states_the_verdict():
+    abl = _recipe()
+    results = {f"s{s}": _fake("ff+pd+rl", s, e) for s, e in enumerate((0.20, 0.22, 0.24))}
+    results["base"] = _fake("ff+pd", 0, 0.30)
+    rows = {r["case"]: r for r in abl.aggregate(results)}
+    full = rows["ff+pd+rl"]
+    # mean 0.22, sample sd 0.02, t(0.975, 2) = 4.3027 -> half-width 4.3027 * 0.02 / sqrt(3)
+    assert full["runs"] == 3 and full["over"] == "seeds"
+    assert full["avg_pos_err"] == pytest.approx(0.22) and full["avg_pos_err_ci95"] == pytest.approx(0.04968, abs=1e-4)
+    assert rows["ff+pd"]["over"] == "episodes" and rows["ff+pd"]["avg_pos_err_ci95"] == 0.01
+    verdict = abl._full_vs_ffpd(list(rows.values()))
+    assert "-0.080 m" in verdict and "lower" in verdict

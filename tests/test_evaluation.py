@@ -8,7 +8,7 @@ from hhypidrl.config import LeaderConfig, WorldConfig
 from hhypidrl.envs import make_leader_env
 from hhypidrl.evaluation import evaluate_leader, first_episode_mask, leader_episode_stats, straight_line_steps
 from hhypidrl.rollouts import rollout_first_episodes
-from hhypidrl.stats import mean_ci, proportion_ci
+from hhypidrl.stats import mean_ci, proportion_ci, t_quantile
 
 
 def test_first_episode_mask():
@@ -33,6 +33,19 @@ def test_stats_intervals():
     assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9812, abs=1e-3)   # Wilson at 200/200
     with pytest.raises(ValueError):
         proportion_ci(0, 0)
+
+
+def test_student_t_interval_matches_tables():
+    # two-sided 95 % critical values from printed t tables
+    for df, q in ((1, 12.7062), (2, 4.3027), (3, 3.1824), (9, 2.2622), (30, 2.0423)):
+        assert t_quantile(0.975, df) == pytest.approx(q, abs=1e-4)
+    assert t_quantile(0.95, 2) == pytest.approx(2.9200, abs=1e-4)
+    m, h = mean_ci([1.0, 2.0, 3.0], dist="t")
+    assert m == 2.0 and h == pytest.approx(4.3027 * 1.0 / math.sqrt(3), abs=1e-4)
+    with pytest.raises(ValueError, match="dist"):
+        mean_ci([1.0, 2.0], dist="student")
+    with pytest.raises(ValueError, match="df"):
+        t_quantile(0.975, 0)
 
 
 class GoStraight(torch.nn.Module):
