@@ -30,8 +30,8 @@ def load_residual_policy(path: Path | None, formation: str, device):
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
-    trained = torch.load(path, map_location="cpu", weights_only=False)["env_config"]["control"]
-    return load_follower_policy(path, device=device), trained["a_scaling"]
+    policy = load_follower_policy(path, device=device)
+    return policy, policy.env_config["control"]["a_scaling"]
 
 
 def main(argv=None) -> dict:

@@ -43,6 +43,7 @@ def test_smoke_train_three_independent_learners(tmp_path):
     assert steps[-1] == 256
     policy = load_follower_policy(run / "best.pt")
     assert isinstance(policy, FollowerPolicy) and len(policy.actors) == 3
+    assert policy.env_config == trainer.env_cfg.to_dict()        # the config it was trained on travels with it
     resumed = FollowerTrainer(run, resume=True, progress=False, leader_policy=PursuitLeader())
     assert resumed.frames == 256 and all(len(rb) == 256 for rb in resumed.team.buffers)
     assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 16

@@ -40,12 +40,17 @@ def follower_view(batch: TensorDictBase, i: int, group: str = GROUP, terminal_ke
 
 
 class FollowerPolicy(TensorDictModuleBase):
-    """Joint acting module: actor ``i`` maps ``(group, "observation")[..., i, :]`` to its action."""
+    """Joint acting module: actor ``i`` maps ``(group, "observation")[..., i, :]`` to its action.
 
-    def __init__(self, actors: list[nn.Module], group: str = GROUP):
+    ``env_config`` is the env config (as a dict) the actors were trained on, when known: a residual only
+    means what it was trained to mean at that config's ``control.a_scaling``.
+    """
+
+    def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()
         self.actors = nn.ModuleList(actors)
         self.group = group
+        self.env_config = env_config
         self.in_keys = [(group, "observation")]
         self.out_keys = [(group, "action")]
 
@@ -141,7 +146,8 @@ def follower_policy_state(team: FollowerTeam, *, hidden: int, env_config, meta: 
 
 
 def load_follower_policy(path: str | Path, device=None) -> FollowerPolicy:
-    """Load the joint follower policy (reads ``("followers", "observation")``, writes the residual)."""
+    """Load the joint follower policy (reads ``("followers", "observation")``, writes the residual), with the
+    env config it was trained on as ``policy.env_config``."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"follower checkpoint not found: {path} (train one with recipes/sac_followers_per.py)")
@@ -151,4 +157,4 @@ def load_follower_policy(path: str | Path, device=None) -> FollowerPolicy:
         actor = make_actor(state["obs_dim"], 2, state["hidden"], device=device)
         actor.load_state_dict(sd)
         actors.append(actor.eval())
-    return FollowerPolicy(actors)
+    return FollowerPolicy(actors, env_config=state.get("env_config"))
