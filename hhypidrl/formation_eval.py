@@ -42,19 +42,23 @@ class ZeroResidual(TensorDictModuleBase):
 
 
 class DampingResidual(TensorDictModuleBase):
-    """A hand-written residual ``a = clip(-c * e_dot, -1, 1)`` from the PD's derivative estimate
-    ``("followers", "error_rate")``: it removes ``c * a_scaling`` of the derivative gain ``K_d``, as far
-    as the residual's authority allows. A reference point for what a learned residual could reach
-    (docs/followers.md); it reads the controller's state, which the learned actor sees only through its
-    observation."""
+    """A hand-written residual ``a = clip(k e - c e_dot, -1, 1)`` from the PD's error and derivative estimate
+    (``("followers", "error")``, ``("followers", "error_rate")``): it adds ``k a_scaling`` to ``K_p`` and removes
+    ``c a_scaling`` from ``K_d``, as far as the residual's authority allows (``k = 0``: pure damping removal).
+    A reference point for what a learned residual could reach (docs/followers.md); it reads the controller's
+    state, which the learned actor sees only through its observation."""
 
-    def __init__(self, c: float = 1.0):
+    def __init__(self, c: float = 1.0, k: float = 0.0):
         super().__init__()
-        self.c = float(c)
-        self.in_keys, self.out_keys = [("followers", "error_rate")], [("followers", "action")]
+        self.c, self.k = float(c), float(k)
+        self.in_keys = [("followers", "error"), ("followers", "error_rate")]
+        self.out_keys = [("followers", "action")]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], (-self.c * tensordict.get(self.in_keys[0])).clamp(-1.0, 1.0))
+        a = -self.c * tensordict.get(self.in_keys[1])
+        if self.k:
+            a = a + self.k * tensordict.get(self.in_keys[0])
+        tensordict.set(self.out_keys[0], a.clamp(-1.0, 1.0))
         return tensordict
 
 

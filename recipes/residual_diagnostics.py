@@ -7,7 +7,8 @@ Part 1 (always), shipped leader, deterministic, nominal: on the test episodes (`
 ``--seed``) and on the trainers' validation episodes (100 from seed 12345), for triangle and line:
 FF + PD; the learned residual ``--followers`` (default: the shipped one);
 FF + PD plus the hand-written :class:`~hhypidrl.formation_eval.DampingResidual`
-``a = clip(-c e_dot, -1, 1)`` for each ``--damping c``; FF + PD with other gains (``--gains kp:kd``); each with its paired difference to FF + PD on the
+``a = clip(-c e_dot, -1, 1)`` for each ``--damping c``, and ``a = clip(k e - c e_dot, -1, 1)`` for each
+``--linear k:c``; FF + PD with other gains (``--gains kp:kd``); each with its paired difference to FF + PD on the
 same test episodes (mean and 95 % interval of the per-episode differences).
 Then the per-follower returns (reward summed over the episode, and per reward term) of FF + PD and of
 the first damping residual on 100 episodes of seed 7 (triangle): is the reward aligned with AvgPosErr?
@@ -54,6 +55,9 @@ def controllers(args) -> list[tuple[str, dict, object]]:
     if args.followers is not None and args.followers.exists():
         rows.append((f"FF + PD + learned residual ({args.followers.name})", {}, load_follower_policy(args.followers)))
     rows += [(f"FF + PD + damping residual c = {c:g}", {}, DampingResidual(c)) for c in args.damping]
+    for pair in args.linear:
+        k, c = (float(x) for x in pair.split(":"))
+        rows.append((f"FF + PD + linear residual k = {k:g}, c = {c:g}", {}, DampingResidual(c, k=k)))
     for pair in args.gains:
         kp, kd = (float(x) for x in pair.split(":"))
         rows.append((f"FF + PD, K_p = {kp:g}, K_d = {kd:g}", {"use_rl": False, "kp": kp, "kd": kd}, None))
@@ -182,7 +186,9 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--damping", type=float, nargs="+", default=[1.0, 0.5], help="c of the damping residual rows")
-    p.add_argument("--gains", nargs="*", default=["5:0.5", "7.5:1.5", "7.5:0.5"], metavar="KP:KD")
+    p.add_argument("--linear", nargs="*", default=["5:1.5"], metavar="K:C",
+                   help="rows with the residual a = clip(k e - c e_dot): K_p + k, K_d - c within its authority")
+    p.add_argument("--gains", nargs="*", default=["5:0.5", "7.5:1.5", "7.5:0.5", "10:0"], metavar="KP:KD")
     p.add_argument("--critic", type=Path, nargs="*", default=[], help="trainer checkpoints (last.pt) to probe")
     p.add_argument("--followers", type=Path, default=shipped_followers_path(),
                    help="a learned residual to test beside the others (default: the shipped one, if any)")

@@ -163,3 +163,10 @@ def test_damping_residual_cancels_part_of_the_derivative_gain():
     with_res = hm_drl_command(action=action[:, [0, 2]], control=ControlConfig(), **kw)["v_local"]
     lower_kd = hm_drl_command(action=torch.zeros_like(small), control=ControlConfig(kd=1.0), **kw)["v_local"]
     assert torch.allclose(with_res, lower_kd, atol=1e-6)
+    # with a proportional part k: the same command as K_p + k, K_d - c
+    td = TensorDict({"followers": TensorDict(error=kw["error"], error_rate=small, batch_size=[1, 2])}, batch_size=[1])
+    action = DampingResidual(0.5, k=2.0)(td)["followers", "action"]
+    assert torch.allclose(action, 2.0 * kw["error"] - 0.5 * small)
+    with_res = hm_drl_command(action=action, control=ControlConfig(), **kw)["v_local"]
+    retuned = hm_drl_command(action=torch.zeros_like(small), control=ControlConfig(kp=7.0, kd=1.0), **kw)["v_local"]
+    assert torch.allclose(with_res, retuned, atol=1e-6)

@@ -1,0 +1,67 @@
+"""Certified tracking bounds (hhypidrl.oracle) against problems with a known optimum."""
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from hhypidrl.oracle import dual_bound, greedy_pursuit, tracking_bounds
+
+R, T = 0.5, 20
+
+
+def test_straight_path_faster_than_the_limit_has_error_r_t():
+    # desired runs away at 2r per step from the start: best is to chase at full speed, e_t = r t
+    d = torch.stack((2 * R * torch.arange(1, T + 1.0), torch.zeros(T)), -1).unsqueeze(0)
+    b = tracking_bounds(torch.zeros(1, 2), d, torch.ones(1, T, dtype=torch.bool), R, iters=4000)
+    best = R * T * (T + 1) / 2
+    assert float(b["lower"]) <= best + 1e-9 <= float(b["upper"]) + 2e-9
+    assert float(b["upper"]) == pytest.approx(best) and float(b["lower"]) == pytest.approx(best, rel=0.01)
+
+
+def test_fixed_target_is_reached_at_full_speed_and_masked_steps_do_not_count():
+    d = torch.tensor([3.0, 0.0]).expand(T, 2).unsqueeze(0)
+    valid = torch.ones(1, T, dtype=torch.bool)
+    b = tracking_bounds(torch.zeros(1, 2), d, valid, R, iters=2000)
+    assert float(b["lower"]) == pytest.approx(2.5 + 2.0 + 1.5 + 1.0 + 0.5, abs=1e-6)
+    valid[:, 3:] = False                                            # only e_1..e_3 = 2.5, 2, 1.5
+    b = tracking_bounds(torch.zeros(1, 2), d, valid, R, iters=2000)
+    assert float(b["lower"]) == pytest.approx(6.0, abs=1e-6) and float(b["upper"]) == pytest.approx(6.0, abs=1e-6)
+
+
+def test_cutting_corners_beats_greedy_pursuit_on_a_fast_circle():
+    th = 0.5 * torch.arange(1, T + 1.0)
+    d = torch.stack((2 * torch.cos(th), 2 * torch.sin(th)), -1).unsqueeze(0)
+    p0 = torch.tensor([[2.0, 0.0]])
+    b = tracking_bounds(p0, d, torch.ones(1, T, dtype=torch.bool), R, iters=2000)
+    assert float(b["upper"]) - float(b["lower"]) < 1e-6 and float(b["upper"]) < 0.8 * float(b["greedy"])
+    steps = greedy_pursuit(p0, d, R)
+    assert float(steps.norm(dim=-1).max()) <= R + 1e-12
+
+
+def test_any_multiplier_gives_a_lower_bound():
+    g = torch.Generator().manual_seed(0)
+    p0, d = torch.randn(8, 2, generator=g), torch.randn(8, T, 2, generator=g).cumsum(1)
+    valid = torch.ones(8, T, dtype=torch.bool)
+    achieved = (p0.unsqueeze(1) + greedy_pursuit(p0, d, R).cumsum(1) - d).norm(dim=-1).sum(-1)
+    for _ in range(5):
+        lam = 3 * torch.randn(8, T, 2, generator=g)                 # projected inside: still a bound
+        assert bool((dual_bound(lam, p0, d, valid, R) <= achieved + 1e-9).all())
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="step"):
+        tracking_bounds(torch.zeros(1, 2), torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool), 0.0)
+    with pytest.raises(ValueError, match="shapes"):
+        tracking_bounds(torch.zeros(2, 2), torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool), R)
+
+
+def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
+    path = Path(__file__).resolve().parents[1] / "recipes" / "tracking_bound.py"
+    spec = importlib.util.spec_from_file_location("tracking_bound_recipe", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    (row,) = mod.main(["--formations", "triangle", "--episodes", "4", "--iters", "200", "--out", str(tmp_path)])
+    assert row["lower"] <= row["upper"] + 1e-9 <= row["greedy"] + 2e-9 and row["upper"] < row["ff_pd"]
+    assert math.isfinite(row["lower"]) and (tmp_path / "bound.md").read_text().count("| triangle |") == 1
