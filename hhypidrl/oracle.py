@@ -9,7 +9,8 @@ Its desired position ``d_t`` depends only on the leader. The least possible erro
 is a convex problem; knowing the whole future path (an oracle) and ignoring collisions only make it easier,
 so ``E*`` bounds every controller from below: feed-forward, PD, a learned residual, anything.
 
-Both sides are computed. Any feasible ``u`` gives an upper bound. Any ``lambda_t`` with ``||lambda_t|| <= 1`` gives a lower bound through the dual:
+Both sides are computed. Any feasible ``u`` gives an upper bound. Any ``lambda_t`` with ``||lambda_t|| <= 1``
+gives a lower bound through the dual:
 
     E* >= g(lambda) = sum_t lambda_t . (p_0 - d_t) - r sum_k ||Lambda_k||,   Lambda_k = sum_{t>k} lambda_t
 

@@ -13,6 +13,7 @@ the lower and upper bound on AvgPosErr, the greedy pursuit at full speed, and FF
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -103,7 +104,7 @@ def main(argv=None) -> list[dict]:
     leader = load_leader_policy()
     rows = [bound(f, args, leader) for f in args.formations]
     if args.out is not None:
-        command = "python recipes/tracking_bound.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+        command = "python recipes/tracking_bound.py " + " ".join(sys.argv[1:] if argv is None else argv)
         args.out.mkdir(parents=True, exist_ok=True)
         write_json({"command": command, "rows": rows}, args.out / "bound.json")
         (args.out / "bound.md").write_text(markdown(rows, command))
