@@ -2,13 +2,18 @@
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
 
-Rolls out FF + PD on the test episodes (shipped leader, deterministic, nominal: ``--episodes`` from
-``--seed``, the episodes of every Table 6 figure), keeps each follower's start and desired path (the
-leader's, so the same for every controller) and computes, per episode and follower, certified bounds on
-the least error sum a follower limited to ``v_f,max`` could reach knowing the whole path in advance
-(:func:`hhypidrl.oracle.tracking_bounds`). Episodes keep the lengths the leader gives them (a controller
-that meets the success criterion does not collide). Prints and writes ``bound.json`` and ``bound.md``:
-the lower and upper bound on AvgPosErr, the greedy pursuit at full speed, and FF + PD from the same rollout.
+Part 1: rolls out FF + PD on the test episodes (shipped leader, deterministic, nominal: ``--episodes`` from
+``--seed``, the episodes of every Table 6 figure) with collisions switched off, so that every episode has
+the length the leader gives it (reached, left the region, or 300 steps; a controller that meets the
+success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
+for every controller) and computes, per episode and follower, certified bounds on the least error sum a
+follower limited to ``v_f,max`` could reach knowing the whole path in advance
+(:func:`hhypidrl.oracle.tracking_bounds`), and the error of greedy pursuit at full speed.
+
+Part 2: FF + PD plus :class:`PreviewResidual`, the residual that knows the leader's next move and
+cancels the error in one step as far as its authority ``a_scaling`` allows (``--authority``), tested like
+every controller (collisions on). It shows what perfect one-step anticipation is worth at the paper's
+``a_scaling = 1 m/s``. Prints and writes ``bound.json`` and ``bound.md``.
 """
 from __future__ import annotations
 
@@ -18,11 +23,17 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
+from hhypidrl.control import hm_drl_command
 from hhypidrl.envs import make_formation_env
-from hhypidrl.formation_eval import ZeroResidual
+from hhypidrl.formation_eval import ZeroResidual, evaluate
+from hhypidrl.formations import desired_positions
+from hhypidrl.geometry import world_to_local
+from hhypidrl.kinematics import ackermann_step
 from hhypidrl.oracle import tracking_bounds
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
@@ -31,11 +42,63 @@ from hhypidrl.stats import mean_ci
 PAPER = {"triangle": 0.191}
 
 
-def episodes(formation: str, n: int, seed: int, leader) -> dict:
-    """FF + PD on ``n`` test episodes: starts ``[E, N, 2]``, desired paths ``[E, T, N, 2]``, step mask
-    ``[E, T]`` and the per-step formation-mean position error ``[E, T]``."""
+class PreviewResidual(TensorDictModuleBase):
+    """A residual that cheats: it runs the env's leader policy and kinematics to know the desired positions
+    after this step, ``d_{t+1}``, and asks for ``(d_{t+1} - p_t) / dt`` (deadbeat), i.e. the residual
+    ``clip((v* - v_ff+pd) / a_scaling, -1, 1)`` in ``O_L``. Nominal conditions only (true leader state)."""
+
+    def __init__(self, env):
+        super().__init__()
+        self.env = env.base_env if hasattr(env, "base_env") else env
+        self.in_keys = ["leader_pose", "leader_speed", "leader_steer", "leader_omega", "leader_alpha",
+                        "leader_observation", ("followers", "position"), ("followers", "error"),
+                        ("followers", "error_rate")]
+        self.out_keys = [("followers", "action")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        cfg = self.env.config
+        lead, dt = cfg.leader, cfg.world.dt
+        pose, v, phi = td.get("leader_pose"), td.get("leader_speed")[:, 0], td.get("leader_steer")[:, 0]
+        a = self.env.leader_action(td.get("leader_observation"))
+        x, y, th, _, _ = ackermann_step(pose[:, 0], pose[:, 1], pose[:, 2], v, phi, a[:, 0], a[:, 1], dt=dt,
+                                        wheelbase=lead.wheelbase, max_speed=lead.max_speed,
+                                        max_accel=lead.max_accel, max_steer=lead.max_steer,
+                                        max_steer_rate=lead.max_steer_rate)
+        d_next = desired_positions(torch.stack((x, y), -1), th, self.env.offsets)
+        f = td.get("followers")
+        v_star = world_to_local((d_next - f.get("position")) / dt, pose[:, 2].unsqueeze(-1))
+        base = hm_drl_command(error=f.get("error"), error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
+                              leader_v=v, omega=td.get("leader_omega")[:, 0], alpha=td.get("leader_alpha")[:, 0],
+                              offsets=self.env.offsets, action=torch.zeros_like(v_star), dt=dt,
+                              control=cfg.control.replace(use_rl=False), follower=cfg.follower)["v_local"]
+        td.set(self.out_keys[0], ((v_star - base) / cfg.control.a_scaling).clamp(-1.0, 1.0))
+        return td
+
+
+def test_config(formation: str, **control) -> FormationEnvConfig:
     cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True)
-    cfg = cfg.replace(control=cfg.control.replace(use_rl=False))
+    return cfg.replace(control=cfg.control.replace(**control))
+
+
+def preview_rows(formation: str, args, leader) -> list[dict]:
+    """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
+    rows = []
+    for scale in args.authority:
+        env = make_formation_env(test_config(formation, a_scaling=scale), num_envs=args.episodes, leader_policy=leader)
+        s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
+                        chunk=args.episodes)
+        rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
+                                                             "success_rate")}})
+        print(f"{formation:8s} FF + PD + preview residual, a_scaling {scale:g}: AvgPosErr {s['avg_pos_err']:.3f}, "
+              f"AvgDistErr {s['avg_dist_err']:.3f}, success {100 * s['success_rate']:.1f} %", flush=True)
+    return rows
+
+
+def episodes(formation: str, n: int, seed: int, leader) -> dict:
+    """FF + PD on ``n`` test episodes, collisions off: starts ``[E, N, 2]``, desired paths ``[E, T, N, 2]``,
+    step mask ``[E, T]`` and the per-step formation-mean position error ``[E, T]``."""
+    cfg = test_config(formation, use_rl=False)
+    cfg = cfg.replace(follower=cfg.follower.replace(collide_follower=0.0, collide_leader=0.0))
     env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
     env.set_seed(seed)
     with torch.no_grad():
@@ -45,10 +108,9 @@ def episodes(formation: str, n: int, seed: int, leader) -> dict:
     nxt = ro.get("next")
     done = nxt.get("done")[..., 0]
     valid = ~((done.long().cumsum(-1) - done.long()) > 0)
-    collided = (nxt.get("collision")[..., 0] & valid).any(-1)
     return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
             "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
-            "collided": collided, "step": cfg.follower.max_speed * cfg.world.dt}
+            "step": cfg.follower.max_speed * cfg.world.dt}
 
 
 def bound(formation: str, args, leader) -> dict:
@@ -63,8 +125,7 @@ def bound(formation: str, args, leader) -> dict:
     per_episode = {k: v.reshape(e, n).sum(-1) / (n * steps) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / steps
     row = {"formation": formation, "episodes": e, "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
-           "ff_pd_collisions": int(ep["collided"].sum()), "step_limit_m": ep["step"],
-           "paper_avg_pos_err": PAPER.get(formation)}
+           "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
         row[k], row[k + "_ci95"] = mean_ci(v)
     row["gap_max"] = float((b["upper"] - b["lower"]).max())
@@ -72,20 +133,29 @@ def bound(formation: str, args, leader) -> dict:
                                                   if formation in PAPER else None)
     print(f"{formation:8s} AvgPosErr: lower bound {row['lower']:.4f}, upper {row['upper']:.4f}, greedy "
           f"{row['greedy']:.3f}, FF + PD {row['ff_pd']:.3f} ({wall:.1f} s)", flush=True)
+    row["preview"] = preview_rows(formation, args, leader)
     return row
 
 
 def markdown(rows: list[dict], command: str) -> str:
-    lines = [f"Command: `{command}`; FF + PD rollouts of the test episodes (shipped leader, deterministic, nominal).",
+    lines = [f"Command: `{command}`; test episodes, shipped leader, deterministic, nominal. AvgPosErr [m].",
              "",
-             "| formation | episodes (seed) | lowest possible AvgPosErr: certified lower bound | reached by a path "
-             "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout) | paper HM-DRL | solve |",
+             "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
+             "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout, collisions off) | paper HM-DRL "
+             "| solve |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = f"{r['paper_avg_pos_err']:.3f}" if r["paper_avg_pos_err"] is not None else "—"
         lines.append(f"| {r['formation']} | {r['episodes']} ({r['seed']}) | {r['lower']:.4f} | {r['upper']:.4f} | "
                      f"{r['greedy']:.3f} | {r['ff_pd']:.3f} ± {r['ff_pd_ci95']:.3f} | {paper} | "
                      f"{r['iters']} iterations, {r['solve_wall_s']:.0f} s |")
+    lines += ["", "FF + PD + preview residual (knows the leader's next move; deadbeat within its authority), "
+              "tested like every controller:", "",
+              "| formation | a_scaling [m/s] | AvgPosErr [m] | AvgDistErr [m] | success [%] |", "|---|---|---|---|---|"]
+    for r in rows:
+        for q in r["preview"]:
+            lines.append(f"| {r['formation']} | {q['a_scaling']:g} | {q['avg_pos_err']:.3f} ± {q['avg_pos_err_ci95']:.3f} "
+                         f"| {q['avg_dist_err']:.3f} | {100 * q['success_rate']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -95,6 +165,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--iters", type=int, default=4000, help="primal-dual iterations")
+    p.add_argument("--authority", type=float, nargs="*", default=[1.0, 2.0, 100.0],
+                   help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)

@@ -57,11 +57,34 @@ def test_bad_input_is_named():
         tracking_bounds(torch.zeros(2, 2), torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool), R)
 
 
-def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
+def _recipe():
     path = Path(__file__).resolve().parents[1] / "recipes" / "tracking_bound.py"
     spec = importlib.util.spec_from_file_location("tracking_bound_recipe", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    (row,) = mod.main(["--formations", "triangle", "--episodes", "4", "--iters", "200", "--out", str(tmp_path)])
+    return mod
+
+
+def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
+    (row,) = _recipe().main(["--formations", "triangle", "--episodes", "4", "--iters", "200", "--authority", "1",
+                             "--out", str(tmp_path)])
     assert row["lower"] <= row["upper"] + 1e-9 <= row["greedy"] + 2e-9 and row["upper"] < row["ff_pd"]
-    assert math.isfinite(row["lower"]) and (tmp_path / "bound.md").read_text().count("| triangle |") == 1
+    assert math.isfinite(row["lower"]) and [q["a_scaling"] for q in row["preview"]] == [1.0]
+    assert (tmp_path / "bound.md").read_text().count("| triangle |") == 2
+
+
+def test_preview_residual_predicts_the_leader_exactly():
+    # with unlimited authority and speed, the deadbeat preview residual lands every follower on its slot
+    from hhypidrl.agents.leader import load_leader_policy
+    from hhypidrl.envs import make_formation_env
+    mod = _recipe()
+    cfg = mod.test_config("triangle", a_scaling=1e4)
+    cfg = cfg.replace(follower=cfg.follower.replace(max_speed=1e4))
+    env = make_formation_env(cfg, num_envs=3, leader_policy=load_leader_policy())
+    env.set_seed(0)
+    td = env.reset()
+    assert float(td["followers", "position_error"].max()) > 0.05          # spawned off the slots
+    policy = mod.PreviewResidual(env)
+    for _ in range(5):
+        td = env.step(policy(td))["next"]
+        assert float(td["followers", "position_error"].max()) < 1e-3
