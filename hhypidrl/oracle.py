@@ -100,3 +100,60 @@ def tracking_bounds(p0: torch.Tensor, desired: torch.Tensor, valid: torch.Tensor
     lower = dual_bound(lam, p0, desired, valid, step)
     upper = torch.minimum(greedy, score(feasible_steps(p, p0, step)))
     return {"lower": lower, "upper": upper, "greedy": greedy}
+
+
+def simulate_hybrid_followers(action: torch.Tensor, start: dict, leader: dict, offsets: torch.Tensor,
+                              dt: float, control, follower) -> torch.Tensor:
+    """Follower positions ``[E, T, N, 2]`` after each step under FF + PD + the residual ``action [E, T, N, 2]``
+    (in ``[-1, 1]``), nominal conditions: the env's own pure functions, step by step, differentiable.
+
+    ``start``: ``position, error, error_rate`` at reset (``[E, N, 2]``). ``leader``: per step ``t = 0..T-1`` the
+    state the command is computed from, ``theta, v, omega, alpha`` (``[E, T]``), and after the step the
+    desired positions ``desired [E, T, N, 2]`` and heading ``theta_next [E, T]``.
+    """
+    from .control import error_rate, hm_drl_command, position_error_local
+    p, e, rate = start["position"], start["error"], start["error_rate"]
+    out = []
+    for t in range(action.shape[1]):
+        cmd = hm_drl_command(error=e, error_rate=rate, leader_theta=leader["theta"][:, t], leader_v=leader["v"][:, t],
+                             omega=leader["omega"][:, t], alpha=leader["alpha"][:, t], offsets=offsets,
+                             action=action[:, t], dt=dt, control=control, follower=follower)
+        p = p + cmd["v_world"] * dt
+        e_next = position_error_local(p, leader["desired"][:, t], leader["theta_next"][:, t])
+        rate = error_rate(e_next, e, rate, dt, control)
+        e = e_next
+        out.append(p)
+    return torch.stack(out, 1)
+
+
+def plan_residual(start: dict, leader: dict, valid: torch.Tensor, offsets: torch.Tensor, dt: float, control,
+                  follower, iters: int = 300, lr: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+    """An open-loop residual sequence that knows the whole leader path: ``a = tanh(z)`` optimised by Adam
+    through :func:`simulate_hybrid_followers` to minimise each episode's AvgPosErr (``valid [E, T]``).
+
+    Any sequence is one a residual with this authority could output, so the result is an *achievable*
+    AvgPosErr (an upper bound on the best), not a floor. Returns the actions ``[E, T, N, 2]`` and the
+    per-episode AvgPosErr ``[E]`` they reach in the simulation.
+    """
+    e_, t_, n, _ = leader["desired"].shape
+    z = torch.zeros(e_, t_, n, 2, dtype=leader["desired"].dtype, requires_grad=True)
+    opt = torch.optim.Adam([z], lr=lr)
+    w = valid.to(z.dtype)
+    steps = w.sum(-1)
+    best, best_a = None, None
+    for _ in range(iters + 1):
+        a = torch.tanh(z)
+        err = (simulate_hybrid_followers(a, start, leader, offsets, dt, control, follower)
+               - leader["desired"]).norm(dim=-1).mean(-1)
+        per_episode = (err * w).sum(-1) / steps
+        pe = per_episode.detach()
+        if best is None:
+            best, best_a = pe.clone(), a.detach().clone()
+        else:
+            keep = pe < best
+            best = torch.where(keep, pe, best)
+            best_a = torch.where(keep.view(-1, 1, 1, 1), a.detach(), best_a)
+        opt.zero_grad()
+        per_episode.sum().backward()
+        opt.step()
+    return best_a, best

@@ -13,7 +13,13 @@ follower limited to ``v_f,max`` could reach knowing the whole path in advance
 Part 2: FF + PD plus :class:`PreviewResidual`, the residual that knows the leader's next move and
 cancels the error in one step as far as its authority ``a_scaling`` allows (``--authority``), tested like
 every controller (collisions on). It shows what perfect one-step anticipation is worth at the paper's
-``a_scaling = 1 m/s``. Prints and writes ``bound.json`` and ``bound.md``.
+``a_scaling = 1 m/s``.
+
+Part 3 (``--plan-iters``, 0 to skip): a residual that knows the leader's *whole* path, at the paper's
+authority: one open-loop action sequence per episode, optimised through the env's own follower dynamics
+(:func:`hhypidrl.oracle.plan_residual`), then replayed in the env (:class:`OpenLoopResidual`, collisions
+on) and measured like every controller. An achievable AvgPosErr for any residual with ``a_scaling = 1 m/s``.
+Prints and writes ``bound.json`` and ``bound.md``.
 """
 from __future__ import annotations
 
@@ -34,7 +40,7 @@ from hhypidrl.formation_eval import ZeroResidual, evaluate
 from hhypidrl.formations import desired_positions
 from hhypidrl.geometry import world_to_local
 from hhypidrl.kinematics import ackermann_step
-from hhypidrl.oracle import tracking_bounds
+from hhypidrl.oracle import plan_residual, tracking_bounds
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
@@ -75,6 +81,20 @@ class PreviewResidual(TensorDictModuleBase):
         return td
 
 
+class OpenLoopResidual(TensorDictModuleBase):
+    """Replays a fixed action sequence ``[E, T, N, 2]``: world ``i`` at step ``k`` gets ``actions[i, k]``."""
+
+    def __init__(self, actions: torch.Tensor):
+        super().__init__()
+        self.actions = actions.float()
+        self.in_keys, self.out_keys = ["step_count"], [("followers", "action")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        k = td.get("step_count").view(-1).clamp(max=self.actions.shape[1] - 1)
+        td.set(self.out_keys[0], self.actions[torch.arange(k.numel()), k])
+        return td
+
+
 def test_config(formation: str, **control) -> FormationEnvConfig:
     cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True)
     return cfg.replace(control=cfg.control.replace(**control))
@@ -108,9 +128,31 @@ def episodes(formation: str, n: int, seed: int, leader) -> dict:
     nxt = ro.get("next")
     done = nxt.get("done")[..., 0]
     valid = ~((done.long().cumsum(-1) - done.long()) > 0)
+    leader_path = {"theta": ro.get("leader_pose")[..., 2], "v": ro.get("leader_speed")[..., 0],
+                   "omega": ro.get("leader_omega")[..., 0], "alpha": ro.get("leader_alpha")[..., 0],
+                   "desired": nxt.get(("followers", "desired_position")), "theta_next": nxt.get("leader_pose")[..., 2]}
     return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
             "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
-            "step": cfg.follower.max_speed * cfg.world.dt}
+            "step": cfg.follower.max_speed * cfg.world.dt, "leader_path": {k: v.double() for k, v in leader_path.items()},
+            "start": {k: first.get(("followers", k)).double() for k in ("position", "error", "error_rate")},
+            "offsets": env.base_env.offsets.double()}
+
+
+def planned_row(formation: str, ep: dict, args, leader) -> dict:
+    """Part 3: plan the open-loop residual at ``a_scaling = 1`` on these episodes, replay it in the env."""
+    cfg = test_config(formation)
+    t0 = time.perf_counter()
+    actions, simulated = plan_residual(ep["start"], ep["leader_path"], ep["valid"], ep["offsets"], cfg.world.dt,
+                                       cfg.control, cfg.follower, iters=args.plan_iters)
+    wall = time.perf_counter() - t0
+    env = make_formation_env(cfg, num_envs=args.episodes, leader_policy=leader)
+    s, _ = evaluate(lambda b: env, args.episodes, policy=OpenLoopResidual(actions), seed=args.seed, chunk=args.episodes)
+    print(f"{formation:8s} FF + PD + planned open-loop residual (a_scaling 1): AvgPosErr {s['avg_pos_err']:.3f} in the "
+          f"env ({float(simulated.mean()):.3f} simulated), success {100 * s['success_rate']:.1f} % ({wall:.0f} s)",
+          flush=True)
+    return {"a_scaling": cfg.control.a_scaling, "iters": args.plan_iters, "plan_wall_s": wall,
+            "simulated_avg_pos_err": float(simulated.mean()),
+            **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate", "collided_rate")}}
 
 
 def bound(formation: str, args, leader) -> dict:
@@ -134,6 +176,7 @@ def bound(formation: str, args, leader) -> dict:
     print(f"{formation:8s} AvgPosErr: lower bound {row['lower']:.4f}, upper {row['upper']:.4f}, greedy "
           f"{row['greedy']:.3f}, FF + PD {row['ff_pd']:.3f} ({wall:.1f} s)", flush=True)
     row["preview"] = preview_rows(formation, args, leader)
+    row["planned"] = planned_row(formation, ep, args, leader) if args.plan_iters > 0 else None
     return row
 
 
@@ -156,6 +199,17 @@ def markdown(rows: list[dict], command: str) -> str:
         for q in r["preview"]:
             lines.append(f"| {r['formation']} | {q['a_scaling']:g} | {q['avg_pos_err']:.3f} ± {q['avg_pos_err_ci95']:.3f} "
                          f"| {q['avg_dist_err']:.3f} | {100 * q['success_rate']:.1f} |")
+    planned = [r for r in rows if r["planned"]]
+    if planned:
+        lines += ["", "FF + PD + planned open-loop residual at a_scaling = 1 m/s (knows the leader's whole path; "
+                  "optimised per episode, replayed in the env):", "",
+                  "| formation | AvgPosErr [m], env | simulated | AvgDistErr [m] | success [%] | plan |",
+                  "|---|---|---|---|---|---|"]
+        for r in planned:
+            q = r["planned"]
+            lines.append(f"| {r['formation']} | {q['avg_pos_err']:.3f} ± {q['avg_pos_err_ci95']:.3f} | "
+                         f"{q['simulated_avg_pos_err']:.3f} | {q['avg_dist_err']:.3f} | {100 * q['success_rate']:.1f} | "
+                         f"{q['iters']} Adam steps, {q['plan_wall_s']:.0f} s |")
     return "\n".join(lines) + "\n"
 
 
@@ -167,11 +221,12 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=4000, help="primal-dual iterations")
     p.add_argument("--authority", type=float, nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
+    p.add_argument("--plan-iters", type=int, default=150, help="Adam steps of the planned residual (0: skip part 3)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
-    if args.episodes < 1 or args.iters < 1:
-        raise SystemExit("error: --episodes and --iters must be >= 1")
+    if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
+        raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
     torch.set_num_threads(args.threads)
     leader = load_leader_policy()
     rows = [bound(f, args, leader) for f in args.formations]

@@ -67,10 +67,28 @@ def _recipe():
 
 def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
     (row,) = _recipe().main(["--formations", "triangle", "--episodes", "4", "--iters", "200", "--authority", "1",
-                             "--out", str(tmp_path)])
+                             "--plan-iters", "5", "--out", str(tmp_path)])
     assert row["lower"] <= row["upper"] + 1e-9 <= row["greedy"] + 2e-9 and row["upper"] < row["ff_pd"]
     assert math.isfinite(row["lower"]) and [q["a_scaling"] for q in row["preview"]] == [1.0]
-    assert (tmp_path / "bound.md").read_text().count("| triangle |") == 2
+    planned = row["planned"]
+    # five Adam steps already lower the error; the env replay measures what the simulation predicted
+    assert planned["avg_pos_err"] < row["ff_pd"] and planned["avg_pos_err"] == pytest.approx(
+        planned["simulated_avg_pos_err"], abs=1e-4)
+    assert (tmp_path / "bound.md").read_text().count("| triangle |") == 3
+
+
+def test_simulated_followers_match_the_env():
+    """simulate_hybrid_followers with a zero residual reproduces the env's FF + PD rollout."""
+    from hhypidrl.agents.leader import load_leader_policy
+    from hhypidrl.oracle import simulate_hybrid_followers
+    mod = _recipe()
+    ep = mod.episodes("line", 3, 5, load_leader_policy())
+    cfg = mod.test_config("line")
+    p = simulate_hybrid_followers(torch.zeros_like(ep["leader_path"]["desired"]), ep["start"], ep["leader_path"],
+                                  ep["offsets"], cfg.world.dt, cfg.control, cfg.follower)
+    err = ((p - ep["leader_path"]["desired"]).norm(dim=-1).mean(-1) * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
+    ffpd = (ep["pos_err"] * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
+    assert torch.allclose(err.float(), ffpd, atol=1e-5)
 
 
 def test_preview_residual_predicts_the_leader_exactly():
