@@ -149,10 +149,13 @@ def aggregate(results: dict[str, dict]) -> list[dict]:
             values = [r["test"][key] for r in runs]
             if len(runs) > 1:
                 row[key], row[key + "_ci95"] = mean_ci(values, dist="t")
+                if key == "success_rate":              # a rate stays in [0, 1]: clip the interval for display
+                    row["success_rate_interval"] = (max(0.0, row[key] - row[key + "_ci95"]),
+                                                    min(1.0, row[key] + row[key + "_ci95"]))
             elif key == "success_rate":
                 t = runs[0]["test"]
                 row[key], row[key + "_ci95"] = t[key], (t["success_rate_ci95_high"] - t["success_rate_ci95_low"]) / 2
-                row["success_rate_wilson"] = (t["success_rate_ci95_low"], t["success_rate_ci95_high"])
+                row["success_rate_interval"] = (t["success_rate_ci95_low"], t["success_rate_ci95_high"])
             else:
                 row[key], row[key + "_ci95"] = values[0], runs[0]["test"][key + "_ci95"]
         train = [r["train"]["wall_s"] for r in runs if "train" in r]
@@ -164,8 +167,8 @@ def aggregate(results: dict[str, dict]) -> list[dict]:
 def _fmt(row: dict, key: str, scale: float) -> str:
     m, h = row[key] * scale, row[key + "_ci95"] * scale
     digits = 1 if scale == 100.0 else 3
-    if key == "success_rate" and "success_rate_wilson" in row:
-        lo, hi = (100 * x for x in row["success_rate_wilson"])
+    if key == "success_rate":
+        lo, hi = (100 * x for x in row["success_rate_interval"])
         return f"{m:.1f} [{lo:.1f}, {hi:.1f}]"
     return f"{m:.{digits}f}" if math.isnan(h) else f"{m:.{digits}f} ± {h:.{digits}f}"
 
@@ -181,8 +184,8 @@ def markdown_table(rows: list[dict], args) -> str:
         lines.append(f"| {r['formation']} | {r['condition']} | {label} | {ctrl} | {r['runs']} ({r['over']}) | "
                      + " | ".join(_fmt(r, k, s) for k, _, s in METRICS) + f" | {ptxt} | {r['train_min_per_run']:.1f} |")
     note = (f"\n{args.episodes} test episodes per run from seed {args.test_seed}; intervals are 95 %: over training "
-            "seeds (Student's t, n − 1 degrees of freedom) where a case has several runs, else over that run's "
-            "test episodes (normal for errors, Wilson for success). The paper's figures are one run of 20 "
+            "seeds (Student's t, n − 1 degrees of freedom; success clipped to [0, 100]) where a case has several "
+            "runs, else over that run's test episodes (normal for errors, Wilson for success). The paper's figures are one run of 20 "
             "episodes, triangle, nominal.\n")
     return "\n".join(lines) + "\n" + note + _full_vs_ffpd(rows)
 

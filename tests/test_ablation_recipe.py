@@ -53,5 +53,7 @@ def test_aggregate_uses_student_t_over_seeds_and_states_the_verdict():
     assert full["runs"] == 3 and full["over"] == "seeds"
     assert full["avg_pos_err"] == pytest.approx(0.22) and full["avg_pos_err_ci95"] == pytest.approx(0.04968, abs=1e-4)
     assert rows["ff+pd"]["over"] == "episodes" and rows["ff+pd"]["avg_pos_err_ci95"] == 0.01
+    assert full["success_rate_interval"] == (1.0, 1.0) and rows["ff+pd"]["success_rate_interval"] == (0.98, 1.0)
+    assert abl._fmt(full, "success_rate", 100.0) == "100.0 [100.0, 100.0]"
     verdict = abl._full_vs_ffpd(list(rows.values()))
     assert "-0.080 m" in verdict and "lower" in verdict
