@@ -205,6 +205,16 @@ def _full_vs_ffpd(rows: list[dict]) -> str:
     return ("\n④ against FF + PD:\n" + "\n".join(out) + "\n") if out else ""
 
 
+def _error_bar(row: dict | None, key: str, scale: float) -> tuple[float, float]:
+    """Distances below and above the bar: the 95 % interval (for success, the clipped one)."""
+    if row is None or math.isnan(row[key + "_ci95"]):
+        return 0.0, 0.0
+    if key == "success_rate":
+        lo, hi = row["success_rate_interval"]
+        return max(0.0, row[key] - lo) * scale, max(0.0, hi - row[key]) * scale   # Wilson at 0 %: lo = 1e-18
+    return row[key + "_ci95"] * scale, row[key + "_ci95"] * scale
+
+
 def figure(rows: list[dict], path: Path) -> None:
     """Grouped bars (cases x conditions) with 95 % intervals: AvgPosErr and success, one column per formation."""
     import matplotlib
@@ -223,8 +233,8 @@ def figure(rows: list[dict], path: Path) -> None:
                 xs = [c + (k - (len(conds) - 1) / 2) * width for c in range(len(cases))]
                 rs = [by.get((form, cond, c)) for c in cases]
                 ys = [r[key] * scale if r else float("nan") for r in rs]
-                es = [0.0 if (r is None or math.isnan(r[key + "_ci95"])) else r[key + "_ci95"] * scale for r in rs]
-                ax.bar(xs, ys, width, yerr=es, capsize=3, label=cond)
+                lows, highs = zip(*(_error_bar(r, key, scale) for r in rs))
+                ax.bar(xs, ys, width, yerr=[lows, highs], capsize=3, label=cond)
             ax.set_xticks(range(len(cases)), [(CASES[c][0] + " " if CASES[c][0] else "") + c for c in cases],
                           rotation=30, fontsize=8)
             ax.set_ylabel(name)

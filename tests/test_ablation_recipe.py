@@ -57,3 +57,11 @@ def test_aggregate_uses_student_t_over_seeds_and_states_the_verdict():
     assert abl._fmt(full, "success_rate", 100.0) == "100.0 [100.0, 100.0]"
     verdict = abl._full_vs_ffpd(list(rows.values()))
     assert "-0.080 m" in verdict and "lower" in verdict
+
+
+def test_error_bars_are_never_negative():
+    abl = _recipe()
+    zero = {"success_rate": 0.0, "success_rate_ci95": 0.0094, "success_rate_interval": (1.7e-18, 0.0188)}
+    assert abl._error_bar(zero, "success_rate", 100.0) == (0.0, pytest.approx(1.88))
+    err = {"avg_pos_err": 0.3, "avg_pos_err_ci95": float("nan")}
+    assert abl._error_bar(err, "avg_pos_err", 1.0) == (0.0, 0.0) and abl._error_bar(None, "avg_pos_err", 1.0) == (0.0, 0.0)
