@@ -220,6 +220,7 @@ def figure(rows: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
     forms = list(dict.fromkeys(r["formation"] for r in rows))
     conds = list(dict.fromkeys(r["condition"] for r in rows))
     cases = [c for c in CASES if any(r["case"] == c for r in rows)]
@@ -238,6 +239,11 @@ def figure(rows: list[dict], path: Path) -> None:
             ax.set_xticks(range(len(cases)), [(CASES[c][0] + " " if CASES[c][0] else "") + c for c in cases],
                           rotation=30, fontsize=8)
             ax.set_ylabel(name)
+            if key == "avg_pos_err":
+                ax.set_yscale("log")                  # RL only sits at ~5 m; ④ against FF + PD is the story
+                ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y:g}"))
+                ax.yaxis.set_minor_formatter(FuncFormatter(
+                    lambda y, _: f"{y:g}" if round(y, 3) in (0.2, 0.3, 0.5, 2.0, 3.0, 5.0) else ""))
             ax.set_title(f"{form}: {name}")
             ax.grid(axis="y", alpha=0.3)
         axes[0][j].legend(fontsize=8)
