@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import torch
 
+from .control import error_rate, hm_drl_command, position_error_local
+
 
 def _errors(u: torch.Tensor, p0: torch.Tensor, desired: torch.Tensor) -> torch.Tensor:
     """``||p_t - d_t||`` for ``t = 1..T`` (``[P, T]``) from the steps ``u [P, T, 2]``."""
@@ -111,7 +113,6 @@ def simulate_hybrid_followers(action: torch.Tensor, start: dict, leader: dict, o
     state the command is computed from, ``theta, v, omega, alpha`` (``[E, T]``), and after the step the
     desired positions ``desired [E, T, N, 2]`` and heading ``theta_next [E, T]``.
     """
-    from .control import error_rate, hm_drl_command, position_error_local
     p, e, rate = start["position"], start["error"], start["error_rate"]
     out = []
     for t in range(action.shape[1]):
