@@ -39,7 +39,6 @@ from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import ZeroResidual, evaluate
 from hhypidrl.formations import desired_positions
 from hhypidrl.geometry import world_to_local
-from hhypidrl.kinematics import ackermann_step
 from hhypidrl.oracle import plan_residual, tracking_bounds
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
@@ -63,13 +62,9 @@ class PreviewResidual(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         cfg = self.env.config
-        lead, dt = cfg.leader, cfg.world.dt
+        dt = cfg.world.dt
         pose, v, phi = td.get("leader_pose"), td.get("leader_speed")[:, 0], td.get("leader_steer")[:, 0]
-        a = self.env.leader_action(td.get("leader_observation"))
-        x, y, th, _, _ = ackermann_step(pose[:, 0], pose[:, 1], pose[:, 2], v, phi, a[:, 0], a[:, 1], dt=dt,
-                                        wheelbase=lead.wheelbase, max_speed=lead.max_speed,
-                                        max_accel=lead.max_accel, max_steer=lead.max_steer,
-                                        max_steer_rate=lead.max_steer_rate)
+        x, y, th, _, _ = self.env.leader_move(pose, v, phi, self.env.leader_action(td.get("leader_observation")))
         d_next = desired_positions(torch.stack((x, y), -1), th, self.env.offsets)
         f = td.get("followers")
         v_star = world_to_local((d_next - f.get("position")) / dt, pose[:, 2].unsqueeze(-1))

@@ -242,6 +242,14 @@ class FormationEnv(RowResetMerge, EnvBase):
                 "collision": no.clone(), GROUP: followers, "done": no.clone(), "terminated": no.clone(),
                 "truncated": no.clone()}
 
+    def leader_move(self, pose: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, action: torch.Tensor) -> tuple:
+        """One Ackermann step of the leader from ``pose [B, 3]``, speed and steer ``[B]`` under ``action [B, 2]``:
+        ``(x, y, theta, v, phi)`` after it, each ``[B]``."""
+        lead = self.config.leader
+        return ackermann_step(pose[:, 0], pose[:, 1], pose[:, 2], v, phi, action[:, 0], action[:, 1],
+                              dt=self.config.world.dt, wheelbase=lead.wheelbase, max_speed=lead.max_speed,
+                              max_accel=lead.max_accel, max_steer=lead.max_steer, max_steer_rate=lead.max_steer_rate)
+
     def leader_action(self, leader_observation: torch.Tensor) -> torch.Tensor:
         """Run the leader policy on the normalised observation ``[B, 8]`` -> action ``[B, 2]``."""
         cfg = self.config
@@ -272,11 +280,7 @@ class FormationEnv(RowResetMerge, EnvBase):
             d_root["drift"] = tensordict.get("drift")
         p = omni_step(f.get("position"), vel, dt)
         # leader: action from the state at t
-        a = self.leader_action(tensordict.get("leader_observation"))
-        x, y, th, v1, phi1 = ackermann_step(
-            pose[:, 0], pose[:, 1], pose[:, 2], v, phi, a[:, 0], a[:, 1], dt=dt, wheelbase=lead.wheelbase,
-            max_speed=lead.max_speed, max_accel=lead.max_accel, max_steer=lead.max_steer,
-            max_steer_rate=lead.max_steer_rate)
+        x, y, th, v1, phi1 = self.leader_move(pose, v, phi, self.leader_action(tensordict.get("leader_observation")))
         pose1 = torch.stack((x, y, th), -1)
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
         alpha1 = leader_angular_acceleration(omega1, omega, dt)
