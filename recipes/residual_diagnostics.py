@@ -114,8 +114,8 @@ def critic_report(path: Path, ro: TensorDict, valid: torch.Tensor, c: float) -> 
     """Part 2 for one trainer checkpoint (triangle, 3 followers)."""
     state = torch.load(path, map_location="cpu", weights_only=False)
     cfg = json.loads((path.parent / "config.json").read_text())["train"] if (path.parent / "config.json").exists() else {}
-    hidden = cfg.get("hidden", FollowerSACConfig().hidden)
-    team = FollowerTeam(3, follower_obs_dim(3), hidden=hidden, buffer_size=1)
+    team = FollowerTeam(3, follower_obs_dim(3), hidden=cfg.get("hidden", FollowerSACConfig().hidden),
+                        critic=cfg.get("critic", FollowerSACConfig().critic), buffer_size=1)
     team.load_state_dict(state["learner"])
     obs = ro.get(("followers", "observation"))[valid]
     a_star = (-c * ro.get(("followers", "error_rate"))[valid]).clamp(-1.0, 1.0)

@@ -69,7 +69,8 @@ class FollowerTeam:
                  tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
                  alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
                  buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
-                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, terminal_key=None, device=None):
+                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, critic: str = "mlp", terminal_key=None,
+                 device=None):
         if n_followers < 1:
             raise ValueError(f"FollowerTeam needs n_followers >= 1, got {n_followers}")
         self.beta = beta or BetaSchedule()
@@ -78,7 +79,8 @@ class FollowerTeam:
         for _ in range(n_followers):
             agent = make_sac_agent(obs_dim, 2, hidden=hidden, gamma=gamma, tau=tau, actor_lr=actor_lr,
                                    critic_lr=critic_lr, alpha=alpha_init, learn_alpha=True, alpha_lr=alpha_lr,
-                                   target_entropy=target_entropy, loss_cls=CriticWeightedSACLoss, device=device)
+                                   target_entropy=target_entropy, critic=critic, loss_cls=CriticWeightedSACLoss,
+                                   device=device)
             if actor_init_scale != 1.0:
                 _scale_last_layer(agent, actor_init_scale)
             self.agents.append(agent)

@@ -1,6 +1,10 @@
 """SAC built from TorchRL parts: TanhNormal ``ProbabilisticActor``, twin Q-nets, ``SACLoss``
 (TD(0) target) and ``SoftUpdate``. The networks sit in :class:`~._modules.TensorOutModule`, a
-``TensorDictModule`` without a slow per-output path of tensordict 0.14 (docs/performance.md)."""
+``TensorDictModule`` without a slow per-output path of tensordict 0.14 (docs/performance.md).
+
+Two critic forms: ``"mlp"`` (an MLP on ``[s, a]``, the paper's) and ``"quadratic"``
+(:class:`QuadraticAdvantageQ`, ``Q = V(s) + g(s)ᵀa − ½ aᵀP(s)a``, for residuals whose effect on
+the value is small against its variation across states: docs/followers.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -57,12 +61,14 @@ class SACAgent:
 
     @torch.no_grad()
     def set_critic_bias(self, value: float) -> None:
-        """Set the output bias of both Q-nets and their targets to ``value`` (e.g. the discounted
-        mean reward), so the critics start at the right level instead of climbing to it slowly."""
+        """Set the value bias of both Q-nets and their targets to ``value`` (e.g. the discounted
+        mean reward), so the critics start at the right level instead of climbing to it slowly.
+
+        That is the last layer's bias of an MLP critic, ``value_head``'s of a quadratic one."""
         for params in (self.loss.qvalue_network_params, self.loss.target_qvalue_network_params):
             flat = params.flatten_keys()
-            last = [k for k in flat.keys() if k.endswith("bias")][-1]
-            flat[last].fill_(value)
+            biases = [k for k in flat.keys() if k.endswith("bias")]
+            flat[next((k for k in biases if k.endswith("value_head.bias")), biases[-1])].fill_(value)
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(),
@@ -72,6 +78,49 @@ class SACAgent:
         self.loss.load_state_dict(state["loss"])
         for k, o in self.optimizers().items():
             o.load_state_dict(state[f"optim_{k}"])
+
+
+CRITICS = ("mlp", "quadratic")
+
+
+class QuadraticAdvantageQ(nn.Module):
+    """``Q(s, a) = V(s) + g(s)ᵀa − ½ aᵀ L(s) L(s)ᵀ a`` from one MLP on ``s`` (NAF's form, centred at 0).
+
+    ``V(s) = Q(s, 0)`` is the value of no residual, ``g(s) = ∂Q/∂a`` at ``a = 0`` is read off the net
+    directly and ``L`` is lower triangular, so the advantage is concave in ``a``. The state's value and
+    the action's effect have their own outputs: a value that varies a lot across states cannot drown
+    the small action dependence in one shared output, as it can in an MLP on ``[s, a]``.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, device=None):
+        super().__init__()
+        self.act_dim = act_dim
+        self.trunk = MLP(in_features=obs_dim, out_features=hidden, num_cells=[hidden], activation_class=nn.ReLU,
+                         activate_last_layer=True, device=device)
+        self.value_head = nn.Linear(hidden, 1, device=device)
+        self.gain_head = nn.Linear(hidden, act_dim, device=device)
+        self.curvature_head = nn.Linear(hidden, act_dim * act_dim, device=device)
+        self.register_buffer("tril", torch.ones(act_dim, act_dim, device=device).tril())
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        h = self.trunk(obs)
+        lower = self.curvature_head(h).unflatten(-1, (self.act_dim, self.act_dim)) * self.tril
+        lta = (lower * action.unsqueeze(-1)).sum(-2)
+        return (self.value_head(h) + (self.gain_head(h) * action).sum(-1, keepdim=True)
+                - 0.5 * lta.square().sum(-1, keepdim=True))
+
+
+def make_critic(obs_dim: int, act_dim: int, hidden: int = 256, *, critic: str = "mlp", obs_key="observation",
+                device=None) -> TensorOutModule:
+    """One Q-net ``(s, a) -> "state_action_value"``, ``critic`` one of :data:`CRITICS`."""
+    if critic == "mlp":
+        net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
+                  activation_class=nn.ReLU, device=device)
+    elif critic == "quadratic":
+        net = QuadraticAdvantageQ(obs_dim, act_dim, hidden, device=device)
+    else:
+        raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
+    return TensorOutModule(net, in_keys=[obs_key, "action"], out_keys=["state_action_value"])
 
 
 def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observation", action_key="action",
@@ -89,15 +138,14 @@ def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observ
 def make_sac_agent(obs_dim: int, act_dim: int, *, hidden: int = 256, gamma: float = 0.99, tau: float = 0.005,
                    actor_lr: float = 1e-3, critic_lr: float = 1e-3, alpha: float = 1.0, learn_alpha: bool = True,
                    alpha_lr: float = 3e-4, target_entropy: float | str = "auto", obs_key="observation",
-                   loss_cls: type[SACLoss] = SACLoss, device=None) -> SACAgent:
+                   critic: str = "mlp", loss_cls: type[SACLoss] = SACLoss, device=None) -> SACAgent:
     """SAC with its own optimiser per part (the paper gives actor and critic separate rates).
 
-    ``loss_cls`` is ``SACLoss`` or a subclass (e.g. :class:`~hhypidrl.agents.per.CriticWeightedSACLoss`).
+    ``critic`` is one of :data:`CRITICS`; ``loss_cls`` is ``SACLoss`` or a subclass (e.g.
+    :class:`~hhypidrl.agents.per.CriticWeightedSACLoss`).
     """
     actor = make_actor(obs_dim, act_dim, hidden, obs_key=obs_key, device=device)
-    qnet = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
-               activation_class=nn.ReLU, device=device)
-    qvalue = TensorOutModule(qnet, in_keys=[obs_key, "action"], out_keys=["state_action_value"])
+    qvalue = make_critic(obs_dim, act_dim, hidden, critic=critic, obs_key=obs_key, device=device)
     loss = loss_cls(actor, qvalue, num_qvalue_nets=2, alpha_init=alpha, fixed_alpha=not learn_alpha,
                    target_entropy=target_entropy, action_spec=actor.spec, loss_function="l2")
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)

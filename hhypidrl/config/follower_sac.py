@@ -32,6 +32,9 @@ class FollowerSACConfig(LoopConfig):
     alpha_init: float = param(1.0, lo=0.0, lo_open=True, doc="initial temperature")
     target_entropy: float = param(-1.5, doc="temperature target entropy")
     hidden: int = param(256, lo=1, doc="width of the two hidden layers")
+    critic: str = param("mlp", choices=("mlp", "quadratic"),
+                        doc="Q-net form: 'mlp' on [s, a] (the paper's) or 'quadratic', V(s) + g(s)'a - a'P(s)a/2 "
+                            "(docs/followers.md)")
     actor_init_scale: float = param(0.01, lo=0.0, lo_open=True,
                                     doc="scale of the actor's output layer at init (< 1 starts the residual near 0)")
     bootstrap_leader_end: bool = param(True, doc="value targets bootstrap through episode ends caused by the "
