@@ -23,15 +23,13 @@ from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
 
 
 def load_residual_policy(path: Path | None, formation: str, device):
-    """The trained follower residual (``path`` or the checkpoint shipped for ``formation``) and the
-    residual scale ``a_scaling`` it was trained with."""
+    """The trained follower residual (``path`` or the checkpoint shipped for ``formation``)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     path = path or shipped_followers_path(formation)
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
-    policy = load_follower_policy(path, device=device)
-    return policy, policy.env_config["control"]["a_scaling"]
+    return load_follower_policy(path, device=device)
 
 
 def main(argv=None) -> dict:
@@ -65,8 +63,8 @@ def main(argv=None) -> dict:
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
     policy = None
     if args.controller == "hm-drl":
-        policy, a_scaling = load_residual_policy(args.followers, "triangle", args.device)
-        control = control.replace(a_scaling=a_scaling)
+        policy = load_residual_policy(args.followers, "triangle", args.device)
+        control = policy.residual_control(control)                  # its a_scaling and residual_hold
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)

@@ -53,7 +53,8 @@ def controllers(args) -> list[tuple[str, dict, object]]:
     """(label, ControlConfig overrides, policy) for every row of part 1."""
     rows = [("FF + PD", {"use_rl": False}, None)]
     if args.followers is not None and args.followers.exists():
-        rows.append((f"FF + PD + learned residual ({args.followers.name})", {}, load_follower_policy(args.followers)))
+        policy = load_follower_policy(args.followers)
+        rows.append((f"FF + PD + learned residual ({args.followers.name})", policy.residual_fields(), policy))
     rows += [(f"FF + PD + damping residual c = {c:g}", {}, DampingResidual(c)) for c in args.damping]
     for pair in args.linear:
         k, c = (float(x) for x in pair.split(":"))

@@ -16,6 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from .hold import decision_transitions
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
 from .sac import SACAgent, make_actor, make_sac_agent
 
@@ -54,6 +55,18 @@ class FollowerPolicy(TensorDictModuleBase):
         self.in_keys = [(group, "observation")]
         self.out_keys = [(group, "action")]
 
+    RESIDUAL_FIELDS = ("a_scaling", "residual_hold")
+
+    def residual_fields(self) -> dict:
+        """The trained values of the control fields that define what the residual means
+        (:attr:`RESIDUAL_FIELDS`: its scale and how long each residual is held), where known."""
+        trained = (self.env_config or {}).get("control", {})
+        return {k: trained[k] for k in self.RESIDUAL_FIELDS if k in trained}
+
+    def residual_control(self, control):
+        """``control`` (a ``ControlConfig``) with :meth:`residual_fields` set as trained."""
+        return control.replace(**self.residual_fields())
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get((self.group, "observation"))
         actions = [actor(TensorDict(observation=obs[..., i, :], batch_size=obs.shape[:-2]))["action"]
@@ -63,16 +76,24 @@ class FollowerPolicy(TensorDictModuleBase):
 
 
 class FollowerTeam:
-    """``N`` SAC learners and ``N`` prioritised buffers; ``update()`` does one step of each."""
+    """``N`` SAC learners and ``N`` prioritised buffers; ``update()`` does one step of each.
+
+    With ``hold > 1`` (the env's ``control.residual_hold``) a stored sample is one decision and its
+    held steps (:func:`~.hold.decision_transitions`); the last ``hold - 1`` steps of each batch are
+    kept to complete the decisions that straddle into the next one.
+    """
 
     def __init__(self, n_followers: int, obs_dim: int, *, hidden: int = 256, gamma: float = 0.99,
                  tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
                  alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
                  buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
-                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, critic: str = "mlp", terminal_key=None,
-                 device=None):
+                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, critic: str = "mlp", hold: int = 1,
+                 terminal_key=None, device=None):
         if n_followers < 1:
             raise ValueError(f"FollowerTeam needs n_followers >= 1, got {n_followers}")
+        if hold < 1:
+            raise ValueError(f"FollowerTeam needs hold >= 1, got {hold}")
+        self.hold, self.gamma, self._tail = hold, gamma, None
         self.beta = beta or BetaSchedule()
         self.terminal_key = terminal_key
         self.agents: list[SACAgent] = []
@@ -89,10 +110,21 @@ class FollowerTeam:
         self.policy = FollowerPolicy([a.actor for a in self.agents])
 
     def extend(self, batch: TensorDictBase) -> None:
-        """Store a ``[B, T]`` (or flat) batch from the formation env, one view per follower."""
-        flat = batch.reshape(-1)
+        """Store a ``[B, T]`` batch from the formation env (flat is fine without hold), one view per follower."""
+        if self.hold == 1:
+            flat = batch.reshape(-1)
+            for i, rb in enumerate(self.buffers):
+                rb.extend(follower_view(flat, i, terminal_key=self.terminal_key))
+            return
+        if batch.ndim != 2:
+            raise ValueError(f"FollowerTeam with hold = {self.hold} needs [worlds, time] batches, got {batch.shape}")
+        new_from = 0 if self._tail is None else self._tail.shape[1]
+        seq = batch if self._tail is None else torch.cat((self._tail, batch), 1)
+        decision = seq.get("step_count")[..., 0] % self.hold == 0
         for i, rb in enumerate(self.buffers):
-            rb.extend(follower_view(flat, i, terminal_key=self.terminal_key))
+            view = follower_view(seq, i, terminal_key=self.terminal_key)
+            rb.extend(decision_transitions(view, decision, self.hold, self.gamma, new_from))
+        self._tail = seq[:, -(self.hold - 1):]
 
     def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:
         """One optimisation step of every follower; priorities are refreshed right after each."""
@@ -105,10 +137,11 @@ class FollowerTeam:
         return out
 
     def init_critics_from_data(self, gamma: float) -> list[float]:
-        """Start each follower's critics at ``mean(reward) / (1 - gamma)`` of its buffer."""
+        """Start each follower's critics at ``mean(reward) / (1 - gamma ** hold)`` of its buffer (a
+        sample's reward is the discounted sum over its ``hold`` steps)."""
         levels = []
         for agent, rb in zip(self.agents, self.buffers):
-            level = float(rb[: len(rb)]["next", "reward"].mean()) / (1.0 - gamma)
+            level = float(rb[: len(rb)]["next", "reward"].mean()) / (1.0 - gamma ** self.hold)
             agent.set_critic_bias(level)
             levels.append(level)
         return levels

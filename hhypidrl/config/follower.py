@@ -69,6 +69,8 @@ class ControlConfig(Config):
                                         doc="c in v_cen = -c w^2 r dt: 0.5 is exact for a step of constant "
                                             "velocity, 1.0 the magnitude the paper and SPEC print")
     a_scaling: float = param(1.0, lo=0.0, doc="residual scale a_scaling [m/s]")
+    residual_hold: int = param(1, lo=1, hi=50, doc="steps each residual is held (action repeat; 1 = the paper's, "
+                                                   "a new residual every step; FF + PD act every step)")
 
     def validate(self) -> None:
         if not (self.use_ff or self.use_pd or self.use_rl):

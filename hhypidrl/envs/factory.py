@@ -21,12 +21,14 @@ def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int
     """``FormationEnv`` with the SPEC §6 follower observation under ``("followers", "observation")``.
 
     ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by :class:`ErrorHistory`,
-    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`. ``compile_step``: see
-    :class:`FormationEnv`.
+    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`; with
+    ``control.residual_hold > 1`` also :class:`ResidualHold`. ``compile_step``: see :class:`FormationEnv`.
     """
-    from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature
+    from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature, ResidualHold
     from .formation import FormationEnv
     base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy,
                         compile_step=compile_step)
-    return RowMergeTransformedEnv(base, Compose(ErrorHistory(), FormationErrorFeature(),
-                                        FollowerObservationNorm(base.config, base.n_followers)))
+    transforms = [ErrorHistory(), FormationErrorFeature(), FollowerObservationNorm(base.config, base.n_followers)]
+    if base.config.control.use_rl and base.config.control.residual_hold > 1:
+        transforms.append(ResidualHold(base.config.control.residual_hold))
+    return RowMergeTransformedEnv(base, Compose(*transforms))

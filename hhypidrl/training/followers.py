@@ -84,6 +84,7 @@ class FollowerTrainer(OffPolicyTrainer):
                                  buffer_size=c.buffer_size, per_alpha=c.per_alpha, per_eps=c.per_eps,
                                  beta=BetaSchedule(c.per_beta_start, c.per_beta_end, c.per_beta_updates),
                                  actor_init_scale=c.actor_init_scale, critic=c.critic,
+                                 hold=self.env_cfg.control.residual_hold,
                                  terminal_key="collision" if c.bootstrap_leader_end else None, device=self.device)
         self.tracker = EpisodeTracker(c.num_envs, self.n_followers, self.env_cfg.world.max_steps, self.device)
         self.baseline: dict | None = None

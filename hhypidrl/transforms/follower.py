@@ -110,3 +110,50 @@ class FollowerObservationNorm(Transform):
         src = observation_spec[self.in_keys[0]]
         observation_spec[self.out_keys[0]] = _unbounded_like(src, self.scale.numel())
         return observation_spec
+
+
+def held_action(proposed: torch.Tensor, held: torch.Tensor, step_count: torch.Tensor, period: int) -> torch.Tensor:
+    """The residual executed at a step: ``proposed`` where ``step_count % period == 0`` (a decision step),
+    else ``held`` (the one executed last step). ``proposed, held [B, N, A]``, ``step_count [B, 1]``."""
+    decide = (step_count % period == 0).unsqueeze(-1)
+    return torch.where(decide, proposed, held)
+
+
+class ResidualHold(Transform):
+    """Action repeat for the residual: a new residual every ``period`` steps, held in between.
+
+    On the way in (``inv``) the proposed ``(followers, action)`` is replaced by the held one except on
+    decision steps (``step_count % period == 0``, so every episode starts with a decision); FF + PD still
+    act every step. The held residual travels in the tensordict as ``held_key`` (stateless, like
+    :class:`ErrorHistory`), so partial resets and several envs need no bookkeeping. The tensordict the
+    collector keeps holds the *proposed* action; :func:`hhypidrl.agents.hold.decision_transitions` keeps
+    the decision steps, whose proposal is what ran, and joins each one's ``period`` steps.
+    """
+
+    def __init__(self, period: int, action_key=(G, "action"), held_key=(G, "held_action"), step_key="step_count"):
+        if period < 1:
+            raise ValueError(f"ResidualHold needs period >= 1, got {period}")
+        super().__init__(in_keys=[], out_keys=[held_key])
+        self.period, self.action_key, self.held_key, self.step_key = period, action_key, held_key, step_key
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        executed = held_action(tensordict.get(self.action_key), tensordict.get(self.held_key),
+                               tensordict.get(self.step_key), self.period)
+        group = self.action_key[0]
+        tensordict.set(group, tensordict.get(group).clone(False))         # leave the caller's action alone
+        tensordict.set(self.action_key, executed)
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set(self.held_key, tensordict.get(self.action_key).clone())
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        like = tensordict_reset.get((self.action_key[0], "error"))
+        tensordict_reset.set(self.held_key, torch.zeros_like(like))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec):
+        src = observation_spec[(self.action_key[0], "error")]
+        observation_spec[self.held_key] = _unbounded_like(src, src.shape[-1])
+        return observation_spec
