@@ -125,10 +125,11 @@ def test_smoke_train_with_hold(tmp_path):
     cfg = FollowerSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, max_frames=256, max_minutes=0.0,
                             batch_size=16, buffer_size=4096, eval_every_frames=128, eval_episodes=4, hidden=16,
                             critic_warmup_updates=2)
-    env_cfg = FormationEnvConfig(control=ControlConfig(residual_hold=4))
+    env_cfg = FormationEnvConfig(control=ControlConfig(residual_hold=9))     # longer than a batch (8 steps)
     trainer = FollowerTrainer(tmp_path / "run", cfg, env_cfg, seed=0, progress=False, leader_policy=PursuitLeader())
-    trainer.run()
-    assert trainer.team.hold == 4
-    assert all(len(rb) == 256 // 4 for rb in trainer.team.buffers)     # 64 steps per world, a decision every 4
+    out = trainer.run()
+    assert trainer.team.hold == 9
+    assert all(len(rb) == 4 * 7 for rb in trainer.team.buffers)     # 64 steps per world: decisions 0, 9, ..., 54
+    assert out["updates"] == 2 * (256 // 32 - 1)                    # the first batch completes no decision
     policy = load_follower_policy(tmp_path / "run" / "best.pt")
-    assert policy.residual_control(ControlConfig()).residual_hold == 4
+    assert policy.residual_control(ControlConfig()).residual_hold == 9

@@ -123,7 +123,9 @@ class FollowerTeam:
         decision = seq.get("step_count")[..., 0] % self.hold == 0
         for i, rb in enumerate(self.buffers):
             view = follower_view(seq, i, terminal_key=self.terminal_key)
-            rb.extend(decision_transitions(view, decision, self.hold, self.gamma, new_from))
+            done = decision_transitions(view, decision, self.hold, self.gamma, new_from)
+            if done.shape[0]:                          # TensorDict.numel() is 1 when empty
+                rb.extend(done)
         self._tail = seq[:, -(self.hold - 1):]
 
     def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:

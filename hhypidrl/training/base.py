@@ -81,6 +81,10 @@ class OffPolicyTrainer(ABC):
     def store(self, batch) -> None:
         ...
 
+    def can_update(self) -> bool:
+        """Whether the learner has data to sample from (checked before each batch's updates)."""
+        return True
+
     @abstractmethod
     def update_step(self) -> dict:
         """One optimisation step; returns scalar losses for logging."""
@@ -202,7 +206,7 @@ class OffPolicyTrainer(ABC):
                 self.frames += batch.numel()
                 self._log_episodes(batch)
                 self.store(batch)
-                if self.frames >= c.init_random_frames:
+                if self.frames >= c.init_random_frames and self.can_update():
                     for _ in range(c.updates_per_batch):
                         losses = self.update_step()
                         self.updates += 1

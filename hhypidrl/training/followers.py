@@ -102,6 +102,9 @@ class FollowerTrainer(OffPolicyTrainer):
     def store(self, batch) -> None:
         self.team.extend(batch)
 
+    def can_update(self) -> bool:
+        return all(len(rb) > 0 for rb in self.team.buffers)      # with a long hold the first batch may add none
+
     def update_step(self) -> dict:
         c = self.cfg
         if self.updates == 0 and c.critic_init_from_data and c.bootstrap_leader_end:
@@ -147,13 +150,16 @@ class FollowerTrainer(OffPolicyTrainer):
         self.team.load_state_dict(state)
 
     def dump_buffers(self, path: str) -> None:
+        """Each follower's buffer to ``path/f<i>``; an empty one (nothing stored yet) is left out."""
         Path(path).mkdir(parents=True, exist_ok=True)
         for i, rb in enumerate(self.team.buffers):
-            rb.dumps(f"{path}/f{i}")
+            if len(rb):
+                rb.dumps(f"{path}/f{i}")
 
     def load_buffers(self, path: str) -> None:
         for i, rb in enumerate(self.team.buffers):
-            rb.loads(f"{path}/f{i}")
+            if Path(f"{path}/f{i}").exists():
+                rb.loads(f"{path}/f{i}")
 
     def postfix(self, summary: dict) -> dict:
         return {"pos_err": f"{summary['avg_pos_err']:.3f}", "ff+pd": f"{summary['ff_pd_avg_pos_err']:.3f}",
