@@ -44,8 +44,10 @@ class FollowerPolicy(TensorDictModuleBase):
     """Joint acting module: actor ``i`` maps ``(group, "observation")[..., i, :]`` to its action.
 
     ``env_config`` is the env config (as a dict) the actors were trained on, when known: a residual only
-    means what it was trained to mean at that config's ``control.a_scaling``.
+    means what it was trained to mean at that config's ``control.a_scaling`` and ``control.residual_hold``.
     """
+
+    RESIDUAL_FIELDS = ("a_scaling", "residual_hold")
 
     def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()
@@ -54,8 +56,6 @@ class FollowerPolicy(TensorDictModuleBase):
         self.env_config = env_config
         self.in_keys = [(group, "observation")]
         self.out_keys = [(group, "action")]
-
-    RESIDUAL_FIELDS = ("a_scaling", "residual_hold")
 
     def residual_fields(self) -> dict:
         """The trained values of the control fields that define what the residual means
@@ -123,9 +123,9 @@ class FollowerTeam:
         decision = seq.get("step_count")[..., 0] % self.hold == 0
         for i, rb in enumerate(self.buffers):
             view = follower_view(seq, i, terminal_key=self.terminal_key)
-            done = decision_transitions(view, decision, self.hold, self.gamma, new_from)
-            if done.shape[0]:                          # TensorDict.numel() is 1 when empty
-                rb.extend(done)
+            samples = decision_transitions(view, decision, self.hold, self.gamma, new_from)
+            if samples.shape[0]:                       # TensorDict.numel() is 1 when empty
+                rb.extend(samples)
         self._tail = seq[:, -(self.hold - 1):]
 
     def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:
