@@ -54,8 +54,9 @@ def test_held_env_moves_like_the_paper_env_fed_the_held_sequence():
 
 def test_hold_transform_only_when_asked_and_specs_pass():
     assert not any(isinstance(t, ResidualHold) for t in _env(1).transform)
-    assert not any(isinstance(t, ResidualHold) for t in make_formation_env(
-        FormationEnvConfig(control=ControlConfig(residual_hold=3, use_rl=False)), leader_policy=PursuitLeader()).transform)
+    no_rl = FormationEnvConfig(control=ControlConfig(residual_hold=3, use_rl=False))
+    off = make_formation_env(no_rl, leader_policy=PursuitLeader())
+    assert not any(isinstance(t, ResidualHold) for t in off.transform)
     env = _env(4)
     assert any(isinstance(t, ResidualHold) for t in env.transform)
     check_env_specs(env)
@@ -105,8 +106,9 @@ def test_team_joins_decisions_across_batches_once():
                                  ro["step_count"][..., 0] % 3 == 0, 3, 0.8)
     stored = team.buffers[0][: len(team.buffers[0])]
     assert len(stored) == len(whole)
-    key = lambda td: sorted(map(tuple, torch.cat((td["observation"], td["next", "reward"]), -1).tolist()))  # noqa: E731
-    assert key(stored) == key(whole)
+    def rows(td):
+        return sorted(map(tuple, torch.cat((td["observation"], td["next", "reward"]), -1).tolist()))
+    assert rows(stored) == rows(whole)
     level = team.init_critics_from_data(0.8)[0]                         # a sample's reward spans 3 steps
     assert abs(level - float(stored["next", "reward"].mean()) / (1 - 0.8 ** 3)) < 1e-3
 
@@ -114,9 +116,10 @@ def test_team_joins_decisions_across_batches_once():
 def test_td_target_discounts_the_bootstrap_by_gamma_to_the_steps():
     agent = make_sac_agent(3, 2, hidden=8, gamma=0.8)
     z = torch.zeros(2, 1, dtype=torch.bool)
+    nxt = TensorDict(observation=torch.zeros(2, 3), reward=torch.ones(2, 1), done=z, terminated=z.clone(),
+                     batch_size=[2])
     td = TensorDict(observation=torch.zeros(2, 3), action=torch.zeros(2, 2), steps_to_next_obs=torch.tensor([[1], [3]]),
-                    next=TensorDict(observation=torch.zeros(2, 3), reward=torch.ones(2, 1), done=z, terminated=z.clone(),
-                                    batch_size=[2]), batch_size=[2])
+                    next=nxt, batch_size=[2])
     target = agent.loss.value_estimator.value_estimate(td, next_value=torch.full((2, 1), 10.0))
     torch.testing.assert_close(target[:, 0], torch.tensor([1 + 0.8 * 10, 1 + 0.8 ** 3 * 10]))
 

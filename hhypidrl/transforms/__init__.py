@@ -1,4 +1,4 @@
-"""Reusable TorchRL transforms for the paper's observation features."""
+"""Reusable TorchRL transforms: the paper's observation features and the residual hold."""
 from .follower import (ErrorHistory, FollowerObservationNorm, FormationErrorFeature, ResidualHold, follower_obs_scale,
                        held_action)
 from .leader import LeaderObservationNorm

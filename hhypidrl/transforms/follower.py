@@ -1,4 +1,5 @@
-"""Follower observation transforms (SPEC §6): error history, formation-wide errors, normalisation.
+"""Follower transforms: the SPEC §6 observation (error history, formation-wide errors, normalisation)
+and the residual hold (action repeat, an option beyond the paper).
 
 Together, on :class:`hhypidrl.envs.FormationEnv`'s raw outputs, they build the follower
 observation ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3):
