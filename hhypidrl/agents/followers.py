@@ -16,6 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from ..transforms.follower import decision_steps
 from .hold import decision_transitions
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
 from .sac import SACAgent, make_actor, make_sac_agent
@@ -120,7 +121,7 @@ class FollowerTeam:
             raise ValueError(f"FollowerTeam with hold = {self.hold} needs [worlds, time] batches, got {batch.shape}")
         new_from = 0 if self._tail is None else self._tail.shape[1]
         seq = batch if self._tail is None else torch.cat((self._tail, batch), 1)
-        decision = seq.get("step_count")[..., 0] % self.hold == 0
+        decision = decision_steps(seq.get("step_count")[..., 0], self.hold)
         for i, rb in enumerate(self.buffers):
             view = follower_view(seq, i, terminal_key=self.terminal_key)
             samples = decision_transitions(view, decision, self.hold, self.gamma, new_from)

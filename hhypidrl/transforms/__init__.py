@@ -1,7 +1,7 @@
 """Reusable TorchRL transforms: the paper's observation features and the residual hold."""
-from .follower import (ErrorHistory, FollowerObservationNorm, FormationErrorFeature, ResidualHold, follower_obs_scale,
-                       held_action)
+from .follower import (ErrorHistory, FollowerObservationNorm, FormationErrorFeature, ResidualHold, decision_steps,
+                       follower_obs_scale, held_action)
 from .leader import LeaderObservationNorm
 
 __all__ = ["LeaderObservationNorm", "ErrorHistory", "FormationErrorFeature", "FollowerObservationNorm",
-           "ResidualHold", "follower_obs_scale", "held_action"]
+           "ResidualHold", "decision_steps", "follower_obs_scale", "held_action"]

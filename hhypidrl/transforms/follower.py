@@ -113,11 +113,15 @@ class FollowerObservationNorm(Transform):
         return observation_spec
 
 
+def decision_steps(step_count: torch.Tensor, period: int) -> torch.Tensor:
+    """Where a held residual is chosen anew: ``step_count % period == 0`` (so at every episode start)."""
+    return step_count % period == 0
+
+
 def held_action(proposed: torch.Tensor, held: torch.Tensor, step_count: torch.Tensor, period: int) -> torch.Tensor:
-    """The residual executed at a step: ``proposed`` where ``step_count % period == 0`` (a decision step),
-    else ``held`` (the one executed last step). ``proposed, held [B, N, A]``, ``step_count [B, 1]``."""
-    decide = (step_count % period == 0).unsqueeze(-1)
-    return torch.where(decide, proposed, held)
+    """The residual executed at a step: ``proposed`` on :func:`decision_steps`, else ``held`` (the one
+    executed last step). ``proposed, held [B, N, A]``, ``step_count [B, 1]``."""
+    return torch.where(decision_steps(step_count, period).unsqueeze(-1), proposed, held)
 
 
 class ResidualHold(Transform):
