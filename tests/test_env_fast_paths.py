@@ -1,8 +1,9 @@
 """Regression tests for the performance rewrite of the env hot paths (issue 5).
 
-Each fast path is pinned to the formula it replaced, and seeded rollouts are pinned to digests
-recorded with the code before the rewrite (commit c7090a7).
+Each fast path is pinned to the formula it replaced, and seeded rollouts to independent float64
+references (no bit-exact digests: float32 sums differ in the last bits between CPUs).
 """
+import numpy as np
 import pytest
 import torch
 
@@ -64,37 +65,107 @@ def test_leader_reward_terms_potential_mode_needs_previous_values():
         leader_reward_terms(dist_prev=None, psi_prev=None, cfg=pot, **kw)
 
 
-def _digest_rollout(env, key, shape):
+def _random_rollout(env, key, shape, steps=120):
     g = torch.Generator().manual_seed(1)
 
     def policy(td):
         return td.set(key, torch.rand(*shape, generator=g) * 2 - 1)
 
     with torch.no_grad():
-        return env.rollout(120, policy, break_when_any_done=False)
+        return env.rollout(steps, policy, break_when_any_done=False)
 
 
-def _sums(ro, keys):
-    return [float(ro[k].double().sum()) for k in keys]
+def _leader_step_f64(pose, v, phi, target, action, cfg):
+    """SPEC §1-2 re-derived in float64 numpy: one leader step and its paper/potential reward."""
+    w, r, rw = cfg.world, cfg.robot, cfg.reward
+    a, d = np.clip(action, -1.0, 1.0).T
+    v1 = np.clip(v + a * r.max_accel * w.dt, 0.0, r.max_speed)
+    dphi = r.max_steer_rate * w.dt
+    phi1 = np.clip(phi + np.clip(d * r.max_steer - phi, -dphi, dphi), -r.max_steer, r.max_steer)
+    x0, y0, th0 = pose.T
+    x, y = x0 + v1 * np.cos(th0) * w.dt, y0 + v1 * np.sin(th0) * w.dt
+    th = (th0 + v1 * np.tan(phi1) / r.wheelbase * w.dt + np.pi) % (2 * np.pi) - np.pi
+
+    def dist_psi(px, py, pth):
+        dx, dy = target[:, 0] - px, target[:, 1] - py
+        return np.hypot(dx, dy), (np.arctan2(dy, dx) - pth + np.pi) % (2 * np.pi) - np.pi
+
+    dist, psi = dist_psi(x, y, th)
+    reached = dist < r.target_radius
+    out = (x < 0) | (x > w.width) | (y < 0) | (y > w.height)
+    r_dist, r_align = rw.dist_scale * np.exp(-rw.dist_decay * dist), rw.align_scale * np.maximum(0, 1 - np.abs(psi) / np.pi)
+    if rw.mode == "potential":
+        d0, p0 = dist_psi(x0, y0, th0)
+        keep = ~(reached | out)
+        r_dist = rw.gamma * keep * r_dist - rw.dist_scale * np.exp(-rw.dist_decay * d0)
+        r_align = rw.gamma * keep * r_align - rw.align_scale * np.maximum(0, 1 - np.abs(p0) / np.pi)
+    vmax = r.max_speed
+    speed = np.where((v1 >= rw.speed_band_low * vmax) & (v1 <= rw.speed_band_high * vmax), rw.speed_gain * v1,
+                     np.where(v1 < rw.stop_speed, rw.stop_penalty,
+                              np.where(v1 <= rw.slow_fraction * vmax, rw.slow_penalty, 0.0)))
+    reward = (r_dist + r_align + speed - rw.steer_coef * np.abs(phi1 - phi) + rw.time_penalty
+              + rw.reach_bonus * reached + rw.boundary_penalty * (out & ~reached))
+    return np.stack((x, y, th), -1), v1, phi1, reward, reached | out
 
 
-@pytest.mark.parametrize("mode, reward_sum", [("paper", -6316.5117), ("potential", -12166.4054)])
-def test_leader_seeded_rollout_matches_pre_rewrite_digest(mode, reward_sum):
+@pytest.mark.parametrize("mode", ["paper", "potential"])
+def test_leader_seeded_rollout_matches_float64_reference(mode):
+    """Every step of a seeded 8-world rollout equals SPEC §2 recomputed in float64 from the step's input."""
     d = LeaderEnvConfig().to_dict()
     cfg = LeaderEnvConfig.from_dict({**d, "reward": {**d["reward"], "mode": mode}})
-    ro = _digest_rollout(make_leader_env(cfg, num_envs=8, seed=3), "action", (8, 2))
-    got = _sums(ro, [("next", "reward"), ("next", "observation"), ("next", "pose")])
-    assert got == pytest.approx([reward_sum, 957.127, 16795.9307], abs=2e-3)
-    assert int(ro["next", "done"].sum()) == 4
+    ro = _random_rollout(make_leader_env(cfg, num_envs=8, seed=3), "action", (8, 2))
+    f64 = lambda key: ro[key].double().numpy()  # noqa: E731
+    checked = reached = 0
+    for t in range(ro.shape[1]):
+        pose, v1, phi1, reward, term = _leader_step_f64(f64("pose")[:, t], f64("speed")[:, t, 0],
+                                                        f64("steer")[:, t, 0], f64("target")[:, t],
+                                                        f64("action")[:, t], cfg)
+        dth = (f64(("next", "pose"))[:, t, 2] - pose[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        np.testing.assert_allclose(f64(("next", "pose"))[:, t, :2], pose[:, :2], atol=1e-4)
+        np.testing.assert_allclose(dth, 0.0, atol=1e-4)
+        np.testing.assert_allclose(f64(("next", "speed"))[:, t, 0], v1, atol=1e-5)
+        np.testing.assert_allclose(f64(("next", "steer"))[:, t, 0], phi1, atol=1e-5)
+        np.testing.assert_allclose(f64(("next", "reward"))[:, t, 0], reward, rtol=1e-5, atol=1e-3)
+        assert (ro["next", "terminated"][:, t, 0].numpy() == term).all()
+        checked, reached = checked + 8, reached + int(term.sum())
+    assert checked == 960 and reached >= 1  # some episodes end inside the window, so resets are covered
 
 
-def test_formation_seeded_rollout_matches_pre_rewrite_digest():
-    env = make_formation_env(num_envs=8, seed=3, leader_policy=PursuitLeader())
-    ro = _digest_rollout(env, ("followers", "action"), (8, 3, 2))
-    got = _sums(ro, [("next", "followers", "reward"), ("next", "followers", "observation"),
-                     ("next", "followers", "position"), ("next", "leader_pose"), ("followers", "observation")])
-    assert got == pytest.approx([36773.5442, 3298.7335, 50487.6514, 18034.6387, 3331.5459], abs=2e-3)
-    assert int(ro["next", "done"].sum()) == 12
+@pytest.mark.parametrize("seed", [3, 4])
+def test_formation_seeded_rollout_matches_numpy_reference(seed):
+    """Eight seeded worlds under random residuals follow the independent numpy env step by step
+    (benchmarks/numpy_formation_env.py, float64) until each world's first episode ends."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from numpy_formation_env import NumpyFormationEnv
+
+    env = make_formation_env(num_envs=8, seed=seed, leader_policy=PursuitLeader())
+    td = env.reset()
+    refs = []
+    for i in range(8):
+        ref = NumpyFormationEnv()
+        obs = ref.set_state(td["leader_pose"][i].tolist(), td["leader_target"][i].tolist(),
+                            td["followers", "position"][i].tolist())
+        np.testing.assert_allclose(obs, td["followers", "observation"][i].numpy(), atol=1e-5)
+        refs.append(ref)
+    live = np.ones(8, bool)
+    actions = torch.rand(120, 8, 3, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    steps = 0
+    with torch.no_grad():
+        for a in actions:
+            td.set(("followers", "action"), a)
+            out, td = env.step_and_maybe_reset(td)
+            nxt = out["next"]
+            for i in np.flatnonzero(live):
+                obs, reward, term, trunc, _ = refs[i].step(a[i].numpy())
+                np.testing.assert_allclose(nxt["followers", "position"][i].numpy(), refs[i].p, atol=1e-3)
+                np.testing.assert_allclose(obs, nxt["followers", "observation"][i].numpy(), atol=1e-3)
+                np.testing.assert_allclose(reward, nxt["followers", "reward"][i, :, 0].numpy(), rtol=1e-3, atol=1e-3)
+                assert term == bool(nxt["terminated"][i, 0])
+                steps += 1
+                live[i] = not (term or trunc)
+    assert steps >= 8 * 40
 
 
 def _partial_reset_inputs(env, rows, batch):
