@@ -33,8 +33,11 @@ def test_out_of_range_values_name_field_and_range(cls, field, value, needle):
 def test_type_errors_and_nan():
     with pytest.raises(ConfigError, match="WorldConfig.max_steps must be an int"):
         WorldConfig(max_steps=3.5)
-    with pytest.raises(ConfigError, match="must not be NaN"):
-        LeaderConfig(max_speed=float("nan"))
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ConfigError, match="LeaderConfig.max_speed must be a finite number"):
+            LeaderConfig(max_speed=bad)
+    with pytest.raises(ConfigError, match=r"LeaderConfig.max_speed = 1e\+30 is outside the allowed range \(0.0, 1000000.0\]"):
+        LeaderConfig(max_speed=1e30)
     with pytest.raises(ConfigError, match="must be a bool"):
         LeaderSACConfig(learn_alpha="yes")
 

@@ -121,21 +121,21 @@ def test_pd_spectral_radius_in_simulation(mode, rho):
     """A velocity-commanded point under PD alone, stepped by the library functions."""
     cfg = ControlConfig(derivative=mode, use_ff=False, use_rl=False)
     target = torch.zeros(1, 1, 2)
-    p = torch.tensor([[[1.0, 0.0]]])
+    p = torch.tensor([[[1e-12, 0.0]]])  # linear loop: start tiny so the unstable mode never meets the speed limit
     e_prev, rate = target - p, torch.zeros(1, 1, 2)
     norms = []
     for _ in range(60):
         e = target - p
         rate = error_rate(e, e_prev, rate, DT, cfg)
         v, _ = command_velocity(torch.zeros_like(e), pd_velocity(e, rate, cfg.kp, cfg.kd), torch.zeros_like(e),
-                                torch.zeros(1), cfg, FollowerConfig(max_speed=1e30))
+                                torch.zeros(1), cfg, FollowerConfig(max_speed=1e6))
         p, e_prev = omni_step(p, v, DT), e
         norms.append((target - p).norm().item())
     growth = (norms[-1] / norms[-21]) ** (1 / 20)
     assert growth == pytest.approx(rho, rel=1e-2)
     # the simulation is the matrix iteration
     m = pd_closed_loop_matrix(cfg.kp, cfg.kd, DT, mode, cfg.filter_tau)
-    s = torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64)
+    s = torch.tensor([1e-12, 1e-12, 0.0], dtype=torch.float64)
     for _ in range(10):
         s = m @ s
     assert s[0].item() == pytest.approx(norms[9] * (1 if s[0] > 0 else -1), rel=1e-3)

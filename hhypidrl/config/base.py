@@ -2,7 +2,8 @@
 
 Every parameter is declared once, as a dataclass field whose metadata holds its allowed range or
 choices. Construction validates every field and raises ``ConfigError`` naming the field, the value
-and what is allowed; nothing is clamped silently. Unknown keys in ``from_dict`` are rejected.
+and what is allowed; nothing is clamped silently. Floats must be finite and, where a field declares
+no bound, within ``±MAX_MAGNITUDE``. Unknown keys in ``from_dict`` are rejected.
 """
 from __future__ import annotations
 
@@ -16,6 +17,11 @@ from typing import Any
 
 class ConfigError(ValueError):
     """A configuration value is out of its allowed range, of the wrong type, or unknown."""
+
+
+MAX_MAGNITUDE = 1e6
+"""Bound on every float field that declares no bound of its own: no quantity here (metres, seconds, gains,
+rates, rewards) means anything beyond it, and values like ``1e30`` only overflow into NaN metrics."""
 
 
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,
@@ -42,8 +48,17 @@ class Config:
             value = getattr(self, f.name)
             name = f"{type(self).__name__}.{f.name}"
             hint = hints.get(f.name)
-            if isinstance(value, Config):
+            if isinstance(hint, type) and issubclass(hint, Config):
+                if not isinstance(value, hint):
+                    raise ConfigError(f"{name} must be a {hint.__name__}, got {value!r}")
                 continue
+            if hint is tuple:
+                if not isinstance(value, (tuple, list)):
+                    raise ConfigError(f"{name} must be a tuple, got {value!r}")
+                object.__setattr__(self, f.name, tuple(tuple(v) if isinstance(v, list) else v for v in value))
+                value = getattr(self, f.name)
+            if hint is str and not isinstance(value, str):
+                raise ConfigError(f"{name} must be a string, got {value!r}")
             if hint is bool and not isinstance(value, bool):
                 raise ConfigError(f"{name} must be a bool, got {value!r}")
             if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
@@ -51,8 +66,8 @@ class Config:
             if hint is float:
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(f"{name} must be a number, got {value!r}")
-                if math.isnan(value):
-                    raise ConfigError(f"{name} must not be NaN")
+                if not math.isfinite(value):
+                    raise ConfigError(f"{name} must be a finite number, got {value!r}")
                 object.__setattr__(self, f.name, float(value))
                 value = float(value)
             m = f.metadata
@@ -61,6 +76,10 @@ class Config:
             if m.get("choices") is not None and value not in m["choices"]:
                 raise ConfigError(f"{name} must be one of {m['choices']}, got {value!r}")
             lo, hi = m.get("lo"), m.get("hi")
+            if hint is float:
+                lo = -MAX_MAGNITUDE if lo is None else lo
+                hi = MAX_MAGNITUDE if hi is None else hi
+                m = {**m, "lo": lo, "hi": hi}
             if lo is not None and (value < lo or (m["lo_open"] and value == lo)) or \
                hi is not None and (value > hi or (m["hi_open"] and value == hi)):
                 raise ConfigError(f"{name} = {value!r} is outside the allowed range {_range_text(m)}")
