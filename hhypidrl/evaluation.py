@@ -36,6 +36,8 @@ def leader_rollout(policy, *, episodes: int, seed: int, config: LeaderEnvConfig 
                    device=None) -> TensorDictBase:
     """``episodes`` deterministic episodes at once from seed ``seed``: a ``[episodes, T]`` rollout that
     ends once every world has finished its first episode."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     env = make_leader_env(config, num_envs=episodes, device=device, seed=seed)
     return rollout_first_episodes(env, policy, env.base_env.config.world.max_steps)
 

@@ -8,7 +8,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from .config import ControlConfig
+from .config import ControlConfig, FormationConfig, FormationEnvConfig
+from .formations import formation_offsets
 from .rollouts import rollout_first_episodes
 from .metrics import episode_metrics, formation_mean_errors, summarize
 from .stats import mean_ci
@@ -19,6 +20,28 @@ CONTROLLERS = {
     "ff": dict(use_ff=True, use_pd=False, use_rl=False),
     "hm-drl": dict(use_ff=True, use_pd=True, use_rl=True),
 }
+
+
+def formation_label(formation: dict) -> str:
+    """``"triangle"`` or ``"offsets ((X, Y), ...)"`` for a formation config dict."""
+    return f"offsets {tuple(map(tuple, formation['offsets']))}" if formation.get("offsets") else formation["name"]
+
+
+def residual_mismatch(trained_env: dict | None, env_cfg: FormationEnvConfig) -> str | None:
+    """Why a residual trained with env config ``trained_env`` (a dict) cannot act in ``env_cfg``, or None.
+
+    One actor per follower with an observation sized by N: a residual fits only formations of its N."""
+    if not trained_env:
+        return None
+    trained = FormationConfig.from_dict(trained_env["formation"])
+    n_trained = len(formation_offsets(trained))
+    n = len(formation_offsets(env_cfg.formation, env_cfg.follower))
+    if n == n_trained:
+        return None
+    label = formation_label(trained_env["formation"])
+    return (f"this residual was trained for {n_trained} followers (formation {label}); formation "
+            f"{formation_label(env_cfg.formation.to_dict())} has {n}: train one for it with "
+            "recipes/sac_followers_per.py --formation ...")
 
 
 def controller_config(name: str, base: ControlConfig | None = None) -> ControlConfig:
@@ -109,6 +132,10 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     ``avg_pos_err``, ``avg_dist_err`` and ``success`` as lists, for paired comparisons of
     controllers on the same seeded episodes.
     """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk must be an int >= 1, got {chunk!r}")
     parts, traj, wall = [], None, 0.0
     done_eps, k = 0, 0
     while done_eps < episodes:

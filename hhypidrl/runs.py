@@ -1,40 +1,32 @@
-"""Run folders: config, logs, checkpoints (atomic), figures. Resuming reads only the folder."""
+"""Run folders: config and JSON results (written atomically), TorchRL CSV logs and reading them back."""
 from __future__ import annotations
 
 import csv
 import json
+import math
 import os
-import shutil
 from pathlib import Path
 
-import torch
 from torchrl.record.loggers import CSVLogger
 
 
-def atomic_save(obj, path: str | os.PathLike) -> None:
-    """``torch.save`` to a temporary file, then rename: a crash never leaves a half-written file."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def atomic_dump_dir(dump, path: str | os.PathLike) -> None:
-    """Write a folder with ``dump(tmp_path)``, then swap it in place of ``path``."""
-    path = Path(path)
-    tmp, old = path.with_name(path.name + ".tmp"), path.with_name(path.name + ".old")
-    shutil.rmtree(tmp, ignore_errors=True)
-    dump(str(tmp))
-    if path.exists():
-        os.replace(path, old)
-    os.replace(tmp, path)
-    shutil.rmtree(old, ignore_errors=True)
+def _strict(obj):
+    """NaN and infinities become ``null``: strict JSON has no such numbers."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
 
 
 def write_json(obj, path: str | os.PathLike) -> None:
+    """Strict JSON (non-finite numbers as ``null``), written to a temporary file and renamed into place."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str))
+    tmp.write_text(json.dumps(_strict(obj), indent=2, default=str, allow_nan=False))
     os.replace(tmp, path)
 
 

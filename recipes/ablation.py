@@ -25,9 +25,10 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FormationConfig, FormationEnvConfig,
+from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig,
                              disturbance_preset)
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
@@ -63,12 +64,13 @@ def parse_args(argv=None):
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=sorted(DISTURBANCE_PRESETS))
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    p.add_argument("--seeds", type=int, default=3, help="training seeds 0..S-1 per learned case")
-    p.add_argument("--minutes-per-run", type=float, default=10.0, help="training wall budget per learned run")
+    p.add_argument("--seeds", type=cli.int_in(1, 1000), default=3, help="training seeds 0..S-1 per learned case")
+    p.add_argument("--minutes-per-run", type=cli.float_in(0.01, 1e4), default=10.0,
+                   help="training wall budget per learned run")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
-    p.add_argument("--episodes", type=int, default=200, help="test episodes per run")
-    p.add_argument("--test-seed", type=int, default=0)
-    p.add_argument("--num-cpus", type=int, default=None, help="local Ray CPUs = runs at once (default: all cores)")
+    p.add_argument("--episodes", type=cli.episodes_type, default=200, help="test episodes per run")
+    p.add_argument("--test-seed", type=cli.seed_type, default=0)
+    p.add_argument("--num-cpus", type=cli.int_in(1, 4096), default=None, help="local Ray CPUs = runs at once (default: all cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--report-only", action="store_true", help="only aggregate the runs that have finished")
     return p.parse_args(argv)
@@ -97,11 +99,11 @@ def env_config(params: dict) -> FormationEnvConfig:
 
 
 def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -> tuple:
-    """Train (or resume) one learned case; ``trained.json`` marks a finished training, after which the
-    replay buffer (needed only to resume) is deleted."""
+    """Train (or resume) one learned case; ``trained.json`` marks a finished training (whose replay buffer
+    the trainer does not keep)."""
     marker = train_dir / "trained.json"
     if not marker.exists():
-        resume = (train_dir / "last.pt").exists()
+        resume = (train_dir / "checkpoint.json").exists()
         if not resume and train_dir.exists():
             shutil.rmtree(train_dir)
         train_cfg = FOLLOWER_PRESETS["quick"].replace(**params["train"])
@@ -111,7 +113,6 @@ def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -
             trainer.extend_budget(**{k: v for k, v in params["train"].items() if k in trainer.BUDGET_FIELDS})
         res = trainer.run()
         write_json({k: res[k] for k in ("frames", "episodes", "updates", "wall_s", "best_score")}, marker)
-        shutil.rmtree(train_dir / "buffer", ignore_errors=True)  # only needed to resume; ~0.5 GB per run
     return load_follower_policy(train_dir / "best.pt"), json.loads(marker.read_text())
 
 
@@ -256,12 +257,11 @@ def figure(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(1)
-    try:
-        runs = study_runs(args)
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}")
+    runs = study_runs(args)
     out_dir = args.out or args.study
     if args.report_only:
+        if not args.study.is_dir():
+            raise SystemExit(f"error: --study {args.study} does not exist (nothing to report)")
         results = {r.name: res for r in runs if (res := read_result(args.study / r.name)) is not None}
         failed, wall = {}, 0.0
     else:
@@ -282,12 +282,17 @@ def main(argv=None) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(report, out_dir / "ablation.json")
     (out_dir / "ablation.md").write_text(table)
+    written = [out_dir / "ablation.json", out_dir / "ablation.md"]
     if rows:
         figure(rows, out_dir / "ablation.png")
+        written.append(out_dir / "ablation.png")
     print(table)
-    print(f"wrote {out_dir / 'ablation.json'}, {out_dir / 'ablation.md'}, {out_dir / 'ablation.png'}")
+    print(f"wrote {', '.join(map(str, written))}" + ("" if rows else " (no finished runs yet: no figure)"))
+    if failed:
+        raise SystemExit(f"error: {len(failed)} run(s) failed: {', '.join(sorted(failed))} (see above; rerun to "
+                         "retry them)")
     return report
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -10,16 +10,17 @@ a GIF of the first episode next to the JSON (or into --out).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, make_leader_policy
 from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
-from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
+from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate, residual_mismatch
+from hhypidrl.runs import write_json
 
 
 def load_residual_policy(path: Path | None, formation: str, device):
@@ -36,8 +37,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", choices=sorted(CONTROLLERS), default="ff+pd")
     p.add_argument("--formation", default="triangle", help="named formation (triangle, line, square, ...)")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
                    help="the shipped trained leader, the SPEC §10 pursuit leader, or the pursuit leader that "
                         "slows while turning (reproduces SPEC §10's figures)")
@@ -46,18 +47,17 @@ def main(argv=None) -> dict:
                    help="follower checkpoint for hm-drl (default: the one shipped for the triangle)")
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
-    p.add_argument("--ff-centripetal-scale", type=float, default=ControlConfig().ff_centripetal_scale)
-    p.add_argument("--kd", type=float, default=ControlConfig().kd)
-    p.add_argument("--max-speed", type=float, default=FollowerConfig().max_speed, help="follower speed limit [m/s]")
+    p.add_argument("--ff-centripetal-scale", type=cli.float_in(0.0, 2.0), default=ControlConfig().ff_centripetal_scale)
+    p.add_argument("--kd", type=cli.float_in(0.0, 1e6), default=ControlConfig().kd)
+    p.add_argument("--max-speed", type=cli.float_in(1e-6, 1e6), default=FollowerConfig().max_speed,
+                   help="follower speed limit [m/s]")
     p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--out", type=Path, default=None, help="folder for the figure and GIF (default: next to --json)")
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("error: --episodes must be >= 1")
     torch.set_num_threads(args.threads)
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
@@ -67,6 +67,8 @@ def main(argv=None) -> dict:
         control = policy.residual_control(control)                  # its a_scaling and residual_hold
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
+    if policy is not None and (why := residual_mismatch(policy.env_config, config)):
+        raise SystemExit(f"error: {why}")
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),
@@ -88,10 +90,9 @@ def main(argv=None) -> dict:
         summary["figure"] = str(fig_formation_trajectory(traj, Path(out) / f"{stem}.png", title=title))
         summary["animation"] = str(animate_formation(traj, Path(out) / f"{stem}.gif", title=title))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2))
+        write_json(summary, args.json)
     return summary
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import SHIPPED_LEADER, load_leader_env_config, load_leader_policy
 from hhypidrl.config import LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.evaluation import evaluate_leader, leader_episode_stats
@@ -21,16 +22,14 @@ from hhypidrl.runs import write_json
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, default=None, help=f"policy file (default: {SHIPPED_LEADER.name} shipped)")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
                    help="reward used for the reported average reward (default: the paper's)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
     p.add_argument("--figure", type=Path, default=None, help="write a trajectory figure here (PNG)")
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("error: --episodes must be >= 1")
     policy = load_leader_policy(args.checkpoint, device=args.device)
     trained = load_leader_env_config(args.checkpoint)
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward))
@@ -55,4 +54,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import make_leader_policy
 from hhypidrl.config import FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
@@ -24,12 +25,12 @@ from hhypidrl.formation_eval import controller_config, evaluate
 
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit", "pursuit-slow"])
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--controllers", nargs="+", default=["ff+pd", "pd", "ff"])
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -72,4 +73,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

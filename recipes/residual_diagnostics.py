@@ -1,7 +1,7 @@
 """Is there a residual that beats FF + PD, and do the trained critics see it? (issue 4 diagnostics)
 
     python recipes/residual_diagnostics.py --out docs/results/residual_diagnostics
-    python recipes/residual_diagnostics.py --critic runs/f1/last.pt runs/fL/last.pt --out docs/results/residual_diagnostics
+    python recipes/residual_diagnostics.py --critic runs/f1 runs/fL --out docs/results/residual_diagnostics
 
 Part 1 (always), shipped leader, deterministic, nominal: on the test episodes (``--episodes`` from
 ``--seed``) and on the trainers' validation episodes (100 from seed 12345), for triangle and line:
@@ -13,7 +13,7 @@ same test episodes (mean and 95 % interval of the per-episode differences).
 Then the per-follower returns (reward summed over the episode, and per reward term) of FF + PD and of
 the first damping residual on 100 episodes of seed 7 (triangle): is the reward aligned with AvgPosErr?
 
-Part 2 (``--critic``, trainer checkpoints ``last.pt`` of ``recipes/sac_followers_per.py``, triangle):
+Part 2 (``--critic``, run folders of ``recipes/sac_followers_per.py``, triangle):
 on the FF + PD states of those 100 episodes, for every follower's twin critics: the mean of
 ``Q(s, a*) - Q(s, 0)`` with ``a*`` the damping residual, the share of states where it is positive, the
 cosine between ``dQ/da`` at ``a = 0`` and ``a*``, and the learned deterministic residual's size and
@@ -31,6 +31,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from hhypidrl import cli
 from hhypidrl.agents.followers import FollowerTeam, load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
@@ -39,6 +40,7 @@ from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
 from hhypidrl.formation_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
+from hhypidrl.training.base import trainer_state
 
 VALIDATION = (100, 12345)
 PROBE = (100, 7)
@@ -113,8 +115,8 @@ def returns(ro: TensorDict, valid: torch.Tensor) -> dict:
 
 def critic_report(path: Path, ro: TensorDict, valid: torch.Tensor, c: float) -> dict:
     """Part 2 for one trainer checkpoint (triangle, 3 followers)."""
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = json.loads((path.parent / "config.json").read_text())["train"] if (path.parent / "config.json").exists() else {}
+    state = trainer_state(path)
+    cfg = json.loads((path / "config.json").read_text())["train"]
     team = FollowerTeam(3, follower_obs_dim(3), hidden=cfg.get("hidden", FollowerSACConfig().hidden),
                         critic=cfg.get("critic", FollowerSACConfig().critic), buffer_size=1)
     team.load_state_dict(state["learner"])
@@ -184,16 +186,17 @@ def markdown(report: dict) -> str:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--damping", type=float, nargs="+", default=[1.0, 0.5], help="c of the damping residual rows")
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--damping", type=cli.float_in(0.0, 1e6), nargs="+", default=[1.0, 0.5], help="c of the damping residual rows")
     p.add_argument("--linear", nargs="*", default=["5:1.5"], metavar="K:C",
                    help="rows with the residual a = clip(k e - c e_dot): K_p + k, K_d - c within its authority")
     p.add_argument("--gains", nargs="*", default=["5:0.5", "7.5:1.5", "7.5:0.5", "10:0"], metavar="KP:KD")
-    p.add_argument("--critic", type=Path, nargs="*", default=[], help="trainer checkpoints (last.pt) to probe")
+    p.add_argument("--critic", type=Path, nargs="*", default=[],
+                   help="follower run folders whose checkpointed critics to probe")
     p.add_argument("--followers", type=Path, default=shipped_followers_path(),
                    help="a learned residual to test beside the others (default: the shipped one, if any)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -216,4 +219,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

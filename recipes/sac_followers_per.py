@@ -17,13 +17,14 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig
+from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
-from hhypidrl.formation_eval import controller_config, evaluate
+from hhypidrl.formation_eval import controller_config, evaluate, formation_label, residual_mismatch
 from hhypidrl.plotting.followers import follower_run_figures
 from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
 from hhypidrl.runs import write_json
@@ -32,16 +33,16 @@ from hhypidrl.training.followers import FollowerTrainer
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=sorted(FOLLOWER_PRESETS), default="quick")
-    p.add_argument("--formation", default="triangle")
+    p.add_argument("--preset", choices=sorted(FOLLOWER_PRESETS), default=None, help="default: quick")
+    p.add_argument("--formation", default=None, help="named formation (default: triangle)")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
     p.add_argument("--env-set", nargs="*", default=[], metavar="PATH=VALUE",
                    help="override FormationEnvConfig fields by dotted path, e.g. control.ff_signs=paper control.kd=0")
-    p.add_argument("--test-episodes", type=int, default=200)
+    p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
@@ -60,34 +61,56 @@ def test_on(env_cfg: FormationEnvConfig, policy, leader, episodes: int, device) 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    run_dir = args.run_dir or Path("runs") / f"followers_{args.preset}_{args.formation}_s{args.seed}"
-    try:
-        train_cfg = FOLLOWER_PRESETS[args.preset].replace(**parse_overrides(args.set))
-        env_cfg = with_overrides(FormationEnvConfig(formation=FormationConfig(name=args.formation),
-                                                    leader_deterministic=False), parse_overrides(args.env_set))
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}")
-    trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device, resume=args.resume,
+    preset, formation = args.preset or "quick", args.formation or "triangle"
+    seed = 0 if args.seed is None else args.seed
+    run_dir = args.run_dir or Path("runs") / f"followers_{preset}_{formation}_s{seed}"
+    overrides = parse_overrides(args.set)
+    train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
+    env_cfg = with_overrides(FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False),
+                             parse_overrides(args.env_set))
+    if args.resume:
+        given = {"seed": args.seed} if args.seed is not None else {}
+        if args.preset is not None:
+            given["train"] = train_cfg.to_dict()
+        if args.formation is not None or args.env_set:
+            given["env"] = env_cfg.to_dict()
+        conflicts = cli.resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
+        if conflicts:
+            raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
+                             + "; ".join(conflicts))
+    trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress)
-    if args.resume and args.set:
-        trainer.extend_budget(**parse_overrides(args.set))
+    if args.resume and overrides:
+        trainer.extend_budget(**overrides)
     result = trainer.run()
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates per "
-          f"follower in {result['wall_s']:.0f} s; best eval score {result['best_score']}")
+          f"follower in {result['wall_s']:.0f} s, stopped by {result['stopped_by']}; best eval score "
+          f"{result['best_score']}")
+    if result["stopped_by"] == "max_minutes":
+        print(f"WARNING: the {trainer.cfg.max_minutes:g}-minute wall-time safety cap stopped training at "
+              f"{result['frames']} frames, so this result depends on the machine's speed and load; resume with a "
+              f"larger cap (--run-dir {run_dir} --resume --set max_minutes=...) to finish the frame budget")
     policy = load_follower_policy(run_dir / "best.pt", device=args.device)
     leader = load_leader_policy(device=args.device)
-    report = {"train_wall_s": result["wall_s"], "updates": result["updates"], "frames": result["frames"]}
+    report = {"train_wall_s": result["wall_s"], "updates": result["updates"], "frames": result["frames"],
+              "stopped_by": result["stopped_by"]}
     fig_dir = run_dir / "figures"
-    trained_on = trainer.env_cfg.formation.name
-    for k, name in enumerate(dict.fromkeys((trained_on, "triangle", "line"))):
+    trained = trainer.env_cfg.formation
+    trained_on = formation_label(trained.to_dict())
+    tests = {trained_on: trainer.env_cfg}
+    for name in ("triangle", "line"):          # the paper's scalability test, where the follower count fits
         cfg = trainer.env_cfg.replace(formation=FormationConfig(name=name))
+        if name not in tests and trained.offsets == () and residual_mismatch(trainer.env_cfg.to_dict(), cfg) is None:
+            tests[name] = cfg
+    for k, (name, cfg) in enumerate(tests.items()):
         res = test_on(cfg, policy, leader, args.test_episodes, args.device)
         report[name] = {c: r["summary"] for c, r in res.items()}
         traj = res["hm-drl"]["trajectory"]
-        fig_formation_trajectory(traj, fig_dir / f"fig{11 + k}_test_{name}.png",
+        slug = "custom" if trained.offsets and name == trained_on else name
+        fig_formation_trajectory(traj, fig_dir / f"fig{11 + k}_test_{slug}.png",
                                  title=f"HM-DRL ({trained_on}-trained) on {name}: test episode 0")
         if name == trained_on:
-            animate_formation(traj, fig_dir / f"test_{name}.gif", title=f"HM-DRL on {name}")
+            animate_formation(traj, fig_dir / f"test_{slug}.gif", title=f"HM-DRL on {name}")
         h, b = report[name]["hm-drl"], report[name]["ff+pd"]
         print(f"{name:9s} {args.test_episodes} episodes seed 0 | HM-DRL AvgPosErr {h['avg_pos_err']:.3f} ± "
               f"{h['avg_pos_err_ci95']:.3f} m, AvgDistErr {h['avg_dist_err']:.3f} m, success "
@@ -100,4 +123,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

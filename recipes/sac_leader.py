@@ -1,12 +1,16 @@
 """Train the Ackermann leader with SAC (paper §IV-A, Table 1), evaluate it, write its figures.
 
-    python recipes/sac_leader.py                       # quick preset, ~5 min on a 2-core CPU
+    python recipes/sac_leader.py                       # quick preset: ~4 min on a 2-core CPU
     python recipes/sac_leader.py --preset paper        # Table 1 values, 50 000 episodes
     python recipes/sac_leader.py --reward potential    # potential-based shaping (no loitering)
     python recipes/sac_leader.py --run-dir runs/x --resume
 
-Every run folder holds config.json, logs/, last.pt + buffer/ (resume), best.pt (the policy kept
-by evaluation), evals.pt, figures/ and final_eval.json (200 test episodes, seed 0).
+The quick preset's budget is frames (160 000 at most) and stops early once validation success is
+>= 99 % on 3 consecutive evaluations, so a seed gives the same leader on a busy machine as on a quiet
+one, only later; its 30-minute wall cap is a safety net that is reported when it acts. Every run
+folder holds config.json, logs/, checkpoint.json + ckpt/ (resume), best.pt (the policy kept by
+evaluation), evals.pt, figures/ and final_eval.json (200 test episodes, seed 0). The exit code is 1
+when the kept policy misses the validation target on the test episodes.
 """
 from __future__ import annotations
 
@@ -16,8 +20,9 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import LEADER_PRESETS, ConfigError, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import LEADER_PRESETS, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.evaluation import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
@@ -27,46 +32,69 @@ from hhypidrl.training.leader import LeaderTrainer
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=sorted(LEADER_PRESETS), default="quick")
-    p.add_argument("--reward", choices=("paper", "potential"), default="paper", help="leader reward form")
+    p.add_argument("--preset", choices=sorted(LEADER_PRESETS), default=None, help="default: quick")
+    p.add_argument("--reward", choices=("paper", "potential"), default=None,
+                   help="leader reward form (default: paper)")
     p.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/leader_<preset>_<reward>_s<seed>)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint (--set may then change only max_frames, max_episodes, max_minutes)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint "
+                   "(--set may then change only max_frames, max_episodes, max_minutes, threads, keep_buffer, "
+                   "stop_after_evals)")
+    p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="override LeaderSACConfig fields, e.g. --set max_minutes=10 num_envs=16")
-    p.add_argument("--test-episodes", type=int, default=200)
+                   help="override LeaderSACConfig fields, e.g. --set max_frames=80000 num_envs=16")
+    p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    run_dir = args.run_dir or Path("runs") / f"leader_{args.preset}_{args.reward}_s{args.seed}"
-    try:
-        train_cfg = LEADER_PRESETS[args.preset].replace(**parse_overrides(args.set))
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}")
-    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
-    trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
-                            resume=args.resume, progress=not args.no_progress)
-    if args.resume and args.set:
-        trainer.extend_budget(**parse_overrides(args.set))
+    preset, reward, seed = args.preset or "quick", args.reward or "paper", 0 if args.seed is None else args.seed
+    run_dir = args.run_dir or Path("runs") / f"leader_{preset}_{reward}_s{seed}"
+    overrides = parse_overrides(args.set)
+    train_cfg = LEADER_PRESETS[preset].replace(**overrides)
+    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=reward, gamma=train_cfg.gamma))
+    if args.resume:
+        given = {"seed": args.seed} if args.seed is not None else {}
+        if args.preset is not None or args.reward is not None:
+            given.update(train=train_cfg.to_dict(), env=env_cfg.to_dict())
+        conflicts = cli.resume_conflicts(run_dir, given, LeaderTrainer.BUDGET_FIELDS)
+        if conflicts:
+            raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
+                             + "; ".join(conflicts))
+    trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
+                            progress=not args.no_progress)
+    if args.resume and overrides:
+        trainer.extend_budget(**overrides)
     t0 = time.perf_counter()
     result = trainer.run()
+    cfg = trainer.cfg
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates "
-          f"in {result['wall_s']:.0f} s (this call {time.perf_counter() - t0:.0f} s); best eval score {result['best_score']}")
+          f"in {result['wall_s']:.0f} s (this call {time.perf_counter() - t0:.0f} s), stopped by "
+          f"{result['stopped_by']}; best eval score {result['best_score']}")
+    if result["stopped_by"] == "max_minutes":
+        print(f"WARNING: the {cfg.max_minutes:g}-minute wall-time safety cap stopped training at {result['frames']} "
+              "frames, so this result depends on the machine's speed and load; resume with a larger cap "
+              f"(--run-dir {run_dir} --resume --set max_minutes=...) to finish the frame budget")
     policy = load_leader_policy(run_dir / "best.pt", device=args.device)
-    summary, _ = evaluate_leader(policy, episodes=args.test_episodes, seed=0, config=trainer.env_cfg, device=args.device)
-    summary["train_wall_s"] = result["wall_s"]
+    summary, _ = evaluate_leader(policy, episodes=args.test_episodes, seed=0, config=trainer.env_cfg,
+                                 device=args.device)
+    summary.update(train_wall_s=result["wall_s"], train_frames=result["frames"], train_updates=result["updates"],
+                   stopped_by=result["stopped_by"], target_success=cfg.stop_success,
+                   target_met=summary["success_rate"] >= cfg.stop_success)
     write_json(summary, run_dir / "final_eval.json")
     figs = leader_run_figures(run_dir, trainer.evals)
     print(f"best.pt on {summary['episodes']} test episodes (seed 0): success {100 * summary['success_rate']:.1f} % "
           f"{[round(100 * x, 1) for x in summary['success_rate_ci']]}, reward {summary['avg_reward']:.1f} "
           f"± {summary['avg_reward_ci']:.1f}, steps {summary['avg_steps']:.1f} ± {summary['avg_steps_ci']:.1f}")
     print(f"run folder: {run_dir} (figures: {', '.join(f.name for f in figs)})")
+    if not summary["target_met"]:
+        print(f"\nWARNING: the kept leader succeeds on {100 * summary['success_rate']:.1f} % of the test episodes, "
+              f"below the {100 * cfg.stop_success:g} % target. Start a new run with a larger budget (--set "
+              f"max_frames={2 * max(result['frames'], 1)}) or another --seed.\n")
     return summary
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -32,6 +32,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.control import hm_drl_command
@@ -211,13 +212,13 @@ def markdown(rows: list[dict], command: str) -> str:
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--iters", type=int, default=4000, help="primal-dual iterations")
-    p.add_argument("--authority", type=float, nargs="*", default=[1.0, 2.0, 100.0],
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--iters", type=cli.int_in(1, 10**7), default=4000, help="primal-dual iterations")
+    p.add_argument("--authority", type=cli.float_in(0.0, 1e6), nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
-    p.add_argument("--plan-iters", type=int, default=150, help="Adam steps of the planned residual (0: skip part 3)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--plan-iters", type=cli.int_in(0, 10**7), default=150, help="Adam steps of the planned residual (0: skip part 3)")
+    p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
@@ -235,4 +236,4 @@ def main(argv=None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -19,7 +19,7 @@ def test_diagnostics_rows_returns_and_critic_probe(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     report = mod.main(["--episodes", "4", "--damping", "1", "--linear", "--gains", "7.5:0.5",
-                       "--critic", str(tmp_path / "run" / "last.pt"), "--out", str(tmp_path / "out")])
+                       "--critic", str(tmp_path / "run"), "--out", str(tmp_path / "out")])
     rows = report["controllers"]
     labels = [r["controller"] for r in rows]
     assert [r["formation"] for r in rows] == ["triangle"] * 4 + ["line"] * 4

@@ -11,7 +11,7 @@ from hhypidrl.training.followers import FollowerTrainer
 
 SMOKE = FollowerSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, max_frames=256, max_minutes=0.0,
                           batch_size=16, buffer_size=4096, eval_every_frames=128, eval_episodes=4, hidden=16,
-                          critic_warmup_updates=2)
+                          critic_warmup_updates=2, keep_buffer=True)
 
 
 def test_follower_view_splits_agents():

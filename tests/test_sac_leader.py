@@ -10,7 +10,7 @@ from hhypidrl.training.leader import LeaderTrainer
 
 SMOKE = LeaderSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, init_random_frames=64,
                         max_frames=320, max_minutes=0.0, batch_size=32, buffer_size=10_000, eval_every_frames=160,
-                        eval_episodes=4, hidden=32)
+                        eval_episodes=4, hidden=32, keep_buffer=True)
 
 
 def test_smoke_train_resume_and_load(tmp_path):
@@ -21,7 +21,7 @@ def test_smoke_train_resume_and_load(tmp_path):
     changed = any(not torch.equal(before[k], v) for k, v in trainer.agent.actor.state_dict().items())
     assert changed, "no SAC update reached the actor"
     run = tmp_path / "run"
-    for f in ("config.json", "last.pt", "best.pt", "evals.pt", "buffer"):
+    for f in ("config.json", "checkpoint.json", "best.pt", "evals.pt", "ckpt"):
         assert (run / f).exists(), f
     assert json.loads((run / "config.json").read_text())["train"]["max_frames"] == 320
     steps, values = read_scalar(run, "eval/success_rate")

@@ -16,6 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from ..checkpoints import load_checkpoint
 from ..transforms.follower import decision_steps
 from .hold import decision_transitions
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
@@ -186,10 +187,7 @@ def follower_policy_state(team: FollowerTeam, *, hidden: int, env_config, meta: 
 def load_follower_policy(path: str | Path, device=None) -> FollowerPolicy:
     """Load the joint follower policy (reads ``("followers", "observation")``, writes the residual), with the
     env config it was trained on as ``policy.env_config``."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"follower checkpoint not found: {path} (train one with recipes/sac_followers_per.py)")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = load_checkpoint(path, "followers", hint="train one with recipes/sac_followers_per.py")
     actors = []
     for sd in state["actors"]:
         actor = make_actor(state["obs_dim"], 2, state["hidden"], device=device)

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 from torchrl.modules import ProbabilisticActor
 
+from ..checkpoints import load_checkpoint
 from ..config import LeaderEnvConfig
 from .sac import make_actor
 
@@ -27,9 +27,7 @@ def load_leader_policy(path: str | Path | None = None, device=None) -> Probabili
     deterministically (``tanh(loc)``) unless an exploration type is set around the call.
     """
     path = Path(path) if path is not None else SHIPPED_LEADER
-    if not path.exists():
-        raise FileNotFoundError(f"leader checkpoint not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = load_checkpoint(path, "leader", hint="train one with recipes/sac_leader.py")
     if "policy" in state:
         state = state["policy"]
     actor = make_actor(LEADER_OBS_DIM, LEADER_ACT_DIM, state["hidden"], device=device)
@@ -39,7 +37,7 @@ def load_leader_policy(path: str | Path | None = None, device=None) -> Probabili
 
 def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
     """The env config a leader checkpoint was trained with."""
-    state = torch.load(Path(path) if path is not None else SHIPPED_LEADER, map_location="cpu", weights_only=False)
+    state = load_checkpoint(Path(path) if path is not None else SHIPPED_LEADER, "leader")
     if "policy" in state:
         state = state["policy"]
     return LeaderEnvConfig.from_dict(state["env_config"])

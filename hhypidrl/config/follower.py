@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from .base import Config, ConfigError, param
 from .disturbance import DisturbanceConfig
-from .leader import LeaderConfig, WorldConfig
+from .leader import LeaderConfig, WorldConfig, check_spawn
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,9 @@ class FormationEnvConfig(Config):
     success_window: float = param(0.3, lo=0.0, hi=1.0, lo_open=True, doc="final fraction of steps checked by the success rule")
     success_threshold: float = param(0.5, lo=0.0, doc="success: mean position and spacing error below this [m]")
     spawn_tries: int = param(100, lo=1, doc="resampling rounds for a collision-free follower spawn")
+
+    def validate(self) -> None:
+        check_spawn(self.world, self.leader)
 
     @property
     def omega_norm(self) -> float:

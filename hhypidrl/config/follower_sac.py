@@ -14,15 +14,17 @@ class FollowerSACConfig(LoopConfig):
     10 000 episodes.
     """
 
-    num_envs: int = param(16, lo=1, doc="parallel worlds in the collector")
-    frames_per_batch: int = param(64, lo=1, doc="env frames (worlds x steps) per batch; multiple of num_envs")
-    updates_per_batch: int = param(4, lo=1, doc="optimisation steps of every follower after each batch")
-    init_random_frames: int = param(0, lo=0, doc="uniform-random residual frames before learning")
-    max_frames: int = param(0, lo=0, doc="stop after this many env frames (0 = no limit)")
-    max_episodes: int = param(0, lo=0, doc="stop after this many finished episodes (0 = no limit)")
-    max_minutes: float = param(14.0, lo=0.0, doc="stop after this wall time [min] (0 = no limit)")
-    batch_size: int = param(128, lo=1, doc="minibatch per follower")
-    buffer_size: int = param(800_000, lo=1, doc="capacity of each follower's buffer")
+    num_envs: int = param(16, lo=1, hi=65536, doc="parallel worlds in the collector")
+    frames_per_batch: int = param(64, lo=1, hi=10**7, doc="env frames (worlds x steps) per batch; multiple of num_envs")
+    updates_per_batch: int = param(4, lo=1, hi=10**5, doc="optimisation steps of every follower after each batch")
+    init_random_frames: int = param(0, lo=0, hi=10**9, doc="uniform-random residual frames before learning")
+    max_frames: int = param(220_544, lo=0, hi=10**10, doc="stop after this many env frames (0 = no limit; "
+                                                         "the default is 13 784 updates per follower)")
+    max_episodes: int = param(0, lo=0, hi=10**8, doc="stop after this many finished episodes (0 = no limit)")
+    max_minutes: float = param(120.0, lo=0.0, doc="safety cap on wall time [min] (0 = none): reported when it "
+                                                  "stops a run, whose result then depends on the machine's speed")
+    batch_size: int = param(128, lo=1, hi=10**6, doc="minibatch per follower")
+    buffer_size: int = param(800_000, lo=1, hi=10**9, doc="capacity of each follower's buffer")
     gamma: float = param(0.8, lo=0.0, hi=1.0, doc="discount (Table 5: 0.99; the quick preset uses 0.8, the "
                                                     "horizon at which the residual learns: docs/followers.md)")
     tau: float = param(0.005, lo=0.0, hi=1.0, lo_open=True, doc="soft target update rate")
@@ -31,7 +33,7 @@ class FollowerSACConfig(LoopConfig):
     alpha_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="temperature learning rate (the table's 'beta')")
     alpha_init: float = param(1.0, lo=0.0, lo_open=True, doc="initial temperature")
     target_entropy: float = param(-1.5, doc="temperature target entropy")
-    hidden: int = param(256, lo=1, doc="width of the two hidden layers")
+    hidden: int = param(256, lo=1, hi=65536, doc="width of the two hidden layers")
     critic: str = param("mlp", choices=("mlp", "quadratic"),
                         doc="Q-net form: 'mlp' on [s, a] (the paper's) or 'quadratic', V(s) + g(s)'a - a'P(s)a/2 "
                             "(docs/followers.md)")
@@ -40,7 +42,7 @@ class FollowerSACConfig(LoopConfig):
     bootstrap_leader_end: bool = param(True, doc="value targets bootstrap through episode ends caused by the "
                                              "leader (target reached, region left): only collisions are terminal "
                                              "for the followers, who cannot observe the leader's progress")
-    critic_warmup_updates: int = param(2000, lo=0, doc="updates that train only the critics, the residual held at "
+    critic_warmup_updates: int = param(2000, lo=0, hi=10**9, doc="updates that train only the critics, the residual held at "
                                                     "its near-zero start (residual RL's critic burn-in)")
     critic_init_from_data: bool = param(True, doc="start the critics' output bias at mean(reward) / (1 - gamma) "
                                                   "of the first stored data (with bootstrap_leader_end)")
@@ -49,10 +51,13 @@ class FollowerSACConfig(LoopConfig):
     per_beta_end: float = param(1.0, lo=0.0, hi=1.0, doc="importance-weight exponent at the end of annealing")
     per_beta_updates: int = param(20_000, lo=1, doc="updates over which beta is annealed")
     per_eps: float = param(1e-6, lo=0.0, lo_open=True, doc="priority offset eps in |delta| + eps")
-    eval_every_frames: int = param(16_384, lo=1, doc="deterministic evaluation period [env frames]")
-    eval_episodes: int = param(100, lo=1, doc="episodes per periodic evaluation")
-    eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
-    threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
+    eval_every_frames: int = param(16_384, lo=1, hi=10**9, doc="deterministic evaluation period [env frames]")
+    eval_episodes: int = param(100, lo=1, hi=10**6, doc="episodes per periodic evaluation")
+    eval_seed: int = param(12345, lo=0, hi=2**32 - 1, doc="seed of the periodic evaluation episodes")
+    keep_buffer: bool = param(False, doc="keep the replay buffer when the run finishes (to extend it later with "
+                                         "--resume); off, a finished run folder holds only the learner state")
+    threads: int = param(1, lo=0, hi=256, doc="torch threads on CPU (0 = torch's default; 1 is fastest and "
+                                                "load-proof on a small busy machine: docs/performance.md)")
 
     def validate(self) -> None:
         super().validate()

@@ -1,6 +1,7 @@
 """Configs of the world, the Ackermann leader, its reward and its SAC training (SPEC §1, §2)."""
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -77,14 +78,43 @@ class LeaderEnvConfig(Config):
     reward: LeaderRewardConfig = field(default_factory=LeaderRewardConfig)
 
     def validate(self) -> None:
-        r, w = self.robot, self.world
-        span = min(w.width, w.height) - 2 * r.spawn_margin
-        if span <= 0:
-            raise ConfigError(f"LeaderConfig.spawn_margin = {r.spawn_margin} leaves no spawn area in a "
-                              f"{w.width} x {w.height} world")
-        if r.min_start_target_dist >= math.hypot(span, span):
-            raise ConfigError(f"LeaderConfig.min_start_target_dist = {r.min_start_target_dist} cannot be met "
-                              f"inside the spawn square of side {span}")
+        check_spawn(self.world, self.robot)
+
+
+MIN_SPAWN_ACCEPTANCE = 0.01
+
+
+def start_target_acceptance(world: WorldConfig, robot: LeaderConfig) -> float:
+    """Share of uniform start/target pairs in the spawn rectangle at least ``min_start_target_dist`` apart
+    (Monte Carlo with a fixed generator: the same number every time)."""
+    m = robot.spawn_margin
+    return _acceptance(world.width - 2 * m, world.height - 2 * m, robot.min_start_target_dist)
+
+
+@functools.lru_cache(maxsize=64)
+def _acceptance(span_x: float, span_y: float, dist: float, samples: int = 20_000) -> float:
+    import torch
+    g = torch.Generator().manual_seed(0)
+    u = torch.rand(samples, 4, generator=g, dtype=torch.float64)
+    d = torch.hypot((u[:, 0] - u[:, 1]) * span_x, (u[:, 2] - u[:, 3]) * span_y)
+    return float((d >= dist).double().mean())
+
+
+def check_spawn(world: WorldConfig, robot: LeaderConfig) -> None:
+    """The spawn rule must be satisfiable: a spawn area inside the world, and start/target pairs far enough
+    apart often enough (>= 1 %) that rejection sampling ends quickly."""
+    span = min(world.width, world.height) - 2 * robot.spawn_margin
+    if span <= 0:
+        raise ConfigError(f"LeaderConfig.spawn_margin = {robot.spawn_margin} leaves no spawn area in a {world.width}"
+                          f" x {world.height} world (needs spawn_margin < {min(world.width, world.height) / 2})")
+    if robot.min_start_target_dist > 0:
+        share = start_target_acceptance(world, robot)
+        if share < MIN_SPAWN_ACCEPTANCE:
+            m = robot.spawn_margin
+            raise ConfigError(f"LeaderConfig.min_start_target_dist = {robot.min_start_target_dist} is met by only "
+                              f"{100 * share:.2g} % of start/target pairs in the {world.width - 2 * m:g} x "
+                              f"{world.height - 2 * m:g} m spawn area (needs >= {100 * MIN_SPAWN_ACCEPTANCE:g} %); "
+                              "lower it or enlarge the world")
 
 
 @dataclass(frozen=True)
@@ -95,15 +125,19 @@ class LeaderSACConfig(LoopConfig):
     50 000 episodes.
     """
 
-    num_envs: int = param(8, lo=1, doc="parallel worlds in the collector")
-    frames_per_batch: int = param(64, lo=1, doc="env frames per collector batch (multiple of num_envs)")
-    updates_per_batch: int = param(8, lo=1, doc="gradient updates after each batch")
-    init_random_frames: int = param(2048, lo=0, doc="uniform-random frames before learning")
-    max_frames: int = param(200_000, lo=0, doc="stop after this many env frames (0 = no limit)")
-    max_episodes: int = param(0, lo=0, doc="stop after this many finished episodes (0 = no limit)")
-    max_minutes: float = param(4.5, lo=0.0, doc="stop after this wall time [min] (0 = no limit)")
-    batch_size: int = param(256, lo=1, doc="minibatch size")
-    buffer_size: int = param(800_000, lo=1, doc="replay buffer capacity")
+    num_envs: int = param(8, lo=1, hi=65536, doc="parallel worlds in the collector")
+    frames_per_batch: int = param(64, lo=1, hi=10**7, doc="env frames per collector batch (multiple of num_envs)")
+    updates_per_batch: int = param(8, lo=1, hi=10**5, doc="gradient updates after each batch")
+    init_random_frames: int = param(2048, lo=0, hi=10**9, doc="uniform-random frames before learning")
+    max_frames: int = param(160_000, lo=0, hi=10**10, doc="stop after this many env frames (0 = no limit)")
+    max_episodes: int = param(0, lo=0, hi=10**8, doc="stop after this many finished episodes (0 = no limit)")
+    max_minutes: float = param(30.0, lo=0.0, doc="safety cap on wall time [min] (0 = none): reported when it "
+                                                 "stops a run, whose result then depends on the machine's speed")
+    stop_success: float = param(0.99, lo=0.0, hi=1.0, doc="validation success rate that counts as 'target met'")
+    stop_after_evals: int = param(3, lo=0, hi=1000, doc="stop early once stop_success is met on this many "
+                                                        "consecutive evaluations (0 = never stop early)")
+    batch_size: int = param(256, lo=1, hi=10**6, doc="minibatch size")
+    buffer_size: int = param(800_000, lo=1, hi=10**9, doc="replay buffer capacity")
     gamma: float = param(0.99, lo=0.0, hi=1.0, doc="discount")
     tau: float = param(0.005, lo=0.0, hi=1.0, lo_open=True, doc="soft target update rate")
     actor_lr: float = param(1e-3, lo=0.0, lo_open=True, doc="actor learning rate")
@@ -111,15 +145,19 @@ class LeaderSACConfig(LoopConfig):
     alpha: float = param(0.3, lo=0.0, lo_open=True, doc="entropy temperature (initial if learned)")
     learn_alpha: bool = param(False, doc="learn alpha toward -dim(A) (paper: fixed)")
     alpha_lr: float = param(3e-4, lo=0.0, lo_open=True, doc="alpha learning rate if learned")
-    hidden: int = param(256, lo=1, doc="width of the two hidden layers")
-    eval_every_frames: int = param(4096, lo=1, doc="deterministic evaluation period [env frames]")
-    eval_episodes: int = param(200, lo=1, doc="episodes per periodic evaluation")
-    eval_seed: int = param(12345, lo=0, doc="seed of the periodic evaluation episodes")
-    threads: int = param(0, lo=0, doc="torch threads (0 = leave torch's default)")
+    hidden: int = param(256, lo=1, hi=65536, doc="width of the two hidden layers")
+    eval_every_frames: int = param(4096, lo=1, hi=10**9, doc="deterministic evaluation period [env frames]")
+    eval_episodes: int = param(200, lo=1, hi=10**6, doc="episodes per periodic evaluation")
+    eval_seed: int = param(12345, lo=0, hi=2**32 - 1, doc="seed of the periodic evaluation episodes")
+    keep_buffer: bool = param(False, doc="keep the replay buffer when the run finishes (to extend it later with "
+                                         "--resume); off, a finished run folder holds only the learner state")
+    threads: int = param(1, lo=0, hi=256, doc="torch threads on CPU (0 = torch's default; 1 is fastest and "
+                                                "load-proof on a small busy machine: docs/performance.md)")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {
     "quick": LeaderSACConfig(),
     "paper": LeaderSACConfig(num_envs=8, frames_per_batch=8, updates_per_batch=1, init_random_frames=10_000,
-                             max_frames=0, max_episodes=50_000, max_minutes=0.0, eval_every_frames=50_000),
+                             max_frames=0, max_episodes=50_000, max_minutes=0.0, eval_every_frames=50_000,
+                             stop_after_evals=0),
 }

@@ -3,24 +3,111 @@
 collect (TorchRL ``Collector``) -> store -> update -> evaluate every ``eval_every_frames`` ->
 keep the best policy by evaluation score (what RL Zoo's evaluation callback does) -> checkpoint.
 
-A run folder holds ``config.json``, ``logs/`` (TorchRL ``CSVLogger``), ``last.pt`` and
-``buffer/`` (everything needed to resume), ``best.pt`` (the kept policy), ``evals.pt``
-(per-evaluation summaries and trajectories, for the figures) and ``figures/``. Resuming reads only
-the folder; episodes in flight at the checkpoint restart from fresh resets.
+A run folder holds ``config.json``, ``logs/`` (TorchRL ``CSVLogger``), ``best.pt`` (the kept policy),
+``evals.pt`` (per-evaluation summaries and trajectories, for the figures), ``figures/`` and the
+checkpoint. A checkpoint is one unit: generation ``g`` writes ``ckpt/<g>/state.pt`` (learner, counters,
+random states, evaluations) and ``ckpt/<g>/buffer.pt`` (the filled part of every replay buffer), then
+``checkpoint.json`` (the generation, every file's SHA-256) last, by atomic rename: a kill at any moment
+leaves the previous generation whole, and resuming reads only what ``checkpoint.json`` names. The kept
+``best.pt`` is part of the generation, so it can never be newer than the state it came from. The
+trainer holds an exclusive lock on ``.lock`` for its life: a second trainer on the folder is refused.
+
+Budgets are frames, episodes or consecutive evaluations on target; ``max_minutes`` is a safety cap whose
+use is reported (the result then depends on the machine's speed). Non-finite losses or weights stop the
+run at the last good checkpoint with :class:`TrainingDiverged`.
 """
 from __future__ import annotations
 
+import fcntl
 import json
+import math
+import os
+import shutil
 import sys
 import time
 from abc import ABC, abstractmethod
 from pathlib import Path
 
+import numpy as np
 import torch
 from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
-from ..runs import atomic_dump_dir, atomic_save, make_logger, truncate_logs, write_json
+from ..checkpoints import CheckpointError, load_checkpoint, save_checkpoint, sha256_file
+from ..replay_state import buffer_state, restore_buffer
+from ..runs import make_logger, truncate_logs, write_json
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or a weight became NaN or infinite; the run folder keeps its last good checkpoint."""
+
+
+class RunFolderBusy(RuntimeError):
+    """Another trainer holds the run folder's lock."""
+
+
+class RunLock:
+    """An exclusive ``fcntl`` lock on ``run_dir/.lock`` (released on ``release`` or process exit)."""
+
+    def __init__(self, run_dir: Path):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.path = run_dir / ".lock"
+        self._f = open(self.path, "a+")
+        try:
+            fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._f.seek(0)
+            owner = self._f.read().strip() or "unknown"
+            self._f.close()
+            raise RunFolderBusy(f"{run_dir} is in use by another trainer ({owner}); wait for it or pick another "
+                                "--run-dir") from None
+        self._f.seek(0)
+        self._f.truncate()
+        self._f.write(f"pid {os.getpid()}")
+        self._f.flush()
+
+    def release(self) -> None:
+        if not self._f.closed:
+            fcntl.flock(self._f, fcntl.LOCK_UN)
+            self._f.close()
+
+
+CHECKPOINT = "checkpoint.json"
+
+
+def committed_checkpoint(run_dir) -> dict:
+    """The checkpoint record of a run folder, every file it names checked against its SHA-256."""
+    run_dir = Path(run_dir)
+    path = run_dir / CHECKPOINT
+    if not (run_dir / "config.json").exists():
+        raise CheckpointError(f"{run_dir}: not a run folder (no config.json); start the run without --resume")
+    if not path.exists():
+        if (run_dir / "last.pt").exists():
+            raise CheckpointError(f"{run_dir}: written by an older hhypidrl (last.pt + buffer/, no {CHECKPOINT}); "
+                                  "it cannot be resumed by this version, start a new run")
+        raise CheckpointError(f"{path}: no checkpoint (the run stopped before its first evaluation; start it again "
+                              "without --resume)")
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{path}: not a valid checkpoint record ({err})") from None
+    for name, file in record["files"].items():
+        full = run_dir / file
+        if not full.is_file():
+            raise CheckpointError(f"{full}: missing ({name} of checkpoint generation {record['generation']})")
+        if sha256_file(full) != record["sha256"][name]:
+            raise CheckpointError(f"{full}: corrupt (its SHA-256 differs from the one in {path})")
+    return record
+
+
+def trainer_state(run_dir) -> dict:
+    """The learner state, counters and evaluations of a run folder's committed checkpoint."""
+    record = committed_checkpoint(run_dir)
+    return load_checkpoint(Path(run_dir) / record["files"]["state"], "trainer")
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
 
 
 class OffPolicyTrainer(ABC):
@@ -29,34 +116,43 @@ class OffPolicyTrainer(ABC):
     train_cfg_cls: type
     env_cfg_cls: type
     desc = "SAC"
+    CHECKPOINT = CHECKPOINT
 
     def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, seed: int = 0, device: str = "cpu",
                  resume: bool = False, progress: bool = True):
         self.run_dir = Path(run_dir)
+        if not 0 <= int(seed) < 2 ** 32:
+            raise ValueError(f"seed must be in [0, 2**32 - 1], got {seed}")
         if resume:
+            record = self._read_record()
             saved = json.loads((self.run_dir / "config.json").read_text())
             train_cfg = self.train_cfg_cls.from_dict(saved["train"])
             env_cfg = self.env_cfg_cls.from_dict(saved["env"])
             seed = saved["seed"]
-        elif (self.run_dir / "last.pt").exists():
-            raise FileExistsError(f"{self.run_dir} already holds a run; pass resume=True (--resume) or pick another folder")
+        elif (self.run_dir / self.CHECKPOINT).exists() or (self.run_dir / "last.pt").exists():
+            raise FileExistsError(f"{self.run_dir} already holds a run; pass resume=True (--resume) or pick another "
+                                  "folder")
+        self.lock = RunLock(self.run_dir)
         self.cfg = train_cfg if train_cfg is not None else self.train_cfg_cls()
         self.env_cfg = env_cfg if env_cfg is not None else self.env_cfg_cls()
-        self.seed, self.device, self.progress = seed, torch.device(device), progress
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.seed, self.device, self.progress = int(seed), torch.device(device), progress
         (self.run_dir / "figures").mkdir(exist_ok=True)
         if self.cfg.threads:
             torch.set_num_threads(self.cfg.threads)
-        torch.manual_seed(seed)
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed)        # TorchRL's prioritised sampler draws with numpy's global generator
         self.build_learner()
-        self.frames = self.episodes = self.updates = 0
+        self.frames = self.episodes = self.updates = self.generation = self.target_streak = 0
         self.wall = 0.0
         self.best_score: tuple | None = None
+        self.stopped_by: str | None = None
         self.evals: list[dict] = []
+        self._best_pending: dict | None = None
+        self._best_file: str | None = None
         if resume:
-            self._load()
+            self._load(record)
         else:
-            write_json({"train": self.cfg.to_dict(), "env": self.env_cfg.to_dict(), "seed": seed,
+            write_json({"train": self.cfg.to_dict(), "env": self.env_cfg.to_dict(), "seed": self.seed,
                         "device": str(device), "command": " ".join(sys.argv)}, self.run_dir / "config.json")
         self.logger = make_logger(self.run_dir)
 
@@ -100,10 +196,16 @@ class OffPolicyTrainer(ABC):
         """``(summary, score, extra)``: larger ``score`` is better; ``extra`` is stored in evals.pt."""
         ...
 
+    def target_met(self, summary: dict) -> bool:
+        """Whether an evaluation meets the early-stopping target (never, unless a subclass says so)."""
+        return False
+
     @abstractmethod
     def best_state(self, summary: dict) -> dict:
         """What ``best.pt`` holds (small: the policy and what is needed to load it)."""
         ...
+
+    best_kind: str = "leader"
 
     @abstractmethod
     def learner_state(self) -> dict:
@@ -114,14 +216,24 @@ class OffPolicyTrainer(ABC):
         ...
 
     @abstractmethod
-    def dump_buffers(self, path: str) -> None:
+    def replay_buffers(self) -> dict:
+        """The replay buffers by name (saved and restored with every checkpoint)."""
         ...
 
-    @abstractmethod
-    def load_buffers(self, path: str) -> None:
-        ...
+    def parameters(self):
+        """Every learned tensor (checked for NaN/inf before each checkpoint)."""
+        state = self.learner_state()
+        stack = [state]
+        while stack:
+            item = stack.pop()
+            if isinstance(item, torch.Tensor) and item.is_floating_point():
+                yield item
+            elif isinstance(item, dict):
+                stack.extend(item.values())
+            elif isinstance(item, (list, tuple)):
+                stack.extend(item)
 
-    BUDGET_FIELDS = ("max_frames", "max_episodes", "max_minutes", "threads")
+    BUDGET_FIELDS = ("max_frames", "max_episodes", "max_minutes", "threads", "keep_buffer", "stop_after_evals")
 
     def extend_budget(self, **budget) -> None:
         """Change the stopping budget (or the thread count) of a (resumed) run; other fields are fixed
@@ -131,32 +243,104 @@ class OffPolicyTrainer(ABC):
         if fixed:
             raise ValueError(f"only {self.BUDGET_FIELDS} can change on resume, got changed {sorted(fixed)}")
         budget = {k: v for k, v in budget.items() if k in self.BUDGET_FIELDS}
+        self.cfg = self.cfg.replace(**budget)
         if budget.get("threads"):
             torch.set_num_threads(budget["threads"])
-        self.cfg = self.cfg.replace(**budget)
+        if self._budget_left():
+            self.stopped_by = None
         path = self.run_dir / "config.json"
         saved = json.loads(path.read_text())
         saved["train"].update(budget)
         write_json(saved, path)
 
     # ------------------------------------------------------------------ checkpoints
-    def _save(self) -> None:
-        atomic_dump_dir(self.dump_buffers, self.run_dir / "buffer")
-        atomic_save({"learner": self.learner_state(), "frames": self.frames, "episodes": self.episodes,
-                     "updates": self.updates, "wall": self.wall, "best_score": self.best_score,
-                     "torch_rng": torch.get_rng_state()}, self.run_dir / "last.pt")
-        atomic_save(self.evals, self.run_dir / "evals.pt")
+    def _read_record(self) -> dict:
+        return committed_checkpoint(self.run_dir)
 
-    def _load(self) -> None:
-        state = torch.load(self.run_dir / "last.pt", map_location=self.device, weights_only=False)
+    def _save(self) -> None:
+        """Write generation ``g + 1``; ``checkpoint.json`` is written last and is the commit."""
+        if not _finite(p.detach().abs().max() for p in self.parameters() if p.numel()):
+            raise TrainingDiverged(f"non-finite weights after {self.updates} updates ({self.frames} frames); "
+                                   f"{self.run_dir} keeps its last good checkpoint (generation {self.generation})")
+        g = self.generation + 1
+        gen_dir = self.run_dir / "ckpt" / f"{g:06d}"
+        shutil.rmtree(gen_dir, ignore_errors=True)
+        gen_dir.mkdir(parents=True)
+        files = {"state": f"ckpt/{g:06d}/state.pt"}
+        state = {"learner": self.learner_state(), "frames": self.frames, "episodes": self.episodes,
+                 "updates": self.updates, "wall": self.wall, "best_score": self.best_score, "evals": self.evals,
+                 "target_streak": self.target_streak, "stopped_by": self.stopped_by,
+                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state()}
+        save_checkpoint(state, self.run_dir / files["state"], "trainer")
+        self._at("state")
+        finished = self.stopped_by is not None
+        # a run stopped by the wall cap keeps its buffer: it has budget left and can be resumed
+        if self.stopped_by not in ("max_frames", "max_episodes", "target") or self.cfg.keep_buffer:
+            files["buffer"] = f"ckpt/{g:06d}/buffer.pt"
+            torch.save({k: buffer_state(rb) for k, rb in self.replay_buffers().items()}, self.run_dir / files["buffer"])
+            self._at("buffer")
+        if self._best_pending is not None:
+            self._best_file = f"ckpt/best-{g:06d}.pt"
+            save_checkpoint(self._best_pending, self.run_dir / self._best_file, self.best_kind)
+            self._best_pending = None
+            self._at("best")
+        if self._best_file:
+            files["best"] = self._best_file
+        record = {"generation": g, "frames": self.frames, "updates": self.updates, "episodes": self.episodes,
+                  "finished": finished, "stopped_by": self.stopped_by, "files": files,
+                  "sha256": {k: sha256_file(self.run_dir / f) for k, f in files.items()}}
+        write_json(record, self.run_dir / self.CHECKPOINT)
+        self._at("commit")
+        self.generation = g
+        self._publish(record)
+        self._at("published")
+
+    SAVE_STAGES = ("state", "buffer", "best", "commit", "best.pt", "evals.pt", "published")
+
+    def _at(self, stage: str) -> None:
+        """Called after each write of a checkpoint (``SAVE_STAGES``); tests kill the process here."""
+
+    def _publish(self, record: dict) -> None:
+        """Derived copies for users (``best.pt``, ``evals.pt``) and removal of superseded generations."""
+        if "best" in record["files"]:
+            src = self.run_dir / record["files"]["best"]
+            tmp = self.run_dir / "best.pt.tmp"
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, self.run_dir / "best.pt")
+            self._at("best.pt")
+        tmp = self.run_dir / "evals.pt.tmp"
+        torch.save(self.evals, tmp)
+        os.replace(tmp, self.run_dir / "evals.pt")
+        self._at("evals.pt")
+        keep = {Path(f).parts[1] for f in record["files"].values()}
+        for old in (self.run_dir / "ckpt").iterdir():
+            if old.name not in keep:
+                shutil.rmtree(old) if old.is_dir() else old.unlink()
+
+    def _load(self, record: dict) -> None:
+        state = load_checkpoint(self.run_dir / record["files"]["state"], "trainer")
         self.load_learner_state(state["learner"])
         self.frames, self.episodes, self.updates = state["frames"], state["episodes"], state["updates"]
-        self.wall, self.best_score = state["wall"], state["best_score"]
+        self.wall, self.best_score, self.evals = state["wall"], state["best_score"], state["evals"]
+        self.target_streak, self.stopped_by = state["target_streak"], state["stopped_by"]
+        self.generation = record["generation"]
         torch.set_rng_state(state["torch_rng"])
-        self.load_buffers(str(self.run_dir / "buffer"))
-        evals_path = self.run_dir / "evals.pt"
-        self.evals = torch.load(evals_path, weights_only=False) if evals_path.exists() else []
+        np.random.set_state(state["numpy_rng"])
+        self._best_file = record["files"].get("best")
+        if "buffer" in record["files"]:
+            saved = torch.load(self.run_dir / record["files"]["buffer"], map_location="cpu", weights_only=False)
+            buffers = self.replay_buffers()
+            if set(saved) != set(buffers):
+                raise CheckpointError(f"{self.run_dir / record['files']['buffer']}: holds buffers {sorted(saved)}, "
+                                      f"this trainer has {sorted(buffers)}")
+            for name, rb in buffers.items():
+                restore_buffer(rb, saved[name])
+        self._buffer_dropped = "buffer" not in record["files"]
+        self._publish(record)   # a best.pt newer than the checkpoint (killed before the commit) is put back
         truncate_logs(self.run_dir, {"episode": self.episodes, "train": self.frames, "eval": self.frames})
+        print(f"resumed {self.run_dir} from checkpoint generation {self.generation}: {self.frames} frames, "
+              f"{self.updates} updates, {self.episodes} episodes, best score {self.best_score}"
+              + (f" (finished: {self.stopped_by})" if self.stopped_by else ""))
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
@@ -170,15 +354,24 @@ class OffPolicyTrainer(ABC):
                            "wall": self.wall, "summary": summary, **extra})
         if self.best_score is None or tuple(score) > tuple(self.best_score):
             self.best_score = tuple(score)
-            atomic_save(self.best_state(summary), self.run_dir / "best.pt")
+            self._best_pending = self.best_state(summary)
+        self.target_streak = self.target_streak + 1 if self.target_met(summary) else 0
         return summary
 
     # ------------------------------------------------------------------ main loop
     def _budget_left(self) -> bool:
+        """Sets ``stopped_by`` to what ended the run, if anything did."""
         c = self.cfg
-        return not ((c.max_frames and self.frames >= c.max_frames)
-                    or (c.max_episodes and self.episodes >= c.max_episodes)
-                    or (c.max_minutes and self.wall >= 60 * c.max_minutes))
+        stop_evals = getattr(c, "stop_after_evals", 0)
+        for name, hit in (("max_frames", c.max_frames and self.frames >= c.max_frames),
+                          ("max_episodes", c.max_episodes and self.episodes >= c.max_episodes),
+                          ("target", stop_evals and self.target_streak >= stop_evals),
+                          ("max_minutes", c.max_minutes and self.wall >= 60 * c.max_minutes)):
+            if hit:
+                self.stopped_by = name
+                return False
+        self.stopped_by = None
+        return True
 
     def _log_episodes(self, batch) -> None:
         for ep in self.finished_episodes(batch):
@@ -189,8 +382,26 @@ class OffPolicyTrainer(ABC):
     def postfix(self, summary: dict) -> dict:
         return {"best": str(self.best_score[0] if self.best_score else None), "upd": self.updates}
 
+    def _result(self, summary: dict) -> dict:
+        return {"frames": self.frames, "episodes": self.episodes, "updates": self.updates, "wall_s": self.wall,
+                "last_eval": summary, "best_score": self.best_score, "stopped_by": self.stopped_by}
+
     def run(self) -> dict:
+        """Train until the budget is spent; returns counters, the last evaluation and ``stopped_by``."""
+        try:
+            return self._run()
+        finally:
+            self.lock.release()
+
+    def _run(self) -> dict:
         c = self.cfg
+        if not self._budget_left():
+            print(f"{self.run_dir}: already finished ({self.stopped_by}); nothing to train")
+            return self._result(self.evals[-1]["summary"] if self.evals else {})
+        if getattr(self, "_buffer_dropped", False):
+            raise CheckpointError(f"{self.run_dir}: the run finished with keep_buffer=false, so its replay buffer was "
+                                  "not kept and it cannot be extended; start a new run (with --set keep_buffer=true "
+                                  "to extend it later)")
         env = self.make_env(self.seed + 1000 * (self.frames // c.frames_per_batch))
         collector = Collector(env, self.policy, frames_per_batch=c.frames_per_batch, total_frames=-1,
                               init_random_frames=max(0, c.init_random_frames - self.frames), device=self.device,
@@ -210,20 +421,27 @@ class OffPolicyTrainer(ABC):
                     for _ in range(c.updates_per_batch):
                         losses = self.update_step()
                         self.updates += 1
+                    if not _finite(losses.values()):
+                        bad = sorted(k for k, v in losses.items() if not math.isfinite(float(v)))
+                        raise TrainingDiverged(
+                            f"non-finite {', '.join(bad)} at update {self.updates} ({self.frames} frames); "
+                            f"{self.run_dir} keeps its last good checkpoint (generation {self.generation}): lower "
+                            "the learning rates or check the config")
                 self.wall = time.perf_counter() - t_start
                 bar.update(batch.numel())
-                if self.frames - last_eval >= c.eval_every_frames or not self._budget_left():
+                budget_left = self._budget_left()
+                if self.frames - last_eval >= c.eval_every_frames or not budget_left:
                     last_eval = self.frames
                     summary = self.evaluate()
                     for k, v in losses.items():
                         self.logger.log_scalar(f"train/{k}", float(v), step=self.frames)
                     self.wall = time.perf_counter() - t_start
+                    budget_left = self._budget_left()
                     self._save()
                     bar.set_postfix(self.postfix(summary))
-                if not self._budget_left():
+                if not budget_left:
                     break
         finally:
             collector.shutdown()
             bar.close()
-        return {"frames": self.frames, "episodes": self.episodes, "updates": self.updates, "wall_s": self.wall,
-                "last_eval": summary, "best_score": self.best_score}
+        return self._result(summary)

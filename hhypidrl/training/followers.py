@@ -68,6 +68,7 @@ class FollowerTrainer(OffPolicyTrainer):
     """``N`` independent SAC + PER learners on ``num_envs`` batched formation worlds."""
 
     train_cfg_cls, env_cfg_cls, desc = FollowerSACConfig, FormationEnvConfig, "followers SAC+PER"
+    best_kind = "followers"
 
     def __init__(self, *args, leader_policy=None, **kwargs):
         self._leader = leader_policy
@@ -149,17 +150,8 @@ class FollowerTrainer(OffPolicyTrainer):
     def load_learner_state(self, state: dict) -> None:
         self.team.load_state_dict(state)
 
-    def dump_buffers(self, path: str) -> None:
-        """Each follower's buffer to ``path/f<i>``; an empty one (nothing stored yet) is left out."""
-        Path(path).mkdir(parents=True, exist_ok=True)
-        for i, rb in enumerate(self.team.buffers):
-            if len(rb):
-                rb.dumps(f"{path}/f{i}")
-
-    def load_buffers(self, path: str) -> None:
-        for i, rb in enumerate(self.team.buffers):
-            if Path(f"{path}/f{i}").exists():
-                rb.loads(f"{path}/f{i}")
+    def replay_buffers(self) -> dict:
+        return {f"f{i}": rb for i, rb in enumerate(self.team.buffers)}
 
     def postfix(self, summary: dict) -> dict:
         return {"pos_err": f"{summary['avg_pos_err']:.3f}", "ff+pd": f"{summary['ff_pd_avg_pos_err']:.3f}",

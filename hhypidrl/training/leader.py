@@ -92,11 +92,11 @@ class LeaderTrainer(OffPolicyTrainer):
     def load_learner_state(self, state: dict) -> None:
         self.agent.load_state_dict(state)
 
-    def dump_buffers(self, path: str) -> None:
-        self.buffer.dumps(path)
+    def replay_buffers(self) -> dict:
+        return {"leader": self.buffer}
 
-    def load_buffers(self, path: str) -> None:
-        self.buffer.loads(path)
+    def target_met(self, summary: dict) -> bool:
+        return summary["success_rate"] >= self.cfg.stop_success
 
     def postfix(self, summary: dict) -> dict:
         return {"success": f"{summary['success_rate']:.3f}", "steps": f"{summary['avg_steps']:.1f}",

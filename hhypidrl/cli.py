@@ -1,0 +1,92 @@
+"""What every recipe shares on the command line: checked argument types, one-line errors, resume checks."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+from .checkpoints import CheckpointError
+from .config import ConfigError
+
+SEED_MAX = 2 ** 32 - 1
+
+
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``[lo, hi]`` (argparse names the flag in its error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {value}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def float_in(lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in ``[lo, hi]``."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number in [{lo}, {hi}], got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be a finite number in [{lo}, {hi}], got {text}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+seed_type = int_in(0, SEED_MAX)
+episodes_type = int_in(1, 1_000_000)
+threads_type = int_in(1, 256)
+
+
+def resume_conflicts(run_dir: Path, given: dict, budget_fields: tuple = ()) -> list[str]:
+    """Differences between explicitly given settings and a run folder's saved ``config.json``.
+
+    ``given`` maps ``"seed"``, ``"train"`` (a config dict), ``"env"`` (a config dict) to the values the
+    command line asks for; ``budget_fields`` of ``train`` may change on resume and are not compared.
+    """
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        return []
+    saved = json.loads(path.read_text())
+    out = []
+    if "seed" in given and given["seed"] != saved["seed"]:
+        out.append(f"--seed {given['seed']} (the run has seed {saved['seed']})")
+    for part in ("train", "env"):
+        if part in given:
+            diff = _diff(saved[part], given[part], skip=budget_fields if part == "train" else ())
+            out += [f"{part} {k} = {b!r} (the run has {a!r})" for k, a, b in diff]
+    return out
+
+
+def _diff(a: dict, b: dict, prefix: str = "", skip: tuple = ()) -> list[tuple]:
+    rows = []
+    for k in sorted(set(a) | set(b)):
+        if k in skip:
+            continue
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            rows += _diff(va, vb, f"{prefix}{k}.")
+        elif json.dumps(va) != json.dumps(vb):
+            rows.append((prefix + k, va, vb))
+    return rows
+
+
+def run(main: Callable, argv=None) -> None:
+    """Run a recipe's ``main``: the errors a user can cause end as one ``error: ...`` line and exit code 2;
+    a result with ``"target_met": False`` (the recipe said what was missed) exits with 1."""
+    from .training.base import RunFolderBusy, TrainingDiverged
+    try:
+        result = main(argv)
+    except (ConfigError, CheckpointError, RunFolderBusy, TrainingDiverged, FileExistsError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    if isinstance(result, dict) and result.get("target_met") is False:
+        sys.exit(1)
