@@ -34,6 +34,7 @@ from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 from ..checkpoints import CheckpointError, load_checkpoint, save_checkpoint, sha256_file
+from ..config import ConfigError
 from ..replay_state import buffer_state, restore_buffer
 from ..runs import make_logger, truncate_logs, write_json
 
@@ -241,7 +242,7 @@ class OffPolicyTrainer(ABC):
         current = self.cfg.to_dict()
         fixed = {k for k in set(budget) - set(self.BUDGET_FIELDS) if current.get(k, object()) != budget[k]}
         if fixed:
-            raise ValueError(f"only {self.BUDGET_FIELDS} can change on resume, got changed {sorted(fixed)}")
+            raise ConfigError(f"only {self.BUDGET_FIELDS} can change on resume, got changed {sorted(fixed)}")
         budget = {k: v for k, v in budget.items() if k in self.BUDGET_FIELDS}
         self.cfg = self.cfg.replace(**budget)
         if budget.get("threads"):

@@ -1,0 +1,211 @@
+"""Bad inputs, on the command line and through the Python API: each ends in one clear line that names the
+field, flag or file, before anything is trained or written (no tracebacks, no hangs, nothing silent)."""
+import importlib.util
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from hhypidrl import cli
+from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
+from hhypidrl.agents.leader import SHIPPED_LEADER, load_leader_policy
+from hhypidrl.checkpoints import CheckpointError
+from hhypidrl.config import (ConfigError, ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig,
+                             LeaderConfig, LeaderEnvConfig, LeaderSACConfig, WorldConfig)
+from hhypidrl.config.base import with_overrides
+from hhypidrl.config.follower_sac import FollowerSACConfig
+from hhypidrl.envs import AckermannNavEnv, make_formation_env
+from hhypidrl.evaluation import evaluate_leader
+from hhypidrl.formation_eval import evaluate
+from hhypidrl.training.base import RunFolderBusy
+from hhypidrl.training.leader import LeaderTrainer
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+TINY = ["max_frames=64", "eval_every_frames=64", "eval_episodes=2", "init_random_frames=32", "num_envs=4",
+        "frames_per_batch=32", "hidden=16", "buffer_size=1000", "batch_size=16"]
+
+
+def _recipe(name):
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad")
+    run = root / "leader_run"
+    _recipe("sac_leader").main(["--run-dir", str(run), "--no-progress", "--test-episodes", "2", "--set", *TINY])
+    (root / "half_run").mkdir()
+    (root / "half_run" / "config.json").write_text((run / "config.json").read_text())
+    flipped = root / "flipped.pt"
+    data = bytearray(shipped_followers_path().read_bytes())
+    for k in range(64):
+        data[len(data) // 2 + k] ^= 0xFF
+    flipped.write_bytes(bytes(data))
+    (root / "random.pt").write_bytes(bytes(range(256)) * 4)
+    (root / "empty.pt").write_bytes(b"")
+    return {"run": str(run), "half": str(root / "half_run"), "flipped": str(flipped), "random": str(root / "random.pt"),
+            "empty": str(root / "empty.pt"), "followers": str(shipped_followers_path()), "leader": str(SHIPPED_LEADER),
+            "new": str(root / "new_run"), "missing": str(root / "missing.pt"), "nostudy": str(root / "nostudy")}
+
+
+CLI = [
+    # recipe, argv ({name} = a file of the fixture), what the error line must contain
+    ("sac_leader", "--seed -1", "--seed: must be in [0, 4294967295], got -1"),
+    ("sac_leader", "--seed 99999999999", "--seed: must be in [0, 4294967295]"),
+    ("sac_leader", "--seed abc", "--seed: must be an integer"),
+    ("sac_leader", "--test-episodes 0", "--test-episodes: must be in [1, 1000000], got 0"),
+    ("sac_leader", "--set max_frames=-5", "LeaderSACConfig.max_frames = -5 is outside the allowed range"),
+    ("sac_leader", "--set critic_lr=Infinity", "LeaderSACConfig.critic_lr must be a finite number"),
+    ("sac_leader", "--set critic_lr=1e30", "LeaderSACConfig.critic_lr = 1e+30 is outside the allowed range"),
+    ("sac_leader", "--set max_minutes=NaN", "LeaderSACConfig.max_minutes must be a finite number"),
+    ("sac_leader", "--set nosuchfield=1", "LeaderSACConfig has no field(s) ['nosuchfield']"),
+    ("sac_leader", "--set gamma=1.5", "LeaderSACConfig.gamma = 1.5 is outside the allowed range [0.0, 1.0]"),
+    ("sac_leader", "--set frames_per_batch=60", "frames_per_batch = 60 must be a multiple of num_envs = 8"),
+    ("sac_leader", "--set hidden=abc", "LeaderSACConfig.hidden must be an int"),
+    ("sac_leader", "--set threads=-1", "LeaderSACConfig.threads = -1 is outside the allowed range"),
+    ("sac_leader", "--set max_frames=0 max_episodes=0 max_minutes=0", "set at least one of max_frames"),
+    ("sac_leader", "--set eval_episodes=0", "LeaderSACConfig.eval_episodes = 0 is outside"),
+    ("sac_leader", "--set batch_size=0", "LeaderSACConfig.batch_size = 0 is outside"),
+    ("sac_leader", "--set num_envs=1e9", "LeaderSACConfig.num_envs must be an int"),
+    ("sac_leader", "--set learn_alpha=maybe", "LeaderSACConfig.learn_alpha must be a bool"),
+    ("sac_leader", "--set max_frames", "override 'max_frames' must look like FIELD=VALUE"),
+    ("sac_leader", "--preset fast", "--preset: invalid choice: 'fast'"),
+    ("sac_leader", "--resume --run-dir {new}", "not a run folder (no config.json)"),
+    ("sac_leader", "--resume --run-dir {half}", "no checkpoint (the run stopped before its first evaluation"),
+    ("sac_leader", "--run-dir {run}", "already holds a run; pass resume=True (--resume)"),
+    ("sac_leader", "--resume --run-dir {run} --seed 5", "--seed 5 (the run has seed 0)"),
+    ("sac_leader", "--resume --run-dir {run} --reward potential", "env reward.mode = 'potential' (the run has 'paper')"),
+    ("sac_leader", "--resume --run-dir {run} --preset paper", "these differ: train "),
+    ("sac_leader", "--resume --run-dir {run} --set batch_size=64", "only ('max_frames'"),
+    ("sac_followers_per", "--formation hexagon", "FormationConfig.name must be one of"),
+    ("sac_followers_per", "--seed -3", "--seed: must be in [0, 4294967295], got -3"),
+    ("sac_followers_per", "--test-episodes -1", "--test-episodes: must be in [1, 1000000]"),
+    ("sac_followers_per", "--env-set control.kp=Infinity", "ControlConfig.kp must be a finite number"),
+    ("sac_followers_per", "--env-set control.kp=1e30", "ControlConfig.kp = 1e+30 is outside the allowed range"),
+    ("sac_followers_per", "--env-set follower.spawn_radius=1e30", "FollowerConfig.spawn_radius = 1e+30 is outside"),
+    ("sac_followers_per", "--env-set control.a_scaling=-1", "ControlConfig.a_scaling = -1.0 is outside"),
+    ("sac_followers_per", "--env-set control.a_scaling=Infinity", "ControlConfig.a_scaling must be a finite number"),
+    ("sac_followers_per", "--env-set leader.max_speed=Infinity", "LeaderConfig.max_speed must be a finite number"),
+    ("sac_followers_per", "--env-set leader.min_start_target_dist=100", "min_start_target_dist = 100.0 is met by only 0 %"),
+    ("sac_followers_per", "--env-set leader.min_start_target_dist=22.5", "min_start_target_dist = 22.5 is met by only"),
+    ("sac_followers_per", "--env-set world.width=1", "spawn_margin = 2.0 leaves no spawn area in a 1.0 x 20.0 world"),
+    ("sac_followers_per", "--env-set nosuch.x=1", "FormationEnvConfig has no nested config 'nosuch'"),
+    ("sac_followers_per", "--env-set formation.offsets=5", "FormationConfig.offsets must be a tuple, got 5"),
+    ("sac_followers_per", "--env-set control=1", "FormationEnvConfig.control must be a ControlConfig, got 1"),
+    ("sac_followers_per", "--env-set formation.offsets=[[1,2,3]]", "FormationConfig.offsets[0] must be an (X, Y) pair"),
+    ("sac_followers_per", "--env-set control.residual_hold=0", "ControlConfig.residual_hold = 0 is outside"),
+    ("sac_followers_per", "--env-set control.use_ff=false control.use_pd=false control.use_rl=false",
+     "at least one of use_ff, use_pd, use_rl"),
+    ("sac_followers_per", "--env-set world.dt=0", "WorldConfig.dt = 0.0 is outside the allowed range (0.0, 1.0]"),
+    ("sac_followers_per", "--set per_beta_start=0.9 per_beta_end=0.5", "per_beta_start = 0.9 must be <= per_beta_end"),
+    ("sac_followers_per", "--set critic=foo", "FollowerSACConfig.critic must be one of ('mlp', 'quadratic')"),
+    ("sac_followers_per", "--set alpha_init=0", "FollowerSACConfig.alpha_init = 0.0 is outside"),
+    ("sac_followers_per", "--set actor_lr=-Infinity", "FollowerSACConfig.actor_lr must be a finite number"),
+    ("sac_followers_per", "--resume --run-dir {run}", "FollowerSACConfig has no field(s)"),
+    ("evaluate_followers", "--episodes 0", "--episodes: must be in [1, 1000000], got 0"),
+    ("evaluate_followers", "--seed -1", "--seed: must be in [0, 4294967295]"),
+    ("evaluate_followers", "--controller hm-drl --formation square",
+     "this residual was trained for 3 followers (formation triangle); formation square has 4"),
+    ("evaluate_followers", "--controller hm-drl --followers {missing}", "missing.pt does not exist"),
+    ("evaluate_followers", "--controller hm-drl --followers {leader}",
+     "leader.pt: is a leader policy checkpoint, expected a follower policy"),
+    ("evaluate_followers", "--controller hm-drl --followers {random}", "random.pt: not a readable checkpoint"),
+    ("evaluate_followers", "--controller hm-drl --followers {empty}", "empty.pt: not a readable checkpoint"),
+    ("evaluate_followers", "--controller hm-drl --followers {flipped}", "flipped.pt: "),
+    ("evaluate_followers", "--formation hexagon", "FormationConfig.name must be one of"),
+    ("evaluate_followers", "--max-speed inf", "--max-speed: must be a finite number"),
+    ("evaluate_followers", "--max-speed 0", "--max-speed: must be a finite number in [1e-06, 1000000.0]"),
+    ("evaluate_followers", "--kd -1", "--kd: must be a finite number in [0.0, 1000000.0], got -1"),
+    ("evaluate_followers", "--threads 0", "--threads: must be in [1, 256], got 0"),
+    ("evaluate_followers", "--leader-checkpoint {followers}",
+     "followers_triangle.pt: is a follower policy checkpoint, expected a leader policy"),
+    ("evaluate_leader", "--checkpoint {missing}", "missing.pt: no such checkpoint file"),
+    ("evaluate_leader", "--checkpoint {followers}", "is a follower policy checkpoint, expected a leader policy"),
+    ("evaluate_leader", "--checkpoint {random}", "random.pt: not a readable checkpoint, expected a leader policy"),
+    ("evaluate_leader", "--episodes 0", "--episodes: must be in [1, 1000000], got 0"),
+    ("evaluate_leader", "--seed -1", "--seed: must be in [0, 4294967295]"),
+    ("ablation", "--report-only --study {nostudy}", "nostudy does not exist (nothing to report)"),
+    ("ablation", "--seeds 0", "--seeds: must be in [1, 1000], got 0"),
+    ("ablation", "--set critic_lr=Infinity", "FollowerSACConfig.critic_lr must be a finite number"),
+    ("ablation", "--episodes 0", "--episodes: must be in [1, 1000000], got 0"),
+    ("formation_baselines", "--episodes 0 --out {nostudy}", "--episodes: must be in [1, 1000000], got 0"),
+    ("tracking_bound", "--iters 0", "--iters: must be in [1, 10000000], got 0"),
+    ("residual_diagnostics", "--seed -1 --out {nostudy}", "--seed: must be in [0, 4294967295]"),
+    ("residual_diagnostics", "--critic {new} --out {nostudy} --episodes 2", "not a run folder (no config.json)"),
+]
+
+
+@pytest.mark.parametrize("recipe, argv, needle", CLI, ids=[f"{r}:{a}" for r, a, _ in CLI])
+def test_cli_bad_input_gives_one_clear_line(files, capsys, recipe, argv, needle):
+    mod = _recipe(recipe)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(mod.main, argv.format(**files).split())
+    captured = capsys.readouterr()
+    code = exit_info.value.code
+    text = code if isinstance(code, str) else captured.err
+    assert code != 0
+    assert "Traceback" not in text + captured.err
+    lines = [line for line in text.splitlines() if "error" in line]
+    assert len(lines) == 1 and needle in lines[0], text
+
+
+def _env_factory(b):
+    return make_formation_env(num_envs=b)
+
+
+API = [
+    (lambda f: evaluate(_env_factory, 0), ValueError, "episodes must be an int >= 1, got 0"),
+    (lambda f: evaluate_leader(None, episodes=0), ValueError, "episodes must be an int >= 1, got 0"),
+    (lambda f: FormationConfig(offsets=5), ConfigError, "FormationConfig.offsets must be a tuple, got 5"),
+    (lambda f: FormationEnvConfig(control=1), ConfigError, "FormationEnvConfig.control must be a ControlConfig"),
+    (lambda f: LeaderConfig(max_speed=math.inf), ConfigError, "LeaderConfig.max_speed must be a finite number"),
+    (lambda f: ControlConfig(kp=float("inf")), ConfigError, "ControlConfig.kp must be a finite number"),
+    (lambda f: FollowerSACConfig(critic_lr=1e30), ConfigError, "FollowerSACConfig.critic_lr = 1e+30 is outside"),
+    (lambda f: FollowerConfig(spawn_radius=math.nan), ConfigError, "FollowerConfig.spawn_radius must be a finite"),
+    (lambda f: WorldConfig(width="wide"), ConfigError, "WorldConfig.width must be a number, got 'wide'"),
+    (lambda f: FormationConfig(name=3), ConfigError, "FormationConfig.name must be a string, got 3"),
+    (lambda f: with_overrides(LeaderEnvConfig(), {"robot.max_speed": "fast"}), ConfigError,
+     "LeaderConfig.max_speed must be a number, got 'fast'"),
+    (lambda f: LeaderEnvConfig(world=WorldConfig(width=3.0)), ConfigError, "leaves no spawn area"),
+    (lambda f: load_leader_policy(f["followers"]), CheckpointError, "is a follower policy checkpoint, expected a leader"),
+    (lambda f: load_follower_policy(f["leader"]), CheckpointError, "is a leader policy checkpoint, expected a follower"),
+    (lambda f: load_follower_policy(f["random"]), CheckpointError, "random.pt: not a readable checkpoint"),
+    (lambda f: load_follower_policy(f["empty"]), CheckpointError, "empty.pt: not a readable checkpoint"),
+    (lambda f: load_follower_policy(f["flipped"]), CheckpointError, "flipped.pt: "),
+    (lambda f: load_leader_policy(f["missing"]), CheckpointError, "missing.pt: no such checkpoint file"),
+    (lambda f: LeaderTrainer(f["new"], resume=True), CheckpointError, "not a run folder"),
+    (lambda f: LeaderTrainer(f["new"] + "_s", seed=-1), ValueError, "seed must be in [0, 2**32 - 1], got -1"),
+    (lambda f: AckermannNavEnv(FormationEnvConfig()), TypeError, "config must be a LeaderEnvConfig"),
+    (lambda f: LeaderSACConfig(stop_success=1.5), ConfigError, "LeaderSACConfig.stop_success = 1.5 is outside"),
+]
+
+
+@pytest.mark.parametrize("call, exc, needle", API, ids=[n for _, _, n in API])
+def test_api_bad_input_raises_a_clear_error(files, call, exc, needle):
+    with pytest.raises(exc) as err:
+        call(files)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_second_trainer_refused_before_it_writes(files, tmp_path):
+    first = LeaderTrainer(tmp_path / "r", LeaderSACConfig(max_frames=64), progress=False)
+    with pytest.raises(RunFolderBusy, match="is in use by another trainer"):
+        LeaderTrainer(tmp_path / "r", LeaderSACConfig(max_frames=128), progress=False)
+    first.lock.release()
+
+
+def test_square_formation_trains_and_tests_end_to_end(tmp_path):
+    """A 4-follower residual trains, then is tested on its own formation only (triangle/line have 3)."""
+    report = _recipe("sac_followers_per").main([
+        "--formation", "square", "--run-dir", str(tmp_path / "sq"), "--no-progress", "--test-episodes", "2",
+        "--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
+        "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"])
+    assert "square" in report and "triangle" not in report and "line" not in report
+    assert (tmp_path / "sq" / "final_eval.json").exists()
+    assert report["square"]["hm-drl"]["episodes"] == 2
+    shutil.rmtree(tmp_path / "sq")
