@@ -7,6 +7,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import torch
 from torchrl.record.loggers import CSVLogger
 
@@ -38,9 +39,43 @@ def write_json(obj, path: str | os.PathLike) -> None:
     os.replace(tmp, path)
 
 
-def make_logger(run_dir: str | os.PathLike) -> CSVLogger:
-    """TorchRL's CSV logger writing ``run_dir/logs/scalars/<namespace>/<name>.csv`` (rows ``step,value``)."""
-    return CSVLogger(exp_name="logs", log_dir=str(run_dir))
+LOGGERS = ("csv", "tensorboard")
+
+
+class RunLogger:
+    """A run's logger: TorchRL's ``CSVLogger`` writing ``run_dir/logs/scalars/<namespace>/<name>.csv`` (rows
+    ``step,value``; the figures and resume read it) and, with ``kind="tensorboard"``, TorchRL's
+    ``TensorboardLogger`` in ``run_dir/logs/tensorboard`` fed the same scalars and the run's figures as images."""
+
+    def __init__(self, run_dir: str | os.PathLike, kind: str = "csv"):
+        if kind not in LOGGERS:
+            raise ValueError(f"logger must be one of {LOGGERS}, got {kind!r}")
+        self.csv = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+        self.tensorboard = None
+        if kind == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
+            self.tensorboard = TensorboardLogger(exp_name="tensorboard", log_dir=str(Path(run_dir) / "logs"))
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        self.csv.log_scalar(name, value, step=step)
+        if self.tensorboard is not None:
+            self.tensorboard.log_scalar(name, value, step=step)
+
+    def log_image(self, name: str, png_path: str | os.PathLike, step: int | None = None) -> None:
+        """A figure (a PNG, already in the run folder) as a TensorBoard image; nothing for CSV."""
+        if self.tensorboard is not None:
+            from PIL import Image
+            image = np.asarray(Image.open(png_path).convert("RGB"))
+            self.tensorboard.experiment.add_image(name, image, global_step=step, dataformats="HWC")
+
+    def flush(self) -> None:
+        if self.tensorboard is not None:
+            self.tensorboard.experiment.flush()
+
+
+def make_logger(run_dir: str | os.PathLike, kind: str = "csv") -> RunLogger:
+    """The run's :class:`RunLogger` (``kind``: one of :data:`LOGGERS`)."""
+    return RunLogger(run_dir, kind)
 
 
 def scalar_path(run_dir, name: str) -> Path:

@@ -26,7 +26,7 @@ from hhypidrl.envs.factory import make_formation_env
 from hhypidrl.formation_eval import controller_config, evaluate
 from hhypidrl.plotting.followers import follower_run_figures
 from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
-from hhypidrl.runs import write_json
+from hhypidrl.runs import LOGGERS, write_json
 from hhypidrl.training.followers import FollowerTrainer
 
 
@@ -43,6 +43,8 @@ def parse_args(argv=None):
                    help="override FormationEnvConfig fields by dotted path, e.g. control.ff_signs=paper control.kd=0")
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--logger", choices=LOGGERS, default="csv",
+                   help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures as images)")
     return p.parse_args(argv)
 
 
@@ -68,7 +70,7 @@ def main(argv=None) -> dict:
     except ConfigError as err:
         raise SystemExit(f"error: {err}")
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device, resume=args.resume,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, logger=args.logger)
     if args.resume and args.set:
         trainer.extend_budget(**parse_overrides(args.set))
     result = trainer.run()
@@ -95,6 +97,7 @@ def main(argv=None) -> dict:
               f"{b['avg_dist_err']:.3f} m, {100 * b['success_rate']:.1f} %")
     write_json(report, run_dir / "final_eval.json")
     follower_run_figures(run_dir, trainer.evals, trainer.n_followers)
+    trainer.log_figures(sorted(fig_dir.glob("*.png")))
     print(f"run folder: {run_dir}")
     return report
 

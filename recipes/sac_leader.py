@@ -21,7 +21,7 @@ from hhypidrl.config import LEADER_PRESETS, ConfigError, LeaderEnvConfig, Leader
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.evaluation import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
-from hhypidrl.runs import write_json
+from hhypidrl.runs import LOGGERS, write_json
 from hhypidrl.training.leader import LeaderTrainer
 
 
@@ -37,6 +37,8 @@ def parse_args(argv=None):
                    help="override LeaderSACConfig fields, e.g. --set max_minutes=10 num_envs=16")
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--logger", choices=LOGGERS, default="csv",
+                   help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures as images)")
     return p.parse_args(argv)
 
 
@@ -49,7 +51,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {err}")
     env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
     trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
-                            resume=args.resume, progress=not args.no_progress)
+                            resume=args.resume, progress=not args.no_progress, logger=args.logger)
     if args.resume and args.set:
         trainer.extend_budget(**parse_overrides(args.set))
     t0 = time.perf_counter()
@@ -61,6 +63,7 @@ def main(argv=None) -> dict:
     summary["train_wall_s"] = result["wall_s"]
     write_json(summary, run_dir / "final_eval.json")
     figs = leader_run_figures(run_dir, trainer.evals)
+    trainer.log_figures(figs)
     print(f"best.pt on {summary['episodes']} test episodes (seed 0): success {100 * summary['success_rate']:.1f} % "
           f"{[round(100 * x, 1) for x in summary['success_rate_ci']]}, reward {summary['avg_reward']:.1f} "
           f"± {summary['avg_reward_ci']:.1f}, steps {summary['avg_steps']:.1f} ± {summary['avg_steps_ci']:.1f}")

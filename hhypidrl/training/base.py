@@ -3,7 +3,8 @@
 collect (TorchRL ``Collector``) -> store -> update -> evaluate every ``eval_every_frames`` ->
 keep the best policy by evaluation score (what RL Zoo's evaluation callback does) -> checkpoint.
 
-A run folder holds ``config.json``, ``logs/`` (TorchRL ``CSVLogger``), ``last.pt`` and
+A run folder holds ``config.json``, ``logs/`` (TorchRL ``CSVLogger``; with ``logger="tensorboard"`` also
+TorchRL's ``TensorboardLogger``, the same scalars plus the figures as images), ``last.pt`` and
 ``buffer/`` (everything needed to resume), ``best.pt`` (the kept policy), ``evals.pt``
 (per-evaluation summaries and trajectories, for the figures) and ``figures/``. Resuming reads only
 the folder; episodes in flight at the checkpoint restart from fresh resets.
@@ -31,7 +32,7 @@ class OffPolicyTrainer(ABC):
     desc = "SAC"
 
     def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, seed: int = 0, device: str = "cpu",
-                 resume: bool = False, progress: bool = True):
+                 resume: bool = False, progress: bool = True, logger: str = "csv"):
         self.run_dir = Path(run_dir)
         if resume:
             saved = json.loads((self.run_dir / "config.json").read_text())
@@ -58,7 +59,7 @@ class OffPolicyTrainer(ABC):
         else:
             write_json({"train": self.cfg.to_dict(), "env": self.env_cfg.to_dict(), "seed": seed,
                         "device": str(device), "command": " ".join(sys.argv)}, self.run_dir / "config.json")
-        self.logger = make_logger(self.run_dir)
+        self.logger = make_logger(self.run_dir, logger)
 
     # ------------------------------------------------------------------ hooks
     @abstractmethod
@@ -80,6 +81,11 @@ class OffPolicyTrainer(ABC):
     @abstractmethod
     def store(self, batch) -> None:
         ...
+
+    def reward_terms(self, batch) -> dict:
+        """Mean per-step reward terms of a collected batch, logged as ``train/reward_<term>`` (averaged over
+        the batches since the last evaluation); none by default."""
+        return {}
 
     def can_update(self) -> bool:
         """Whether the learner has data to sample from (checked before each batch's updates)."""
@@ -173,6 +179,12 @@ class OffPolicyTrainer(ABC):
             atomic_save(self.best_state(summary), self.run_dir / "best.pt")
         return summary
 
+    def log_figures(self, paths) -> None:
+        """The run's figures (PNG paths) as images ``figures/<name>`` at the current frame count (TensorBoard)."""
+        for path in paths:
+            self.logger.log_image(f"figures/{Path(path).stem}", path, step=self.frames)
+        self.logger.flush()
+
     # ------------------------------------------------------------------ main loop
     def _budget_left(self) -> bool:
         c = self.cfg
@@ -201,11 +213,16 @@ class OffPolicyTrainer(ABC):
         t_start = time.perf_counter() - self.wall
         summary: dict = {}
         losses: dict = {}
+        terms: dict = {}
+        term_batches = 0
         try:
             for batch in collector:
                 self.frames += batch.numel()
                 self._log_episodes(batch)
                 self.store(batch)
+                for k, v in self.reward_terms(batch).items():
+                    terms[k] = terms.get(k, 0.0) + v
+                term_batches += 1
                 if self.frames >= c.init_random_frames and self.can_update():
                     for _ in range(c.updates_per_batch):
                         losses = self.update_step()
@@ -217,6 +234,9 @@ class OffPolicyTrainer(ABC):
                     summary = self.evaluate()
                     for k, v in losses.items():
                         self.logger.log_scalar(f"train/{k}", float(v), step=self.frames)
+                    for k, v in terms.items():
+                        self.logger.log_scalar(f"train/reward_{k}", float(v) / term_batches, step=self.frames)
+                    terms, term_batches = {}, 0
                     self.wall = time.perf_counter() - t_start
                     self._save()
                     bar.set_postfix(self.postfix(summary))
@@ -225,5 +245,6 @@ class OffPolicyTrainer(ABC):
         finally:
             collector.shutdown()
             bar.close()
+            self.logger.flush()
         return {"frames": self.frames, "episodes": self.episodes, "updates": self.updates, "wall_s": self.wall,
                 "last_eval": summary, "best_score": self.best_score}

@@ -18,6 +18,7 @@ from ..agents.per import BetaSchedule
 from ..config import FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
+from ..envs.formation import FOLLOWER_REWARD_TERMS
 from ..formation_eval import controller_config, evaluate
 from ..formations import formation_offsets
 from ..metrics import episode_metrics
@@ -111,6 +112,9 @@ class FollowerTrainer(OffPolicyTrainer):
             self.team.init_critics_from_data(c.gamma)
         per_agent = self.team.update(self.updates, critic_only=self.updates < c.critic_warmup_updates)
         return {f"f{i}/{k}": v for i, losses in enumerate(per_agent) for k, v in losses.items()}
+
+    def reward_terms(self, batch) -> dict:
+        return {k: batch.get(("next", GROUP, "reward_terms", k)).mean() for k in FOLLOWER_REWARD_TERMS}
 
     def finished_episodes(self, batch) -> list[dict[str, float]]:
         nxt = batch.get("next")

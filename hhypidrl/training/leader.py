@@ -13,6 +13,7 @@ from ..agents.leader import LEADER_ACT_DIM, LEADER_OBS_DIM, leader_policy_state
 from ..agents.sac import SACAgent, make_sac_agent
 from ..config import LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
+from ..envs.leader import REWARD_TERMS
 from ..evaluation import leader_episode_stats, leader_rollout, summarize_leader
 from .base import OffPolicyTrainer
 
@@ -60,6 +61,9 @@ class LeaderTrainer(OffPolicyTrainer):
 
     def store(self, batch) -> None:
         self.buffer.extend(batch.select(*REPLAY_KEYS).reshape(-1))
+
+    def reward_terms(self, batch) -> dict:
+        return {k: batch.get(("next", "reward_terms", k)).mean() for k in REWARD_TERMS}
 
     def update_step(self) -> dict:
         return self.agent.update(self.buffer.sample())
