@@ -49,3 +49,15 @@ def test_agents_spaces_and_per_agent_rewards():
     par.reset(seed=0)
     with pytest.raises(ValueError, match="follower_3"):
         par.step({a: np.zeros(2, np.float32) for a in par.agents[:3]})
+
+
+def test_check_interop_recipe_passes(capsys):
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "recipes" / "check_interop.py"
+    spec = importlib.util.spec_from_file_location("check_interop", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--cycles", "50"])
+    out = capsys.readouterr().out
+    assert out.count(": passed") == 5 and "FAILED" not in out
