@@ -38,7 +38,7 @@ def parse_args(argv=None):
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--logger", choices=LOGGERS, default="csv",
-                   help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures as images)")
+                   help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures)")
     return p.parse_args(argv)
 
 

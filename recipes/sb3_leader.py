@@ -130,7 +130,8 @@ def main(argv=None) -> dict:
                 learning_starts=args.learning_starts, batch_size=args.batch_size, tau=args.tau, gamma=args.gamma,
                 train_freq=args.train_freq, gradient_steps=args.gradient_steps, ent_coef=ent_coef(args.ent_coef),
                 policy_kwargs={"net_arch": list(args.net_arch)}, seed=args.seed, device=args.device, verbose=0)
-    model.set_logger(configure(str(run_dir / "logs"), ["csv"] + (["tensorboard"] if args.logger == "tensorboard" else [])))
+    formats = ["csv", "tensorboard"] if args.logger == "tensorboard" else ["csv"]
+    model.set_logger(configure(str(run_dir / "logs"), formats))
     callback = ValidationCallback(run_dir, args.eval_every, args.eval_episodes, args.eval_seed, config,
                                   args.timesteps, not args.no_progress)
     load_start = os.getloadavg()
@@ -159,7 +160,8 @@ def main(argv=None) -> dict:
     fig_test_trajectories(rollout, leader_episode_stats(rollout, config), run_dir / "figures" / "test_trajectories.png")
     lo, hi = summary["success_rate_ci"]
     print(f"trained {model.num_timesteps} timesteps in {train_wall:.0f} s (1-min load average at validations: "
-          f"mean {load['at_validations_1min_mean']:.2f}, max {load['at_validations_1min_max']:.2f} on {os.cpu_count()} CPUs)")
+          f"mean {load['at_validations_1min_mean']:.2f}, max {load['at_validations_1min_max']:.2f} "
+          f"on {os.cpu_count()} CPUs)")
     print(f"best_model on {summary['episodes']} test episodes (seed 0): success {100 * summary['success_rate']:.1f} % "
           f"[{100 * lo:.1f}, {100 * hi:.1f}], steps {summary['avg_steps']:.1f} ± {summary['avg_steps_ci']:.1f}, "
           f"reward {summary['avg_reward']:.1f}")

@@ -39,7 +39,8 @@ def test_sb3_recipe_smoke_writes_evaluate_leader_keys(tmp_path):
         "--timesteps", "400", "--n-envs", "2", "--learning-starts", "100", "--batch-size", "32", "--net-arch", "16",
         "16", "--eval-every", "200", "--eval-episodes", "3", "--test-episodes", "3", "--run-dir", str(run),
         "--json", str(out), "--logger", "tensorboard", "--no-progress", "--device", "cpu"])
-    ours = _recipe("evaluate_leader").main(["--episodes", "3", "--json", str(tmp_path / "ours.json"), "--device", "cpu"])
+    ours = _recipe("evaluate_leader").main(["--episodes", "3", "--json", str(tmp_path / "ours.json"),
+                                            "--device", "cpu"])
     saved = json.loads(out.read_text())
     assert set(ours) | {"train_wall_s"} <= set(saved)
     assert saved["episodes"] == 3 and saved["seed"] == 0 and 0.0 <= saved["success_rate"] <= 1.0
