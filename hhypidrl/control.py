@@ -74,6 +74,22 @@ def feedforward_velocity(v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tens
     return sum(feedforward_terms(v, omega, alpha, offsets, dt, cfg).values())
 
 
+def feedforward_intent(v_next: torch.Tensor, omega_next: torch.Tensor, offsets: torch.Tensor, dt: float) -> torch.Tensor:
+    """Feed-forward from the leader's intent ``[B, N, 2]`` in ``O_L``: the slot's displacement over the coming
+    step divided by ``dt``, exact for the leader's Euler step (``ControlConfig.ff_source = "intent"``).
+
+    ``v_next, omega_next [B]`` are the speed and yaw rate the leader's action of this step gives it
+    (``v_{t+1}``, ``v_{t+1} tan(phi_{t+1}) / L_d``). The leader moves ``v_next dt`` along its heading at ``t``
+    and turns by ``omega_next dt``, so the slot moves ``v_next dt e_x + (R(omega_next dt) - I) r``:
+    ``v_ff = v_next e_x + (sin(w dt) J r + (cos(w dt) - 1) r) / dt``. To second order in ``w dt`` this is
+    ``v_lin + v_tan + v_cen`` with ``c = 1/2`` and no Euler term (``omega`` is the step's own; it does not lag).
+    """
+    r = offsets.to(omega_next)
+    wdt = (omega_next * dt)[..., None, None]
+    turn = (torch.sin(wdt) * _perp(r) + (torch.cos(wdt) - 1.0) * r) / dt
+    return ff_linear(v_next, r.shape[0]) + turn
+
+
 def position_error_local(p_follower: torch.Tensor, p_desired: torch.Tensor, leader_theta: torch.Tensor) -> torch.Tensor:
     """``e = P_offset - P_actual`` in ``O_L``: world positions ``[B, N, 2]``, ``leader_theta [B]`` -> ``[B, N, 2]``."""
     return world_to_local(p_desired - p_follower, leader_theta.unsqueeze(-1))
@@ -123,15 +139,24 @@ def command_velocity(v_ff: torch.Tensor, v_pd: torch.Tensor, v_rl: torch.Tensor,
 
 def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_theta: torch.Tensor,
                    leader_v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
-                   action: torch.Tensor, dt: float, control: ControlConfig,
-                   follower: FollowerConfig) -> dict[str, torch.Tensor]:
+                   action: torch.Tensor, dt: float, control: ControlConfig, follower: FollowerConfig,
+                   leader_v_next: torch.Tensor | None = None,
+                   omega_next: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The full HM-DRL law for one step from the state at ``t`` (SPEC §5).
 
     ``error``/``error_rate [B, N, 2]`` are ``e_t`` and its derivative estimate in ``O_L``, leader
-    values ``[B]``, ``action [B, N, 2]``. Returns ``v_world`` (the saturated command), ``v_local``
+    values ``[B]``, ``action [B, N, 2]``. With ``control.ff_source = "intent"`` the feed-forward is
+    :func:`feedforward_intent` of ``leader_v_next, omega_next [B]`` (required then) instead of the paper's
+    four terms of ``v_t, omega_t, alpha_t``. Returns ``v_world`` (the saturated command), ``v_local``
     (the unsaturated sum), and the parts ``v_ff``, ``v_pd``, ``v_rl``, all ``[B, N, 2]``.
     """
-    v_ff = feedforward_velocity(leader_v, omega, alpha, offsets, dt, control)
+    if control.ff_source == "intent":
+        if leader_v_next is None or omega_next is None:
+            raise ValueError("ControlConfig.ff_source = 'intent' needs leader_v_next and omega_next "
+                             "(the leader's commanded step)")
+        v_ff = feedforward_intent(leader_v_next, omega_next, offsets, dt)
+    else:
+        v_ff = feedforward_velocity(leader_v, omega, alpha, offsets, dt, control)
     v_pd = pd_velocity(error, error_rate, control.kp, control.kd)
     v_rl = residual_velocity(action, control.a_scaling)
     v_world, v_local = command_velocity(v_ff, v_pd, v_rl, leader_theta, control, follower)

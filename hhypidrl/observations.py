@@ -9,6 +9,7 @@ from .config import LeaderConfig, WorldConfig
 from .geometry import wrap_angle
 
 LEADER_OBS_NAMES = ("x", "y", "theta", "v", "dx", "dy", "D", "psi")
+LEADER_LIMIT_FEATURES = 3  # [phi, phi_lo, phi_hi] / phi_max with FeasibilityConfig.observe (hhypidrl.feasibility)
 
 
 def leader_raw_observation(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, v: torch.Tensor,
@@ -32,6 +33,11 @@ def leader_obs_scale(world: WorldConfig, robot: LeaderConfig) -> torch.Tensor:
 def normalize_leader_observation(obs: torch.Tensor, world: WorldConfig, robot: LeaderConfig) -> torch.Tensor:
     """Paper §IV-A normalisation of ``[..., 8]`` raw leader observations."""
     return obs / leader_obs_scale(world, robot).to(obs)
+
+
+def leader_obs_dim(feasibility_observe: bool = False) -> int:
+    """Length of the leader observation: the paper's 8 values, plus the 3 limit features if observed."""
+    return len(LEADER_OBS_NAMES) + (LEADER_LIMIT_FEATURES if feasibility_observe else 0)
 
 
 def follower_obs_dim(n_followers: int) -> int:

@@ -7,6 +7,7 @@ import torch
 from torchrl.modules import ProbabilisticActor
 
 from ..config import LeaderEnvConfig
+from ..observations import leader_obs_dim
 from .sac import make_actor
 
 LEADER_OBS_DIM, LEADER_ACT_DIM = 8, 2
@@ -20,29 +21,31 @@ def leader_policy_state(actor: ProbabilisticActor, *, hidden: int, env_config: L
             "env_config": env_config.to_dict(), "meta": meta or {}}
 
 
-def load_leader_policy(path: str | Path | None = None, device=None) -> ProbabilisticActor:
-    """Load a leader actor (reads normalised ``"observation" [B, 8]``, writes ``"action" [B, 2]``).
-
-    Without ``path`` the checkpoint shipped in ``hhypidrl/assets/leader.pt`` is used. The actor acts
-    deterministically (``tanh(loc)``) unless an exploration type is set around the call.
-    """
+def _policy_state(path: str | Path | None) -> dict:
     path = Path(path) if path is not None else SHIPPED_LEADER
     if not path.exists():
         raise FileNotFoundError(f"leader checkpoint not found: {path}")
     state = torch.load(path, map_location="cpu", weights_only=False)
-    if "policy" in state:
-        state = state["policy"]
-    actor = make_actor(LEADER_OBS_DIM, LEADER_ACT_DIM, state["hidden"], device=device)
+    return state["policy"] if "policy" in state else state
+
+
+def load_leader_policy(path: str | Path | None = None, device=None) -> ProbabilisticActor:
+    """Load a leader actor (reads normalised ``"observation" [B, 8]``, or ``[B, 11]`` if it was trained with
+    ``feasibility.observe``; writes ``"action" [B, 2]``).
+
+    Without ``path`` the checkpoint shipped in ``hhypidrl/assets/leader.pt`` is used. The actor acts
+    deterministically (``tanh(loc)``) unless an exploration type is set around the call.
+    """
+    state = _policy_state(path)
+    observe = LeaderEnvConfig.from_dict(state["env_config"]).feasibility.observe
+    actor = make_actor(leader_obs_dim(observe), LEADER_ACT_DIM, state["hidden"], device=device)
     actor.load_state_dict(state["actor"])
     return actor.eval()
 
 
 def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
-    """The env config a leader checkpoint was trained with."""
-    state = torch.load(Path(path) if path is not None else SHIPPED_LEADER, map_location="cpu", weights_only=False)
-    if "policy" in state:
-        state = state["policy"]
-    return LeaderEnvConfig.from_dict(state["env_config"])
+    """The env config a leader checkpoint was trained with (its ``feasibility`` included)."""
+    return LeaderEnvConfig.from_dict(_policy_state(path)["env_config"])
 
 
 LEADER_KINDS = ("shipped", "pursuit", "pursuit-slow")

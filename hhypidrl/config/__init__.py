@@ -5,10 +5,11 @@ from .leader import (LEADER_PRESETS, LeaderConfig, LeaderEnvConfig, LeaderReward
 
 __all__ = ["Config", "ConfigError", "describe", "param", "WorldConfig", "LeaderConfig", "LeaderRewardConfig",
            "LeaderEnvConfig", "LeaderSACConfig", "LEADER_PRESETS"]
-from .follower import (ControlConfig, FollowerConfig, FollowerRewardConfig, FormationConfig,
-                       FormationEnvConfig)
+from .formation import FeasibilityConfig, FormationConfig
+from .follower import ControlConfig, FollowerConfig, FollowerRewardConfig, FormationEnvConfig
 
-__all__ += ["FollowerConfig", "FormationConfig", "ControlConfig", "FollowerRewardConfig", "FormationEnvConfig"]
+__all__ += ["FollowerConfig", "FormationConfig", "FeasibilityConfig", "ControlConfig", "FollowerRewardConfig",
+            "FormationEnvConfig"]
 from .disturbance import DISTURBANCE_PRESETS, DisturbanceConfig, disturbance_preset
 
 __all__ += ["DisturbanceConfig", "DISTURBANCE_PRESETS", "disturbance_preset"]

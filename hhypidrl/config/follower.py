@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from .base import Config, ConfigError, param
 from .disturbance import DisturbanceConfig
+from .formation import FeasibilityConfig, FormationConfig
 from .leader import LeaderConfig, WorldConfig
 
 
@@ -26,25 +27,6 @@ class FollowerConfig(Config):
     collide_follower: float = param(0.48, lo=0.0, doc="follower-follower collision below this centre distance [m]")
     collide_leader: float = param(0.643, lo=0.0, doc="follower-leader collision below this centre distance [m]")
     spawn_radius: float = param(1.0, lo=0.0, doc="spawn: slot plus a uniform point in a disc of this radius [m]")
-
-
-@dataclass(frozen=True)
-class FormationConfig(Config):
-    """Formation slots in the leader frame (SPEC §4): a named pattern or an explicit list.
-
-    ``offsets`` (a tuple of ``(X, Y)`` pairs) overrides ``name`` when given.
-    """
-
-    name: str = param("triangle", choices=("triangle", "line", "square", "rectangle", "v", "wedge", "diamond"),
-                      doc="named formation (see hhypidrl.formations)")
-    spacing: float = param(2.0, lo=0.0, lo_open=True, doc="length scale of the named formations [m]")
-    offsets: tuple = param((), doc="explicit offsets ((X, Y), ...) in the leader frame; overrides name")
-    r_norm: float = param(2.0, lo=0.0, lo_open=True, doc="observation normaliser of positions r_norm [m]")
-
-    def validate(self) -> None:
-        for k, o in enumerate(self.offsets):
-            if not (isinstance(o, (tuple, list)) and len(o) == 2):
-                raise ConfigError(f"FormationConfig.offsets[{k}] must be an (X, Y) pair, got {o!r}")
 
 
 @dataclass(frozen=True)
@@ -68,6 +50,11 @@ class ControlConfig(Config):
     ff_centripetal_scale: float = param(0.5, lo=0.0, hi=2.0,
                                         doc="c in v_cen = -c w^2 r dt: 0.5 is exact for a step of constant "
                                             "velocity, 1.0 the magnitude the paper and SPEC print")
+    ff_source: str = param("backward", choices=("backward", "intent"),
+                           doc="leader motion the feed-forward uses: 'backward' (the paper's): v_t and backward "
+                               "differences omega_t, alpha_t; 'intent': the leader's commanded step (its speed and "
+                               "yaw rate after this step's action), broadcast to the followers, in the exact "
+                               "one-step slot displacement (hhypidrl.control.feedforward_intent)")
     a_scaling: float = param(1.0, lo=0.0, doc="residual scale a_scaling [m/s]")
     residual_hold: int = param(1, lo=1, hi=50, doc="steps each residual is held (action repeat; 1 = the paper's, "
                                                    "a new residual every step; FF + PD act every step)")
@@ -99,7 +86,9 @@ class FollowerRewardConfig(Config):
 
 @dataclass(frozen=True)
 class FormationEnvConfig(Config):
-    """Everything the formation environment needs."""
+    """Everything the formation environment needs. ``feasibility`` (off by default) limits the leader's
+    action inside the env to what *its* ``formation`` and ``follower_max_speed`` allow; recipes set them
+    to this env's formation and follower."""
 
     world: WorldConfig = field(default_factory=WorldConfig)
     leader: LeaderConfig = field(default_factory=LeaderConfig)
@@ -108,6 +97,7 @@ class FormationEnvConfig(Config):
     control: ControlConfig = field(default_factory=ControlConfig)
     reward: FollowerRewardConfig = field(default_factory=FollowerRewardConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
     leader_deterministic: bool = param(True, doc="run the leader policy deterministically (False: sample it)")
     success_window: float = param(0.3, lo=0.0, hi=1.0, lo_open=True, doc="final fraction of steps checked by the success rule")
     success_threshold: float = param(0.5, lo=0.0, doc="success: mean position and spacing error below this [m]")

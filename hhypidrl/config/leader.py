@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass, field
 
 from .base import Config, ConfigError, LoopConfig, param
+from .formation import FeasibilityConfig
 
 
 @dataclass(frozen=True)
@@ -70,11 +71,13 @@ class LeaderRewardConfig(Config):
 
 @dataclass(frozen=True)
 class LeaderEnvConfig(Config):
-    """Everything the leader environment needs."""
+    """Everything the leader environment needs; ``feasibility`` (off by default) limits its action to what
+    a formation can follow (applied by :func:`hhypidrl.envs.make_leader_env`)."""
 
     world: WorldConfig = field(default_factory=WorldConfig)
     robot: LeaderConfig = field(default_factory=LeaderConfig)
     reward: LeaderRewardConfig = field(default_factory=LeaderRewardConfig)
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
 
     def validate(self) -> None:
         r, w = self.robot, self.world

@@ -4,16 +4,24 @@ from __future__ import annotations
 from torchrl.envs import Compose
 
 from ..config import LeaderEnvConfig
-from ..transforms import LeaderObservationNorm
+from ..transforms import FeasibilityObservation, LeaderFeasibility, LeaderObservationNorm
 from ._reset_merge import RowMergeTransformedEnv
 from .leader import AckermannNavEnv
 
 
 def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1, device=None,
                     seed: int | None = None) -> RowMergeTransformedEnv:
-    """``AckermannNavEnv`` with the paper's normalised observation under ``"observation"``."""
+    """``AckermannNavEnv`` with the paper's normalised observation under ``"observation"``; with
+    ``config.feasibility.enabled`` also :class:`LeaderFeasibility` on the action and, with
+    ``feasibility.observe``, :class:`FeasibilityObservation` (``"observation" [B, 11]``)."""
     base = AckermannNavEnv(config, batch_size=[num_envs], device=device, seed=seed)
-    return RowMergeTransformedEnv(base, LeaderObservationNorm(base.config.world, base.config.robot))
+    cfg = base.config
+    transforms = [LeaderObservationNorm(cfg.world, cfg.robot)]
+    if cfg.feasibility.enabled:
+        transforms.append(LeaderFeasibility(cfg.feasibility, cfg.robot, cfg.world))
+        if cfg.feasibility.observe:
+            transforms.append(FeasibilityObservation(cfg.feasibility, cfg.robot))
+    return RowMergeTransformedEnv(base, Compose(*transforms))
 
 
 def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,

@@ -28,6 +28,10 @@ With follower actuation disturbances on (``config.disturbance``, docs/disturbanc
 ``leader_history [B, K+1, 4]`` (true ``(x, y, theta, v)``, newest first) and ``leader_sensed [B, 7]``
 (what the followers' law and observation use; ``error``, ``rel_velocity`` and ``leader_state`` are
 then computed from it, while ``desired_position``, ``position_error`` and rewards stay true).
+With ``config.feasibility.enabled`` the leader's action is limited (:class:`hhypidrl.transforms.LeaderFeasibility`)
+so that every slot of ``feasibility.formation`` stays at most ``kappa v_f,max`` fast; with
+``control.ff_source = "intent"`` the followers' feed-forward uses the leader's commanded step (its true
+``v_{t+1}``, ``omega_{t+1}``, as if broadcast; leader sensing disturbances do not touch it).
 """
 from __future__ import annotations
 
@@ -91,6 +95,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         self._group_batch = torch.Size([*batch_size, self.n_followers])
         self._make_peer_index(self.n_followers)
         self.leader_policy = leader_policy if leader_policy is not None else _default_leader_policy(self.device)
+        self.leader_limit, self.leader_limit_features = self._make_feasibility()
         d = self.config.disturbance
         self._actuation, self._sensing = d.actuation_enabled, d.sensing_enabled
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
@@ -99,6 +104,17 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.set_seed(0 if seed is None else seed)
         if compile_step:
             self._step = torch.compile(self._step, dynamic=False)
+
+    def _make_feasibility(self) -> tuple:
+        """The leader's action limit and observation features (``None`` where off), on the env's device."""
+        from ..transforms import FeasibilityObservation, LeaderFeasibility
+        f, cfg = self.config.feasibility, self.config
+        if not f.enabled:
+            return None, None
+        offsets = formation_offsets(f.formation, cfg.follower).to(self.device)
+        limit = LeaderFeasibility(f, cfg.leader, cfg.world, offsets=offsets).to(self.device)
+        features = FeasibilityObservation(f, cfg.leader, offsets=offsets).to(self.device) if f.observe else None
+        return limit, features
 
     def _make_peer_index(self, n: int) -> None:
         """``peer_index [N, N-1]``: the other followers of each follower, in index order."""
@@ -243,17 +259,24 @@ class FormationEnv(RowResetMerge, EnvBase):
                 "truncated": no.clone()}
 
     def leader_move(self, pose: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, action: torch.Tensor) -> tuple:
-        """One Ackermann step of the leader from ``pose [B, 3]``, speed and steer ``[B]`` under ``action [B, 2]``:
-        ``(x, y, theta, v, phi)`` after it, each ``[B]``."""
+        """One Ackermann step of the leader from ``pose [B, 3]``, speed and steer ``[B]`` under ``action [B, 2]``
+        (limited first if ``feasibility.enabled``): ``(x, y, theta, v, phi)`` after it, each ``[B]``."""
         lead = self.config.leader
+        if self.leader_limit is not None:
+            action = self.leader_limit.limit(action, v, phi)
         return ackermann_step(pose[:, 0], pose[:, 1], pose[:, 2], v, phi, action[:, 0], action[:, 1],
                               dt=self.config.world.dt, wheelbase=lead.wheelbase, max_speed=lead.max_speed,
                               max_accel=lead.max_accel, max_steer=lead.max_steer, max_steer_rate=lead.max_steer_rate)
 
-    def leader_action(self, leader_observation: torch.Tensor) -> torch.Tensor:
-        """Run the leader policy on the normalised observation ``[B, 8]`` -> action ``[B, 2]``."""
+    def leader_action(self, leader_observation: torch.Tensor, leader_steer: torch.Tensor | None = None) -> torch.Tensor:
+        """Run the leader policy on the normalised observation ``[B, 8]`` -> action ``[B, 2]``. With
+        ``feasibility.observe`` the policy sees 11 values: the limit features need ``leader_steer [B]``."""
         cfg = self.config
         obs = normalize_leader_observation(leader_observation, cfg.world, cfg.leader)
+        if self.leader_limit_features is not None:
+            if leader_steer is None:
+                raise ValueError("FormationEnv.leader_action: feasibility.observe needs leader_steer")
+            obs = torch.cat((obs, self.leader_limit_features.features(leader_observation[:, 3], leader_steer)), -1)
         mode = ExplorationType.DETERMINISTIC if cfg.leader_deterministic else ExplorationType.RANDOM
         with torch.no_grad(), set_exploration_type(mode):
             out = self.leader_policy(fast_tensordict({"observation": obs}, self.batch_size, self.device))
@@ -267,20 +290,23 @@ class FormationEnv(RowResetMerge, EnvBase):
         omega, alpha = tensordict.get("leader_omega")[:, 0], tensordict.get("leader_alpha")[:, 0]
         f = tensordict.get(GROUP)
         e_t = f.get("error")
-        # followers: command from the state at t (as sensed, with leader sensing disturbances)
+        # leader: action from the state at t
+        x, y, th, v1, phi1 = self.leader_move(pose, v, phi, self.leader_action(tensordict.get("leader_observation"),
+                                                                               phi))
+        # followers: command from the state at t (as sensed, with leader sensing disturbances) and, with the
+        # intent feed-forward, the leader's commanded step
         s = tensordict.get("leader_sensed") if self._sensing else None
         lead_c = (pose[:, 2], v, omega, alpha) if s is None else (s[:, 2], s[:, 3], s[:, 4], s[:, 5])
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
-                             action=f.get("action"), dt=dt, control=cfg.control, follower=fol)
+                             action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
+                             leader_v_next=v1, omega_next=v1 * torch.tan(phi1) / lead.wheelbase)
         vel = cmd["v_world"]
         d_root, d_group = {}, {}
         if self._actuation:
             vel, d_group = self._actuate(vel, tensordict)
             d_root["drift"] = tensordict.get("drift")
         p = omni_step(f.get("position"), vel, dt)
-        # leader: action from the state at t
-        x, y, th, v1, phi1 = self.leader_move(pose, v, phi, self.leader_action(tensordict.get("leader_observation")))
         pose1 = torch.stack((x, y, th), -1)
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
         alpha1 = leader_angular_acceleration(omega1, omega, dt)

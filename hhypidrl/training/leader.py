@@ -9,11 +9,12 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardSum
 
-from ..agents.leader import LEADER_ACT_DIM, LEADER_OBS_DIM, leader_policy_state
+from ..agents.leader import LEADER_ACT_DIM, leader_policy_state
 from ..agents.sac import SACAgent, make_sac_agent
 from ..config import LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
 from ..evaluation import leader_episode_stats, leader_rollout, summarize_leader
+from ..observations import leader_obs_dim
 from .base import OffPolicyTrainer
 
 REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
@@ -21,8 +22,8 @@ REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "rewar
 TRAJ_WORLDS = 4
 
 
-def build_agent(cfg: LeaderSACConfig, device) -> SACAgent:
-    return make_sac_agent(LEADER_OBS_DIM, LEADER_ACT_DIM, hidden=cfg.hidden, gamma=cfg.gamma, tau=cfg.tau,
+def build_agent(cfg: LeaderSACConfig, device, obs_dim: int = leader_obs_dim()) -> SACAgent:
+    return make_sac_agent(obs_dim, LEADER_ACT_DIM, hidden=cfg.hidden, gamma=cfg.gamma, tau=cfg.tau,
                           actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr, alpha=cfg.alpha,
                           learn_alpha=cfg.learn_alpha, alpha_lr=cfg.alpha_lr,
                           target_entropy=-float(LEADER_ACT_DIM), device=device)
@@ -45,7 +46,7 @@ class LeaderTrainer(OffPolicyTrainer):
     train_cfg_cls, env_cfg_cls, desc = LeaderSACConfig, LeaderEnvConfig, "leader SAC"
 
     def build_learner(self) -> None:
-        self.agent = build_agent(self.cfg, self.device)
+        self.agent = build_agent(self.cfg, self.device, leader_obs_dim(self.env_cfg.feasibility.observe))
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(self.cfg.buffer_size, device=self.device),
                                              batch_size=self.cfg.batch_size)
 

@@ -1,0 +1,61 @@
+"""Configs of the formation geometry (SPEC §4) and of the leader's formation-feasibility limit (issue 12)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .base import Config, ConfigError, param
+
+
+@dataclass(frozen=True)
+class FormationConfig(Config):
+    """Formation slots in the leader frame (SPEC §4): a named pattern or an explicit list.
+
+    ``offsets`` (a tuple of ``(X, Y)`` pairs) overrides ``name`` when given.
+    """
+
+    name: str = param("triangle", choices=("triangle", "line", "square", "rectangle", "v", "wedge", "diamond"),
+                      doc="named formation (see hhypidrl.formations)")
+    spacing: float = param(2.0, lo=0.0, lo_open=True, doc="length scale of the named formations [m]")
+    offsets: tuple = param((), doc="explicit offsets ((X, Y), ...) in the leader frame; overrides name")
+    r_norm: float = param(2.0, lo=0.0, lo_open=True, doc="observation normaliser of positions r_norm [m]")
+
+    def validate(self) -> None:
+        for k, o in enumerate(self.offsets):
+            if not (isinstance(o, (tuple, list)) and len(o) == 2):
+                raise ConfigError(f"FormationConfig.offsets[{k}] must be an (X, Y) pair, got {o!r}")
+
+
+
+@dataclass(frozen=True)
+class FeasibilityConfig(Config):
+    """The leader drives only what its followers can follow (an option beyond the paper; off by default).
+
+    With ``enabled``, each leader action is limited (:mod:`hhypidrl.feasibility`) so that after the
+    step every slot of ``formation`` moves at most ``kappa * follower_max_speed``:
+    ``|v e_x + omega J r_i| <= kappa v_f,max`` with the step's speed ``v`` and yaw rate
+    ``omega = v tan(phi) / L_d``. ``gives_way`` says what yields when the command is infeasible.
+    """
+
+    enabled: bool = param(False, doc="limit the leader's action (False: the paper's leader, unchanged)")
+    kappa: float = param(0.9, lo=0.0, hi=1.0, lo_open=True, doc="margin kappa: slot speeds <= kappa v_f,max")
+    follower_max_speed: float = param(5.4, lo=0.0, lo_open=True, doc="follower speed limit v_f,max [m/s]")
+    formation: FormationConfig = field(default_factory=FormationConfig)
+    gives_way: str = param("steering", choices=("steering", "speed"),
+                           doc="'steering': keep the commanded speed and limit the steering target (the speed "
+                               "comes down only where no reachable steering angle is feasible); 'speed': keep the "
+                               "steering target and brake (at most a_max), limiting the steering only if that "
+                               "is not enough")
+    observe: bool = param(False, doc="append [phi, phi_lo, phi_hi] / phi_max to the leader observation: the "
+                                     "steering angle and the feasible steering interval at the current speed")
+
+    def validate(self) -> None:
+        if not isinstance(self.formation, FormationConfig):
+            raise ConfigError(f"FeasibilityConfig.formation must be a FormationConfig, got "
+                              f"{type(self.formation).__name__}")
+        if self.observe and not self.enabled:
+            raise ConfigError("FeasibilityConfig.observe = True needs enabled = True (the features describe the limit)")
+
+    @property
+    def max_slot_speed(self) -> float:
+        """``kappa v_f,max`` [m/s]: the speed no slot may exceed."""
+        return self.kappa * self.follower_max_speed
