@@ -26,6 +26,7 @@ import torch
 from .config import LeaderConfig
 
 INF = float("inf")
+MARGIN = 1e-5  # limit_leader_action aims at s (1 - MARGIN): the step's float32 rounding (~1e-7) stays below s
 
 
 def slot_speeds(v: torch.Tensor, omega: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
@@ -134,8 +135,10 @@ def limit_leader_action(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor
     into the angles feasible at that speed. ``"speed"``: ``v+`` is capped at the speed feasible at ``phi+``
     (no lower than ``v_-``), and ``phi+`` clipped only where that is not enough. Where no reachable angle is
     feasible even so (only from an infeasible state), the reachable angle with the slowest fastest slot is
-    taken. Components the limit does not change are returned as given.
+    taken. Components the limit does not change are returned as given. The limit aims at
+    ``max_slot_speed (1 - MARGIN)`` so that the step's rounding does not carry a slot past ``max_slot_speed``.
     """
+    max_slot_speed = max_slot_speed * (1.0 - MARGIN)
     a_cmd, steer_cmd = action.clamp(-1.0, 1.0).unbind(-1)
     a_max, v_max, phi_max, wb = robot.max_accel, robot.max_speed, robot.max_steer, robot.wheelbase
     dphi = robot.max_steer_rate * dt
