@@ -125,15 +125,15 @@ def limit_features(v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, ma
 
 def limit_leader_action(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *,
                         max_slot_speed: float, robot: LeaderConfig, dt: float,
-                        gives_way: str = "steering") -> torch.Tensor:
+                        gives_way: str = "speed") -> torch.Tensor:
     """The leader action ``[..., 2]`` (normalised ``[a, delta]``) limited so that after the step from speed
     ``v`` and steering angle ``phi`` (``[...]``) every slot moves at most ``max_slot_speed`` fast.
 
     Let ``v+`` and ``phi+`` be what the step makes of the command, ``[phi_-, phi_^]`` the angles the rate limit
-    lets ``phi`` reach, and ``v_-`` the speed after full braking. ``gives_way="steering"``: ``v+`` is capped
-    at the largest feasible speed over the reachable angles (no lower than ``v_-``), then ``phi+`` is clipped
-    into the angles feasible at that speed. ``"speed"``: ``v+`` is capped at the speed feasible at ``phi+``
-    (no lower than ``v_-``), and ``phi+`` clipped only where that is not enough. Where no reachable angle is
+    lets ``phi`` reach, and ``v_-`` the speed after full braking. ``gives_way="speed"``: ``v+`` is capped at
+    the speed feasible at ``phi+`` (no lower than ``v_-``), and ``phi+`` clipped only where that is not enough.
+    ``"steering"``: ``v+`` is capped at the largest feasible speed over the reachable angles (no lower than
+    ``v_-``), then ``phi+`` is clipped into the angles feasible at that speed. Where no reachable angle is
     feasible even so (only from an infeasible state), the reachable angle with the slowest fastest slot is
     taken. Components the limit does not change are returned as given. The limit aims at
     ``max_slot_speed (1 - MARGIN)`` so that the step's rounding does not carry a slot past ``max_slot_speed``.

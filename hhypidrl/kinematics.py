@@ -11,10 +11,15 @@ import torch
 from .geometry import wrap_angle
 
 
+def yaw_rate(v: torch.Tensor, phi: torch.Tensor, wheelbase: float) -> torch.Tensor:
+    """The leader's yaw rate ``theta_dot = v tan(phi) / L_d`` (paper eq. 1)."""
+    return v * torch.tan(phi) / wheelbase
+
+
 def ackermann_derivative(theta: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
                          wheelbase: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Paper eq. 1: ``(x_dot, y_dot, theta_dot) = (v cos theta, v sin theta, v tan(phi) / L_d)``."""
-    return v * torch.cos(theta), v * torch.sin(theta), v * torch.tan(phi) / wheelbase
+    return v * torch.cos(theta), v * torch.sin(theta), yaw_rate(v, phi, wheelbase)
 
 
 def ackermann_step(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, v: torch.Tensor,

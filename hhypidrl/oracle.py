@@ -111,14 +111,17 @@ def simulate_hybrid_followers(action: torch.Tensor, start: dict, leader: dict, o
 
     ``start``: ``position, error, error_rate`` at reset (``[E, N, 2]``). ``leader``: per step ``t = 0..T-1`` the
     state the command is computed from, ``theta, v, omega, alpha`` (``[E, T]``), and after the step the
-    desired positions ``desired [E, T, N, 2]`` and heading ``theta_next [E, T]``.
+    desired positions ``desired [E, T, N, 2]`` and heading ``theta_next [E, T]``; with the intent feed-forward
+    (``control.ff_source = "intent"``) also the commanded ``v_next, omega_next [E, T]``.
     """
     p, e, rate = start["position"], start["error"], start["error_rate"]
     out = []
     for t in range(action.shape[1]):
         cmd = hm_drl_command(error=e, error_rate=rate, leader_theta=leader["theta"][:, t], leader_v=leader["v"][:, t],
                              omega=leader["omega"][:, t], alpha=leader["alpha"][:, t], offsets=offsets,
-                             action=action[:, t], dt=dt, control=control, follower=follower)
+                             action=action[:, t], dt=dt, control=control, follower=follower,
+                             leader_v_next=leader["v_next"][:, t] if "v_next" in leader else None,
+                             omega_next=leader["omega_next"][:, t] if "omega_next" in leader else None)
         p = p + cmd["v_world"] * dt
         e_next = position_error_local(p, leader["desired"][:, t], leader["theta_next"][:, t])
         rate = error_rate(e_next, e, rate, dt, control)

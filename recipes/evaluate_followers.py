@@ -2,6 +2,7 @@
 
     python recipes/evaluate_followers.py --controller ff+pd --formation triangle --episodes 200 --seed 0 --json out/ffpd.json
     python recipes/evaluate_followers.py --controller pd --formation line --leader pursuit
+    python recipes/evaluate_followers.py --controller ff+pd --formation line --kappa 0.9 --ff-source intent
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -16,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from hhypidrl.agents.leader import LEADER_KINDS, make_leader_policy
-from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
+from hhypidrl.agents.leader import LEADER_KINDS, load_leader_env_config, make_leader_policy
+from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate
 
@@ -30,6 +31,18 @@ def load_residual_policy(path: Path | None, formation: str, device):
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
     return load_follower_policy(path, device=device)
+
+
+def feasibility_from_args(args) -> FeasibilityConfig:
+    """``--kappa``: the limit for this formation and follower speed limit (keeping a leader checkpoint's
+    ``observe``); without it, the limit a ``--leader-checkpoint`` was trained with, else none."""
+    trained = (load_leader_env_config(args.leader_checkpoint).feasibility
+               if args.leader == "shipped" and args.leader_checkpoint is not None else FeasibilityConfig())
+    if args.kappa is None:
+        return trained
+    return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.max_speed,
+                             formation=FormationConfig(name=args.formation), gives_way=args.gives_way,
+                             observe=trained.observe)
 
 
 def main(argv=None) -> dict:
@@ -50,6 +63,13 @@ def main(argv=None) -> dict:
     p.add_argument("--kd", type=float, default=ControlConfig().kd)
     p.add_argument("--max-speed", type=float, default=FollowerConfig().max_speed, help="follower speed limit [m/s]")
     p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
+    p.add_argument("--ff-source", choices=("backward", "intent"), default="backward",
+                   help="feed-forward from the leader's backward differences (paper) or its commanded step (intent)")
+    p.add_argument("--kappa", type=float, default=None,
+                   help="limit the leader so that every slot stays <= kappa * --max-speed (default: no limit, or "
+                        "the one --leader-checkpoint was trained with)")
+    p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
+                   help="what yields when the leader's command is infeasible (with --kappa)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", type=Path, default=None)
@@ -60,13 +80,15 @@ def main(argv=None) -> dict:
         raise SystemExit("error: --episodes must be >= 1")
     torch.set_num_threads(args.threads)
     control = controller_config(args.controller, ControlConfig(
-        derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd))
+        derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
+        ff_source=args.ff_source))
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, "triangle", args.device)
         control = policy.residual_control(control)                  # its a_scaling and residual_hold
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
-                                follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation))
+                                follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation),
+                                feasibility=feasibility_from_args(args))
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),

@@ -33,7 +33,8 @@ def main(argv=None) -> dict:
         raise SystemExit("error: --episodes must be >= 1")
     policy = load_leader_policy(args.checkpoint, device=args.device)
     trained = load_leader_env_config(args.checkpoint)
-    config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward))
+    config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward),
+                             feasibility=trained.feasibility)
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     summary["wall_s"] = time.perf_counter() - t0

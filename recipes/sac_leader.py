@@ -4,6 +4,13 @@
     python recipes/sac_leader.py --preset paper        # Table 1 values, 50 000 episodes
     python recipes/sac_leader.py --reward potential    # potential-based shaping (no loitering)
     python recipes/sac_leader.py --run-dir runs/x --resume
+    python recipes/sac_leader.py --formation triangle --kappa 0.9   # formation-aware leader (issue 12)
+    python recipes/sac_leader.py --formation '{"offsets": [[-2, 0], [-4, 1]]}' --observe-limit
+
+``--formation`` puts the formation-feasibility limit in the loop (``FeasibilityConfig``, applied by the
+leader env's ``LeaderFeasibility`` transform in training, evaluation and the final test): every slot of the
+formation stays at most ``kappa v_f,max`` fast; ``--observe-limit`` also shows the policy its steering angle
+and the feasible steering interval (``observation [B, 11]``).
 
 Every run folder holds config.json, logs/, last.pt + buffer/ (resume), best.pt (the policy kept
 by evaluation), evals.pt, figures/ and final_eval.json (200 test episodes, seed 0).
@@ -17,7 +24,8 @@ from pathlib import Path
 import torch
 
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import LEADER_PRESETS, ConfigError, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import (LEADER_PRESETS, ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig,
+                             LeaderRewardConfig)
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.evaluation import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
@@ -35,19 +43,47 @@ def parse_args(argv=None):
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="override LeaderSACConfig fields, e.g. --set max_minutes=10 num_envs=16")
+    p.add_argument("--formation", default=None,
+                   help="train formation-aware: a named formation (triangle, line, ...), a JSON object of "
+                        "FormationConfig fields, or a JSON file (default: none, the paper's leader)")
+    p.add_argument("--kappa", type=float, default=FeasibilityConfig().kappa,
+                   help="margin: slot speeds <= kappa v_f,max (with --formation)")
+    p.add_argument("--follower-max-speed", type=float, default=FeasibilityConfig().follower_max_speed,
+                   help="v_f,max [m/s] (with --formation)")
+    p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
+                   help="what yields when the policy's command is infeasible (with --formation)")
+    p.add_argument("--observe-limit", action="store_true",
+                   help="append [phi, phi_lo, phi_hi] / phi_max to the leader observation (with --formation)")
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
 
+def feasibility_from_args(args) -> FeasibilityConfig:
+    """The limit the flags ask for (off without ``--formation``)."""
+    if args.formation is None:
+        if args.observe_limit:
+            raise ConfigError("--observe-limit needs --formation")
+        return FeasibilityConfig()
+    return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.follower_max_speed,
+                             formation=FormationConfig.from_arg(args.formation), gives_way=args.gives_way,
+                             observe=args.observe_limit)
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    run_dir = args.run_dir or Path("runs") / f"leader_{args.preset}_{args.reward}_s{args.seed}"
     try:
         train_cfg = LEADER_PRESETS[args.preset].replace(**parse_overrides(args.set))
+        feasibility = feasibility_from_args(args)
     except ConfigError as err:
         raise SystemExit(f"error: {err}")
-    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma))
+    tag = ""
+    if feasibility.enabled:
+        f = feasibility.formation
+        tag = f"_{'custom' if f.offsets else f.name}_k{feasibility.kappa:g}"
+    run_dir = args.run_dir or Path("runs") / f"leader_{args.preset}_{args.reward}{tag}_s{args.seed}"
+    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=args.reward, gamma=train_cfg.gamma),
+                              feasibility=feasibility)
     trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=args.seed, device=args.device,
                             resume=args.resume, progress=not args.no_progress)
     if args.resume and args.set:

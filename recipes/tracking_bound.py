@@ -39,6 +39,7 @@ from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import ZeroResidual, evaluate
 from hhypidrl.formations import desired_positions
 from hhypidrl.geometry import world_to_local
+from hhypidrl.kinematics import yaw_rate
 from hhypidrl.oracle import plan_residual, tracking_bounds
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
@@ -64,14 +65,16 @@ class PreviewResidual(TensorDictModuleBase):
         cfg = self.env.config
         dt = cfg.world.dt
         pose, v, phi = td.get("leader_pose"), td.get("leader_speed")[:, 0], td.get("leader_steer")[:, 0]
-        x, y, th, _, _ = self.env.leader_move(pose, v, phi, self.env.leader_action(td.get("leader_observation")))
+        x, y, th, v1, phi1 = self.env.leader_move(pose, v, phi, self.env.leader_action(td.get("leader_observation"),
+                                                                                      phi))
         d_next = desired_positions(torch.stack((x, y), -1), th, self.env.offsets)
         f = td.get("followers")
         v_star = world_to_local((d_next - f.get("position")) / dt, pose[:, 2].unsqueeze(-1))
         base = hm_drl_command(error=f.get("error"), error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
                               leader_v=v, omega=td.get("leader_omega")[:, 0], alpha=td.get("leader_alpha")[:, 0],
                               offsets=self.env.offsets, action=torch.zeros_like(v_star), dt=dt,
-                              control=cfg.control.replace(use_rl=False), follower=cfg.follower)["v_local"]
+                              control=cfg.control.replace(use_rl=False), follower=cfg.follower, leader_v_next=v1,
+                              omega_next=yaw_rate(v1, phi1, cfg.leader.wheelbase))["v_local"]
         td.set(self.out_keys[0], ((v_star - base) / cfg.control.a_scaling).clamp(-1.0, 1.0))
         return td
 
@@ -125,7 +128,10 @@ def episodes(formation: str, n: int, seed: int, leader) -> dict:
     valid = ~((done.long().cumsum(-1) - done.long()) > 0)
     leader_path = {"theta": ro.get("leader_pose")[..., 2], "v": ro.get("leader_speed")[..., 0],
                    "omega": ro.get("leader_omega")[..., 0], "alpha": ro.get("leader_alpha")[..., 0],
-                   "desired": nxt.get(("followers", "desired_position")), "theta_next": nxt.get("leader_pose")[..., 2]}
+                   "desired": nxt.get(("followers", "desired_position")), "theta_next": nxt.get("leader_pose")[..., 2],
+                   "v_next": nxt.get("leader_speed")[..., 0],
+                   "omega_next": yaw_rate(nxt.get("leader_speed")[..., 0], nxt.get("leader_steer")[..., 0],
+                                          cfg.leader.wheelbase)}
     return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
             "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
             "step": cfg.follower.max_speed * cfg.world.dt, "leader_path": {k: v.double() for k, v in leader_path.items()},

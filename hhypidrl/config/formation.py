@@ -1,7 +1,9 @@
 """Configs of the formation geometry (SPEC §4) and of the leader's formation-feasibility limit (issue 12)."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from .base import Config, ConfigError, param
 
@@ -24,6 +26,22 @@ class FormationConfig(Config):
             if not (isinstance(o, (tuple, list)) and len(o) == 2):
                 raise ConfigError(f"FormationConfig.offsets[{k}] must be an (X, Y) pair, got {o!r}")
 
+    @classmethod
+    def from_arg(cls, text: str) -> "FormationConfig":
+        """A formation from a command-line value: a name (``triangle``), a JSON object of fields
+        (``'{"offsets": [[-2, 0], [-4, 1]]}'``), or the path of a JSON file holding one."""
+        choices = dict(cls.__dataclass_fields__["name"].metadata)["choices"]
+        if text in choices:
+            return cls(name=text)
+        source = Path(text).read_text() if Path(text).is_file() else text
+        try:
+            data = json.loads(source)
+        except json.JSONDecodeError:
+            raise ConfigError(f"formation {text!r} is neither a name {choices}, a JSON object, nor a JSON file") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"formation {text!r}: the JSON must be an object of FormationConfig fields")
+        return cls.from_dict(data)
+
 
 
 @dataclass(frozen=True)
@@ -40,11 +58,11 @@ class FeasibilityConfig(Config):
     kappa: float = param(0.9, lo=0.0, hi=1.0, lo_open=True, doc="margin kappa: slot speeds <= kappa v_f,max")
     follower_max_speed: float = param(5.4, lo=0.0, lo_open=True, doc="follower speed limit v_f,max [m/s]")
     formation: FormationConfig = field(default_factory=FormationConfig)
-    gives_way: str = param("steering", choices=("steering", "speed"),
-                           doc="'steering': keep the commanded speed and limit the steering target (the speed "
-                               "comes down only where no reachable steering angle is feasible); 'speed': keep the "
-                               "steering target and brake (at most a_max), limiting the steering only if that "
-                               "is not enough")
+    gives_way: str = param("speed", choices=("speed", "steering"),
+                           doc="'speed': keep the steering target and cap the speed (braking at most at a_max), "
+                               "limiting the steering only where that is not enough; 'steering': keep the "
+                               "commanded speed and limit the steering target (the speed comes down only where "
+                               "no reachable steering angle is feasible)")
     observe: bool = param(False, doc="append [phi, phi_lo, phi_hi] / phi_max to the leader observation: the "
                                      "steering angle and the feasible steering interval at the current speed")
 

@@ -49,7 +49,7 @@ from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, 
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
                           pairwise_distances, sample_follower_positions)
 from ..geometry import world_to_local
-from ..kinematics import ackermann_step, omni_step
+from ..kinematics import ackermann_step, omni_step, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
@@ -300,7 +300,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
-                             leader_v_next=v1, omega_next=v1 * torch.tan(phi1) / lead.wheelbase)
+                             leader_v_next=v1, omega_next=yaw_rate(v1, phi1, lead.wheelbase))
         vel = cmd["v_world"]
         d_root, d_group = {}, {}
         if self._actuation:
