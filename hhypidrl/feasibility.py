@@ -85,11 +85,11 @@ def curvature_candidates(offsets: torch.Tensor) -> torch.Tensor:
     r = offsets.double()
     a, y = (r * r).sum(-1), r[:, 1]
     own = torch.where(a > 0, y / torch.where(a > 0, a, torch.ones_like(a)), torch.zeros_like(a))
-    i, j = torch.triu_indices(r.shape[0], r.shape[0], 1)
+    i, j = torch.triu_indices(r.shape[0], r.shape[0], 1, device=r.device)
     da = a[i] - a[j]
     cross = torch.where(da != 0, 2 * (y[i] - y[j]) / torch.where(da != 0, da, torch.ones_like(da)),
                         torch.zeros_like(da))
-    return torch.cat((torch.zeros(1, dtype=r.dtype), own, cross)).to(offsets.dtype)
+    return torch.cat((torch.zeros(1, dtype=r.dtype, device=r.device), own, cross)).to(offsets.dtype)
 
 
 def least_speed_factor(k_lo: torch.Tensor, k_hi: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, ...]:

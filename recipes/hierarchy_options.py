@@ -5,7 +5,8 @@
 For every leader x formation it evaluates FF + PD with the paper's feed-forward and with the leader-intent
 feed-forward (``ControlConfig.ff_source``), each without and with the formation-feasibility limit on the
 leader (``FeasibilityConfig``, for ``--kappa`` and each ``--gives-way``), and a sweep of ``kappa``
-(``--sweep``). Writes ``hierarchy.json`` and ``hierarchy.md`` into ``--out``.
+(``--sweep``). ``--spawn-radius 0`` spawns the followers on their slots, which takes the spawn transient out
+of the errors. Writes ``hierarchy.json`` and ``hierarchy.md`` into ``--out``.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from pathlib import Path
 import torch
 
 from hhypidrl.agents.leader import make_leader_policy
-from hhypidrl.config import ControlConfig, FeasibilityConfig, FormationConfig, FormationEnvConfig
+from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
 from hhypidrl.formation_eval import controller_config, evaluate
 
@@ -27,11 +28,12 @@ KEYS = ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "avg_dist_err_ci95", 
 
 
 def row(leader, leader_kind: str, formation: str, ff_source: str, kappa: float | None, gives_way: str,
-        episodes: int, seed: int) -> dict:
+        episodes: int, seed: int, spawn_radius: float = FollowerConfig().spawn_radius) -> dict:
     """One FF + PD evaluation; ``kappa=None``: no limit on the leader."""
     feas = FeasibilityConfig() if kappa is None else FeasibilityConfig(
         enabled=True, kappa=kappa, formation=FormationConfig(name=formation), gives_way=gives_way)
     cfg = FormationEnvConfig(formation=FormationConfig(name=formation), feasibility=feas,
+                             follower=FollowerConfig(spawn_radius=spawn_radius),
                              control=controller_config("ff+pd", ControlConfig(ff_source=ff_source)))
     t0 = time.perf_counter()
     s, _ = evaluate(lambda b: FormationEnv(cfg, batch_size=[b], leader_policy=leader), episodes, seed=seed)
@@ -46,17 +48,18 @@ def row(leader, leader_kind: str, formation: str, ff_source: str, kappa: float |
 
 def _line(r: dict) -> str:
     limit = "—" if r["kappa"] is None else f"κ = {r['kappa']:g}, {r['gives_way']} gives way"
-    return (f"| {r['leader']} | {r['formation']} | {r['ff_source']} | {limit} | {r['avg_pos_err']:.3f} ± "
-            f"{r['avg_pos_err_ci95']:.3f} | {r['avg_dist_err']:.3f} | {100 * r['success_rate']:.1f} "
+    return (f"| {r['leader']} | {r['formation']} | {r['ff_source']} | {limit} | {r['avg_pos_err']:.4f} ± "
+            f"{r['avg_pos_err_ci95']:.4f} | {r['avg_dist_err']:.4f} | {100 * r['success_rate']:.1f} "
             f"[{100 * r['success_rate_ci95_low']:.1f}, {100 * r['success_rate_ci95_high']:.1f}] | "
             f"{100 * r['reached_rate']:.1f} | {r['steps']:.1f} ± {r['steps_ci95']:.1f} |")
 
 
-def markdown(rows: list[dict], sweep: list[dict], command: str, wall: float, episodes: int, seed: int) -> str:
+def markdown(rows: list[dict], sweep: list[dict], command: str, wall: float, episodes: int, seed: int,
+             threads: int) -> str:
     head = ["| leader | formation | feed-forward | leader limit | AvgPosErr [m] | AvgDistErr [m] | success [%] | "
             "leader reached [%] | mean steps |", "|---|---|---|---|---|---|---|---|---|"]
     lines = [f"Command: `{command}`; {episodes} episodes per row from seed {seed}, FF + PD, nominal; total wall "
-             f"{wall:.0f} s (1 thread).", ""] + head + [_line(r) for r in rows]
+             f"{wall:.0f} s ({threads} thread(s)).", ""] + head + [_line(r) for r in rows]
     if sweep:
         lines += ["", "Sweep of κ:", ""] + head + [_line(r) for r in sweep]
     return "\n".join(lines) + "\n"
@@ -72,6 +75,8 @@ def main(argv=None) -> dict:
     p.add_argument("--gives-way", nargs="+", default=["speed", "steering"], choices=("speed", "steering"))
     p.add_argument("--sweep", type=float, nargs="*", default=[0.6, 0.7, 0.8, 1.0],
                    help="further kappa values, FF + PD with both feed-forwards, the first --gives-way")
+    p.add_argument("--spawn-radius", type=float, default=FollowerConfig().spawn_radius,
+                   help="followers spawn within this distance of their slots [m] (0: on them)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
@@ -83,20 +88,19 @@ def main(argv=None) -> dict:
     for kind in args.leaders:
         leader = make_leader_policy(kind)
         for formation in args.formations:
+            def run(ff, kappa, way):
+                return row(leader, kind, formation, ff, kappa, way, args.episodes, args.seed, args.spawn_radius)
             for ff in ("backward", "intent"):
-                rows.append(row(leader, kind, formation, ff, None, "", args.episodes, args.seed))
-                for way in args.gives_way:
-                    rows.append(row(leader, kind, formation, ff, args.kappa, way, args.episodes, args.seed))
-            for kappa in args.sweep:
-                for ff in ("backward", "intent"):
-                    sweep.append(row(leader, kind, formation, ff, kappa, args.gives_way[0], args.episodes, args.seed))
+                rows.append(run(ff, None, ""))
+                rows += [run(ff, args.kappa, way) for way in args.gives_way]
+            sweep += [run(ff, kappa, args.gives_way[0]) for kappa in args.sweep for ff in ("backward", "intent")]
     wall = time.perf_counter() - t_all
     command = "python recipes/hierarchy_options.py " + " ".join(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    result = {"command": command, "episodes": args.episodes, "seed": args.seed, "wall_s": wall, "rows": rows,
-              "sweep": sweep}
+    result = {"command": command, "episodes": args.episodes, "seed": args.seed, "spawn_radius": args.spawn_radius,
+              "wall_s": wall, "rows": rows, "sweep": sweep}
     (args.out / "hierarchy.json").write_text(json.dumps(result, indent=2))
-    (args.out / "hierarchy.md").write_text(markdown(rows, sweep, command, wall, args.episodes, args.seed))
+    (args.out / "hierarchy.md").write_text(markdown(rows, sweep, command, wall, args.episodes, args.seed, args.threads))
     print(f"wrote {args.out / 'hierarchy.md'} ({wall:.0f} s)")
     return result
 
