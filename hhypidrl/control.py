@@ -74,7 +74,8 @@ def feedforward_velocity(v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tens
     return sum(feedforward_terms(v, omega, alpha, offsets, dt, cfg).values())
 
 
-def feedforward_intent(v_next: torch.Tensor, omega_next: torch.Tensor, offsets: torch.Tensor, dt: float) -> torch.Tensor:
+def feedforward_intent(v_next: torch.Tensor, omega_next: torch.Tensor, offsets: torch.Tensor,
+                       dt: float) -> torch.Tensor:
     """Feed-forward from the leader's intent ``[B, N, 2]`` in ``O_L``: the slot's displacement over the coming
     step divided by ``dt``, exact for the leader's Euler step (``ControlConfig.ff_source = "intent"``).
 

@@ -218,8 +218,8 @@ def test_non_binding_limit_changes_nothing():
     ro = [make_leader_env(LeaderEnvConfig(feasibility=f), num_envs=4, seed=3).rollout(80, leader)
           for f in (FeasibilityConfig(), loose)]
     assert torch.equal(ro[0]["next", "pose"], ro[1]["next", "pose"])
-    fro = [FormationEnv(FormationEnvConfig(feasibility=f), batch_size=[4], seed=3, leader_policy=leader).rollout(80, zero)
-           for f in (FeasibilityConfig(), loose)]
+    fro = [FormationEnv(FormationEnvConfig(feasibility=f), batch_size=[4], seed=3,
+                        leader_policy=leader).rollout(80, zero) for f in (FeasibilityConfig(), loose)]
     assert torch.equal(fro[0]["next", "followers", "position"], fro[1]["next", "followers", "position"])
 
 

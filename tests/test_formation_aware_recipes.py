@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from hhypidrl.agents.leader import load_leader_env_config, load_leader_policy
+from hhypidrl.config import ConfigError
 
 
 def _recipe(name):
@@ -34,23 +35,24 @@ def test_sac_leader_with_formation_trains_and_its_checkpoint_carries_the_limit(t
     assert load_leader_env_config(run / "best.pt").feasibility.kappa == 0.8
     summary = evaluate_leader.main(["--checkpoint", str(run / "best.pt"), "--episodes", "3", "--device", "cpu"])
     assert summary["episodes"] == 3
-    out = evaluate_followers.main(["--formation", "line", "--leader-checkpoint", str(run / "best.pt"), "--episodes", "3",
-                                   "--ff-source", "intent", "--no-figures", "--json", str(tmp_path / "f.json")])
+    out = evaluate_followers.main(["--formation", "line", "--leader-checkpoint", str(run / "best.pt"),
+                                   "--episodes", "3", "--ff-source", "intent", "--no-figures",
+                                   "--json", str(tmp_path / "f.json")])
     assert out["config"]["feasibility"]["enabled"] and out["config"]["control"]["ff_source"] == "intent"
 
 
 def test_sac_leader_rejects_bad_formation_and_lonely_observe(tmp_path):
-    with pytest.raises(SystemExit, match="neither a name"):
+    with pytest.raises(ConfigError, match="neither a name"):
         sac_leader.main(["--formation", "blob", "--run-dir", str(tmp_path / "a")])
-    with pytest.raises(SystemExit, match="--observe-limit needs --formation"):
+    with pytest.raises(ConfigError, match="--observe-limit needs --formation"):
         sac_leader.main(["--observe-limit", "--run-dir", str(tmp_path / "b")])
-    with pytest.raises(SystemExit, match="FeasibilityConfig.kappa"):
+    with pytest.raises(ConfigError, match="FeasibilityConfig.kappa"):
         sac_leader.main(["--formation", "triangle", "--kappa", "1.5", "--run-dir", str(tmp_path / "c")])
 
 
 def test_evaluate_followers_kappa_and_hierarchy_table(tmp_path):
-    out = evaluate_followers.main(["--formation", "triangle", "--leader", "pursuit", "--kappa", "0.9", "--episodes", "4",
-                                   "--no-figures"])
+    out = evaluate_followers.main(["--formation", "triangle", "--leader", "pursuit", "--kappa", "0.9",
+                                   "--episodes", "4", "--no-figures"])
     feas = out["config"]["feasibility"]
     assert feas["enabled"] and feas["kappa"] == 0.9 and feas["formation"]["name"] == "triangle"
     res = hierarchy_options.main(["--episodes", "4", "--leaders", "pursuit", "--formations", "triangle",

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 from torchrl.modules import ProbabilisticActor
 
+from ..checkpoints import load_checkpoint
 from ..config import LeaderEnvConfig
 from ..observations import leader_obs_dim
 from .sac import make_actor
@@ -21,11 +21,9 @@ def leader_policy_state(actor: ProbabilisticActor, *, hidden: int, env_config: L
             "env_config": env_config.to_dict(), "meta": meta or {}}
 
 
-def _policy_state(path: str | Path | None) -> dict:
+def _policy_state(path: str | Path | None, hint: str = "") -> dict:
     path = Path(path) if path is not None else SHIPPED_LEADER
-    if not path.exists():
-        raise FileNotFoundError(f"leader checkpoint not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = load_checkpoint(path, "leader", hint=hint)
     return state["policy"] if "policy" in state else state
 
 
@@ -36,7 +34,7 @@ def load_leader_policy(path: str | Path | None = None, device=None) -> Probabili
     Without ``path`` the checkpoint shipped in ``hhypidrl/assets/leader.pt`` is used. The actor acts
     deterministically (``tanh(loc)``) unless an exploration type is set around the call.
     """
-    state = _policy_state(path)
+    state = _policy_state(path, hint="train one with recipes/sac_leader.py")
     observe = LeaderEnvConfig.from_dict(state["env_config"]).feasibility.observe
     actor = make_actor(leader_obs_dim(observe), LEADER_ACT_DIM, state["hidden"], device=device)
     actor.load_state_dict(state["actor"])

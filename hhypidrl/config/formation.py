@@ -37,7 +37,8 @@ class FormationConfig(Config):
         try:
             data = json.loads(source)
         except json.JSONDecodeError:
-            raise ConfigError(f"formation {text!r} is neither a name {choices}, a JSON object, nor a JSON file") from None
+            raise ConfigError(f"formation {text!r} is neither a name {choices}, a JSON object, "
+                              "nor a JSON file") from None
         if not isinstance(data, dict):
             raise ConfigError(f"formation {text!r}: the JSON must be an object of FormationConfig fields")
         return cls.from_dict(data)

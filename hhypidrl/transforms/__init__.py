@@ -5,5 +5,6 @@ from .follower import (ErrorHistory, FollowerObservationNorm, FormationErrorFeat
                        follower_obs_scale, held_action)
 from .leader import LeaderObservationNorm
 
-__all__ = ["LeaderObservationNorm", "LeaderFeasibility", "FeasibilityObservation", "ErrorHistory", "FormationErrorFeature", "FollowerObservationNorm",
-           "ResidualHold", "decision_steps", "follower_obs_scale", "held_action"]
+__all__ = ["LeaderObservationNorm", "LeaderFeasibility", "FeasibilityObservation", "ErrorHistory",
+           "FormationErrorFeature", "FollowerObservationNorm", "ResidualHold", "decision_steps",
+           "follower_obs_scale", "held_action"]
