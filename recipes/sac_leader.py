@@ -4,6 +4,13 @@
     python recipes/sac_leader.py --preset paper        # Table 1 values, 50 000 episodes
     python recipes/sac_leader.py --reward potential    # potential-based shaping (no loitering)
     python recipes/sac_leader.py --run-dir runs/x --resume
+    python recipes/sac_leader.py --formation triangle --kappa 0.9   # formation-aware leader (issue 12)
+    python recipes/sac_leader.py --formation '{"offsets": [[-2, 0], [-4, 1]]}' --observe-limit
+
+``--formation`` puts the formation-feasibility limit in the loop (``FeasibilityConfig``, applied by the
+leader env's ``LeaderFeasibility`` transform in training, evaluation and the final test): every slot of the
+formation stays at most ``kappa v_f,max`` fast; ``--observe-limit`` also shows the policy its steering angle
+and the feasible steering interval (``observation [B, 11]``).
 
 The quick preset's budget is frames (160 000 at most) and stops early once validation success is
 >= 99 % on 3 consecutive evaluations, so a seed gives the same leader on a busy machine as on a quiet
@@ -22,7 +29,8 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import LEADER_PRESETS, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import (LEADER_PRESETS, ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig,
+                             LeaderRewardConfig)
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.evaluation import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
@@ -43,6 +51,17 @@ def parse_args(argv=None):
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                    help="override LeaderSACConfig fields, e.g. --set max_frames=80000 num_envs=16")
+    p.add_argument("--formation", default=None,
+                   help="train formation-aware: a named formation (triangle, line, ...), a JSON object of "
+                        "FormationConfig fields, or a JSON file (default: none, the paper's leader)")
+    p.add_argument("--kappa", type=float, default=FeasibilityConfig().kappa,
+                   help="margin: slot speeds <= kappa v_f,max (with --formation)")
+    p.add_argument("--follower-max-speed", type=float, default=FeasibilityConfig().follower_max_speed,
+                   help="v_f,max [m/s] (with --formation)")
+    p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
+                   help="what yields when the policy's command is infeasible (with --formation)")
+    p.add_argument("--observe-limit", action="store_true",
+                   help="append [phi, phi_lo, phi_hi] / phi_max to the leader observation (with --formation)")
     p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--logger", choices=LOGGERS, default="csv",
@@ -50,17 +69,35 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
+def feasibility_from_args(args) -> FeasibilityConfig:
+    """The limit the flags ask for (off without ``--formation``)."""
+    if args.formation is None:
+        if args.observe_limit:
+            raise ConfigError("--observe-limit needs --formation")
+        return FeasibilityConfig()
+    return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.follower_max_speed,
+                             formation=FormationConfig.from_arg(args.formation), gives_way=args.gives_way,
+                             observe=args.observe_limit)
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
     preset, reward, seed = args.preset or "quick", args.reward or "paper", 0 if args.seed is None else args.seed
-    run_dir = args.run_dir or Path("runs") / f"leader_{preset}_{reward}_s{seed}"
+    feasibility = feasibility_from_args(args)
+    tag = ""
+    if feasibility.enabled:
+        f = feasibility.formation
+        tag = f"_{'custom' if f.offsets else f.name}_k{feasibility.kappa:g}"
+    run_dir = args.run_dir or Path("runs") / f"leader_{preset}_{reward}{tag}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = LEADER_PRESETS[preset].replace(**overrides)
-    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=reward, gamma=train_cfg.gamma))
+    env_cfg = LeaderEnvConfig(reward=LeaderRewardConfig(mode=reward, gamma=train_cfg.gamma), feasibility=feasibility)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None or args.reward is not None:
             given.update(train=train_cfg.to_dict(), env=env_cfg.to_dict())
+        elif args.formation is not None:
+            given.update(env=env_cfg.to_dict())
         conflicts = cli.resume_conflicts(run_dir, given, LeaderTrainer.BUDGET_FIELDS)
         if conflicts:
             raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
