@@ -72,7 +72,7 @@ def classify(outcome: str, out: str, name: str) -> str:
 
 
 RUNNER = r"""
-import contextlib, io, json, runpy, signal, sys, time
+import contextlib, io, json, os, runpy, signal, sys, tempfile, time
 cases, recipes, timeout = json.loads(sys.argv[1]), sys.argv[2], float(sys.argv[3])
 class Alarm(BaseException):
     pass
@@ -80,6 +80,7 @@ def on_alarm(*_):
     raise Alarm()
 signal.signal(signal.SIGALRM, on_alarm)
 for recipe, argv in cases:
+    os.chdir(tempfile.mkdtemp())          # a fresh working folder: no case sees another's default run folder
     out, t0 = io.StringIO(), time.perf_counter()
     sys.argv = [f"{recipes}/{recipe}.py", *argv]
     signal.setitimer(signal.ITIMER_REAL, timeout)
