@@ -66,6 +66,22 @@ def resume_conflicts(run_dir: Path, given: dict, budget_fields: tuple = ()) -> l
     return out
 
 
+def refuse_resume_conflicts(run_dir: Path, given: dict, budget_fields: tuple = ()) -> None:
+    """Stop with one line naming every setting that differs from the run being resumed."""
+    conflicts = resume_conflicts(run_dir, given, budget_fields)
+    if conflicts:
+        raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
+                         + "; ".join(conflicts))
+
+
+def warn_if_wall_capped(result: dict, max_minutes: float, run_dir: Path) -> None:
+    """Say so when the wall-time safety cap, not the frame budget, ended a training."""
+    if result["stopped_by"] == "max_minutes":
+        print(f"WARNING: the {max_minutes:g}-minute wall-time safety cap stopped training at {result['frames']} "
+              "frames, so this result depends on the machine's speed and load; resume with a larger cap "
+              f"(--run-dir {run_dir} --resume --set max_minutes=...) to finish the frame budget")
+
+
 def _diff(a: dict, b: dict, prefix: str = "", skip: tuple = ()) -> list[tuple]:
     rows = []
     for k in sorted(set(a) | set(b)):

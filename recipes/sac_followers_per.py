@@ -76,10 +76,7 @@ def main(argv=None) -> dict:
             given["train"] = train_cfg.to_dict()
         if args.formation is not None or args.env_set:
             given["env"] = env_cfg.to_dict()
-        conflicts = cli.resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
-        if conflicts:
-            raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
-                             + "; ".join(conflicts))
+        cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress, logger=args.logger)
     if args.resume and overrides:
@@ -88,10 +85,7 @@ def main(argv=None) -> dict:
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates per "
           f"follower in {result['wall_s']:.0f} s, stopped by {result['stopped_by']}; best eval score "
           f"{result['best_score']}")
-    if result["stopped_by"] == "max_minutes":
-        print(f"WARNING: the {trainer.cfg.max_minutes:g}-minute wall-time safety cap stopped training at "
-              f"{result['frames']} frames, so this result depends on the machine's speed and load; resume with a "
-              f"larger cap (--run-dir {run_dir} --resume --set max_minutes=...) to finish the frame budget")
+    cli.warn_if_wall_capped(result, trainer.cfg.max_minutes, run_dir)
     policy = load_follower_policy(run_dir / "best.pt", device=args.device)
     leader = load_leader_policy(device=args.device)
     report = {"train_wall_s": result["wall_s"], "updates": result["updates"], "frames": result["frames"],

@@ -98,10 +98,7 @@ def main(argv=None) -> dict:
             given.update(train=train_cfg.to_dict(), env=env_cfg.to_dict())
         elif args.formation is not None:
             given.update(env=env_cfg.to_dict())
-        conflicts = cli.resume_conflicts(run_dir, given, LeaderTrainer.BUDGET_FIELDS)
-        if conflicts:
-            raise SystemExit(f"error: --resume continues {run_dir} with its saved config; these differ: "
-                             + "; ".join(conflicts))
+        cli.refuse_resume_conflicts(run_dir, given, LeaderTrainer.BUDGET_FIELDS)
     trainer = LeaderTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                             progress=not args.no_progress, logger=args.logger)
     if args.resume and overrides:
@@ -112,10 +109,7 @@ def main(argv=None) -> dict:
     print(f"trained {result['frames']} frames, {result['episodes']} episodes, {result['updates']} updates "
           f"in {result['wall_s']:.0f} s (this call {time.perf_counter() - t0:.0f} s), stopped by "
           f"{result['stopped_by']}; best eval score {result['best_score']}")
-    if result["stopped_by"] == "max_minutes":
-        print(f"WARNING: the {cfg.max_minutes:g}-minute wall-time safety cap stopped training at {result['frames']} "
-              "frames, so this result depends on the machine's speed and load; resume with a larger cap "
-              f"(--run-dir {run_dir} --resume --set max_minutes=...) to finish the frame budget")
+    cli.warn_if_wall_capped(result, cfg.max_minutes, run_dir)
     policy = load_leader_policy(run_dir / "best.pt", device=args.device)
     summary, _ = evaluate_leader(policy, episodes=args.test_episodes, seed=0, config=trainer.env_cfg,
                                  device=args.device)
