@@ -40,7 +40,7 @@ from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
 from hhypidrl.formation_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
-from hhypidrl.training.base import trainer_state
+from hhypidrl.training.base import committed_checkpoint, trainer_state
 
 VALIDATION = (100, 12345)
 PROBE = (100, 7)
@@ -200,6 +200,8 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    for path in args.critic:                     # refuse a bad run folder now, not after minutes of evaluation
+        committed_checkpoint(path)
     t0 = time.perf_counter()
     leader = load_leader_policy()
     report = {"command": "python recipes/residual_diagnostics.py " + " ".join(sys.argv[1:] if argv is None else argv),
