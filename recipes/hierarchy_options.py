@@ -75,6 +75,10 @@ def main(argv=None) -> dict:
     p.add_argument("--gives-way", nargs="+", default=["speed", "steering"], choices=("speed", "steering"))
     p.add_argument("--sweep", type=float, nargs="*", default=[0.6, 0.7, 0.8, 1.0],
                    help="further kappa values, FF + PD with both feed-forwards, the first --gives-way")
+    p.add_argument("--pursuit-floor", type=float, default=None,
+                   help="PursuitLeader(turn_slowdown_floor=...) for the 'pursuit' leader (default: none)")
+    p.add_argument("--ff-sources", nargs="+", default=["backward", "intent"], choices=("backward", "intent"))
+    p.add_argument("--sweep-only", action="store_true", help="only the kappa sweep (--sweep holds every kappa)")
     p.add_argument("--spawn-radius", type=float, default=FollowerConfig().spawn_radius,
                    help="followers spawn within this distance of their slots [m] (0: on them)")
     p.add_argument("--threads", type=int, default=1)
@@ -86,18 +90,23 @@ def main(argv=None) -> dict:
     t_all = time.perf_counter()
     rows, sweep = [], []
     for kind in args.leaders:
-        leader = make_leader_policy(kind)
+        if kind == "pursuit" and args.pursuit_floor is not None:
+            from hhypidrl.agents.scripted import PursuitLeader
+            leader = PursuitLeader(turn_slowdown_floor=args.pursuit_floor)
+        else:
+            leader = make_leader_policy(kind)
         for formation in args.formations:
             def run(ff, kappa, way):
                 return row(leader, kind, formation, ff, kappa, way, args.episodes, args.seed, args.spawn_radius)
-            for ff in ("backward", "intent"):
+            for ff in () if args.sweep_only else args.ff_sources:
                 rows.append(run(ff, None, ""))
                 rows += [run(ff, args.kappa, way) for way in args.gives_way]
-            sweep += [run(ff, kappa, args.gives_way[0]) for kappa in args.sweep for ff in ("backward", "intent")]
+            sweep += [run(ff, kappa, args.gives_way[0]) for kappa in args.sweep for ff in args.ff_sources]
     wall = time.perf_counter() - t_all
     command = "python recipes/hierarchy_options.py " + " ".join(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)
     result = {"command": command, "episodes": args.episodes, "seed": args.seed, "spawn_radius": args.spawn_radius,
+              "pursuit_floor": args.pursuit_floor,
               "wall_s": wall, "rows": rows, "sweep": sweep}
     (args.out / "hierarchy.json").write_text(json.dumps(result, indent=2))
     (args.out / "hierarchy.md").write_text(markdown(rows, sweep, command, wall, args.episodes, args.seed, args.threads))
