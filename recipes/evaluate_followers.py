@@ -3,6 +3,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation triangle --episodes 200 --seed 0 --json out/ffpd.json
     python recipes/evaluate_followers.py --controller pd --formation line --leader pursuit
     python recipes/evaluate_followers.py --controller ff+pd --formation line --kappa 0.9 --ff-source intent
+    python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware --ff-source intent
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -17,7 +18,7 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import LEADER_KINDS, load_leader_env_config, make_leader_policy
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate, residual_mismatch
@@ -36,9 +37,9 @@ def load_residual_policy(path: Path | None, formation: str, device):
 
 def feasibility_from_args(args) -> FeasibilityConfig:
     """``--kappa``: the limit for this formation and follower speed limit (keeping a leader checkpoint's
-    ``observe``); without it, the limit a ``--leader-checkpoint`` was trained with, else none."""
-    trained = (load_leader_env_config(args.leader_checkpoint).feasibility
-               if args.leader == "shipped" and args.leader_checkpoint is not None else FeasibilityConfig())
+    ``observe``); without it, the limit the trained leader (``--leader-checkpoint``, or the formation-aware leader
+    shipped for ``--formation``) was trained with, else none."""
+    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation)
     if args.kappa is None:
         return trained
     return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.max_speed,
@@ -53,8 +54,9 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
-                   help="the shipped trained leader, the SPEC §10 pursuit leader, or the pursuit leader that "
-                        "slows while turning (reproduces SPEC §10's figures)")
+                   help="the shipped paper leader, the formation-aware leader shipped for --formation (trained "
+                        "with its feasibility limit, which the env then applies), the SPEC §10 pursuit leader, or "
+                        "the pursuit leader that slows while turning (reproduces SPEC §10's figures)")
     p.add_argument("--leader-checkpoint", type=Path, default=None)
     p.add_argument("--followers", type=Path, default=None,
                    help="follower checkpoint for hm-drl (default: the one shipped for the triangle)")
@@ -91,7 +93,7 @@ def main(argv=None) -> dict:
                                 feasibility=feasibility_from_args(args))
     if policy is not None and (why := residual_mismatch(policy.env_config, config)):
         raise SystemExit(f"error: {why}")
-    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device)
+    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),
                              args.episodes, policy=policy, seed=args.seed)

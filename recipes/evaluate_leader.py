@@ -2,6 +2,11 @@
 
     python recipes/evaluate_leader.py                                   # the shipped checkpoint
     python recipes/evaluate_leader.py --checkpoint runs/x/best.pt --episodes 200 --seed 0 --json out.json
+    python recipes/evaluate_leader.py --leader formation-aware --formation triangle --episodes 1000 --json out.json
+    python recipes/evaluate_leader.py --leader paper --formation line       # the paper leader under the line's limit
+
+A checkpoint is evaluated under the feasibility limit it was trained with; ``--formation F`` with the paper
+leader applies formation F's limit (``--kappa``) in ``AckermannNavEnv`` instead.
 """
 from __future__ import annotations
 
@@ -12,16 +17,33 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import SHIPPED_LEADER, load_leader_env_config, load_leader_policy
-from hhypidrl.config import LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
+from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.evaluation import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
 
 
+def evaluation_feasibility(args, trained: FeasibilityConfig) -> FeasibilityConfig:
+    """The limit the leader drives under: the one it was trained with, or, for the paper leader with
+    ``--formation F``, formation F's (``--kappa``, keeping the checkpoint's ``observe``)."""
+    if args.leader != "paper" or args.formation is None:
+        return trained
+    kappa = FeasibilityConfig().kappa if args.kappa is None else args.kappa
+    return FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=args.formation),
+                             observe=trained.observe)
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, default=None, help=f"policy file (default: {SHIPPED_LEADER.name} shipped)")
+    p.add_argument("--leader", choices=("paper", "formation-aware"), default="paper",
+                   help="the shipped paper leader (assets/leader.pt) or the formation-aware leader shipped for "
+                        "--formation (assets/leader_<formation>.pt), run under the limit it was trained with")
+    p.add_argument("--formation", default=None,
+                   help="formation whose feasibility limit the leader drives under (needed by formation-aware)")
+    p.add_argument("--kappa", type=float, default=None,
+                   help=f"margin of --formation's limit for the paper leader (default {FeasibilityConfig().kappa})")
+    p.add_argument("--checkpoint", type=Path, default=None, help="policy file (default: the --leader's shipped one)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
@@ -30,17 +52,27 @@ def main(argv=None) -> dict:
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
     p.add_argument("--figure", type=Path, default=None, help="write a trajectory figure here (PNG)")
     args = p.parse_args(argv)
-    policy = load_leader_policy(args.checkpoint, device=args.device)
-    trained = load_leader_env_config(args.checkpoint)
+    if args.leader == "formation-aware" and args.formation is None and args.checkpoint is None:
+        p.error("--leader formation-aware needs --formation (triangle, line, ...)")
+    if args.kappa is not None and (args.leader != "paper" or args.formation is None):
+        p.error("--kappa sets the limit for the paper leader: use it with --leader paper --formation F")
+    path = leader_checkpoint_path("shipped" if args.leader == "paper" else args.leader, args.checkpoint, args.formation)
+    policy = load_leader_policy(path, device=args.device)
+    trained = load_leader_env_config(path)
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward),
-                             feasibility=trained.feasibility)
+                             feasibility=evaluation_feasibility(args, trained.feasibility))
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     summary["wall_s"] = time.perf_counter() - t0
-    summary["checkpoint"] = str(args.checkpoint or SHIPPED_LEADER)
+    summary["checkpoint"] = str(path)
+    summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
+                   else None, feasibility=config.feasibility.to_dict())
     summary["seed"] = args.seed
     lo, hi = summary["success_rate_ci"]
-    print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s")
+    print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {args.leader} ({path})")
+    if config.feasibility.enabled:
+        f = config.feasibility
+        print(f"  feasibility limit: formation {f.formation.name}, kappa {f.kappa:g}, {f.gives_way} gives way")
     print(f"  average reward  {summary['avg_reward']:9.2f} ± {summary['avg_reward_ci']:.2f}   (paper Table 3: 1390.82)")
     print(f"  average steps   {summary['avg_steps']:9.2f} ± {summary['avg_steps_ci']:.2f}   (paper: 48.1)")
     print(f"  success rate    {100 * summary['success_rate']:8.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]   (paper: 100 %)")

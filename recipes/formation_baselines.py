@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import make_leader_policy
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
 from hhypidrl.formation_eval import controller_config, evaluate
@@ -27,7 +27,8 @@ def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
-    p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit", "pursuit-slow"])
+    p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit", "pursuit-slow"], choices=LEADER_KINDS,
+                   help="formation-aware: the leader shipped for each formation, under the limit it was trained with")
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--controllers", nargs="+", default=["ff+pd", "pd", "ff"])
     p.add_argument("--threads", type=cli.threads_type, default=1)
@@ -36,14 +37,15 @@ def main(argv=None) -> list[dict]:
     torch.set_num_threads(args.threads)
     rows, t_all = [], time.perf_counter()
     for leader_kind in args.leaders:
-        leader = make_leader_policy(leader_kind)
         for formation in args.formations:
+            leader = make_leader_policy(leader_kind, formation=formation)
+            feasibility = leader_feasibility(leader_kind, formation=formation)
             for controller in args.controllers:
                 row = {"leader": leader_kind, "formation": formation, "controller": controller}
                 for tag, vmax in (("", FollowerConfig().max_speed), ("_nolimit", 1000.0)):
                     cfg = FormationEnvConfig(formation=FormationConfig(name=formation),
                                              control=controller_config(controller),
-                                             follower=FollowerConfig(max_speed=vmax))
+                                             follower=FollowerConfig(max_speed=vmax), feasibility=feasibility)
                     t0 = time.perf_counter()
                     s, _ = evaluate(lambda b: FormationEnv(cfg, batch_size=[b], leader_policy=leader),
                                     args.episodes, seed=args.seed)

@@ -2,7 +2,7 @@
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
 
-Part 1: rolls out FF + PD on the test episodes (shipped leader, deterministic, nominal: ``--episodes`` from
+Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic, nominal: ``--episodes`` from
 ``--seed``, the episodes of every Table 6 figure) with collisions switched off, so that every episode has
 the length the leader gives it (reached, left the region, or 300 steps; a controller that meets the
 success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
@@ -33,8 +33,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import FormationConfig, FormationEnvConfig
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.control import hm_drl_command
 from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import ZeroResidual, evaluate
@@ -94,8 +94,10 @@ class OpenLoopResidual(TensorDictModuleBase):
         return td
 
 
-def test_config(formation: str, **control) -> FormationEnvConfig:
-    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True)
+def test_config(formation: str, feasibility: FeasibilityConfig | None = None, **control) -> FormationEnvConfig:
+    """The test episodes' env; ``feasibility``: the limit the leader runs under (that of a formation-aware leader)."""
+    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True,
+                             feasibility=feasibility or FeasibilityConfig())
     return cfg.replace(control=cfg.control.replace(**control))
 
 
@@ -103,7 +105,7 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
     rows = []
     for scale in args.authority:
-        env = make_formation_env(test_config(formation, a_scaling=scale), num_envs=args.episodes, leader_policy=leader)
+        env = make_formation_env(test_config(formation, args.feasibility, a_scaling=scale), num_envs=args.episodes, leader_policy=leader)
         s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
                         chunk=args.episodes)
         rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
@@ -113,10 +115,10 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     return rows
 
 
-def episodes(formation: str, n: int, seed: int, leader) -> dict:
+def episodes(formation: str, n: int, seed: int, leader, feasibility: FeasibilityConfig | None = None) -> dict:
     """FF + PD on ``n`` test episodes, collisions off: starts ``[E, N, 2]``, desired paths ``[E, T, N, 2]``,
     step mask ``[E, T]`` and the per-step formation-mean position error ``[E, T]``."""
-    cfg = test_config(formation, use_rl=False)
+    cfg = test_config(formation, feasibility, use_rl=False)
     cfg = cfg.replace(follower=cfg.follower.replace(collide_follower=0.0, collide_leader=0.0))
     env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
     env.set_seed(seed)
@@ -142,7 +144,7 @@ def episodes(formation: str, n: int, seed: int, leader) -> dict:
 
 def planned_row(formation: str, ep: dict, args, leader) -> dict:
     """Part 3: plan the open-loop residual at ``a_scaling = 1`` on these episodes, replay it in the env."""
-    cfg = test_config(formation)
+    cfg = test_config(formation, args.feasibility)
     t0 = time.perf_counter()
     actions, simulated = plan_residual(ep["start"], ep["leader_path"], ep["valid"], ep["offsets"], cfg.world.dt,
                                        cfg.control, cfg.follower, iters=args.plan_iters)
@@ -157,8 +159,10 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
             **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate", "collided_rate")}}
 
 
-def bound(formation: str, args, leader) -> dict:
-    ep = episodes(formation, args.episodes, args.seed, leader)
+def bound(formation: str, args) -> dict:
+    leader = make_leader_policy(args.leader, formation=formation)
+    args.feasibility = leader_feasibility(args.leader, formation=formation)
+    ep = episodes(formation, args.episodes, args.seed, leader, args.feasibility)
     e, t, n, _ = ep["desired"].shape
     t0 = time.perf_counter()
     flat = lambda x: x.transpose(1, 2).reshape(e * n, t, 2)  # noqa: E731  [E, T, N, 2] -> [E N, T, 2]
@@ -168,7 +172,7 @@ def bound(formation: str, args, leader) -> dict:
     steps = ep["valid"].sum(-1).double()
     per_episode = {k: v.reshape(e, n).sum(-1) / (n * steps) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / steps
-    row = {"formation": formation, "episodes": e, "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
+    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(), "episodes": e, "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
            "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
         row[k], row[k + "_ci95"] = mean_ci(v)
@@ -183,7 +187,8 @@ def bound(formation: str, args, leader) -> dict:
 
 
 def markdown(rows: list[dict], command: str) -> str:
-    lines = [f"Command: `{command}`; test episodes, shipped leader, deterministic, nominal. AvgPosErr [m].",
+    lines = [f"Command: `{command}`; test episodes, leader {rows[0]['leader'] if rows else ''}, deterministic, "
+             "nominal. AvgPosErr [m].",
              "",
              "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
              "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout, collisions off) | paper HM-DRL "
@@ -220,6 +225,9 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
+                   help="the leader of the test episodes; formation-aware: the one shipped for each formation, "
+                        "under the limit it was trained with")
     p.add_argument("--iters", type=cli.int_in(1, 10**7), default=4000, help="primal-dual iterations")
     p.add_argument("--authority", type=cli.float_in(0.0, 1e6), nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
@@ -230,8 +238,7 @@ def main(argv=None) -> list[dict]:
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
     torch.set_num_threads(args.threads)
-    leader = load_leader_policy()
-    rows = [bound(f, args, leader) for f in args.formations]
+    rows = [bound(f, args) for f in args.formations]
     if args.out is not None:
         command = "python recipes/tracking_bound.py " + " ".join(sys.argv[1:] if argv is None else argv)
         args.out.mkdir(parents=True, exist_ok=True)

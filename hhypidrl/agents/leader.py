@@ -5,13 +5,14 @@ from pathlib import Path
 
 from torchrl.modules import ProbabilisticActor
 
-from ..checkpoints import load_checkpoint
-from ..config import LeaderEnvConfig
+from ..checkpoints import CheckpointError, load_checkpoint
+from ..config import FeasibilityConfig, LeaderEnvConfig
 from ..observations import leader_obs_dim
 from .sac import make_actor
 
 LEADER_OBS_DIM, LEADER_ACT_DIM = 8, 2
-SHIPPED_LEADER = Path(__file__).resolve().parent.parent / "assets" / "leader.pt"
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+SHIPPED_LEADER = ASSETS / "leader.pt"
 
 
 def leader_policy_state(actor: ProbabilisticActor, *, hidden: int, env_config: LeaderEnvConfig,
@@ -46,15 +47,53 @@ def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
     return LeaderEnvConfig.from_dict(_policy_state(path)["env_config"])
 
 
-LEADER_KINDS = ("shipped", "pursuit", "pursuit-slow")
+LEADER_KINDS = ("shipped", "formation-aware", "pursuit", "pursuit-slow")
 
 
-def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None):
-    """A leader by name: ``shipped`` (trained; ``checkpoint`` overrides the file), ``pursuit`` (SPEC §10's
-    scripted pursuit) or ``pursuit-slow`` (pursuit that slows while turning; reproduces SPEC §10's figures)."""
+def formation_aware_leader_path(formation: str) -> Path:
+    """The leader shipped for ``formation``, trained with that formation's feasibility limit in the loop
+    (``hhypidrl/assets/leader_<formation>.pt``); a :class:`CheckpointError` naming the formations that have one."""
+    path = ASSETS / f"leader_{formation}.pt"
+    if not path.exists():
+        have = sorted(p.stem[len("leader_"):] for p in ASSETS.glob("leader_*.pt"))
+        raise CheckpointError(f"no formation-aware leader is shipped for formation {formation!r} (shipped for: "
+                              f"{', '.join(have) or 'none'}); train one with recipes/sac_leader.py --formation "
+                              f"{formation} --observe-limit and pass its best.pt as the leader checkpoint")
+    return path
+
+
+def leader_checkpoint_path(kind: str, checkpoint: str | Path | None = None,
+                           formation: str | None = None) -> Path | None:
+    """The policy file behind a trained leader kind (``checkpoint`` overrides it); ``None`` for scripted kinds."""
     if kind not in LEADER_KINDS:
         raise ValueError(f"unknown leader {kind!r}; known: {LEADER_KINDS}")
+    if checkpoint is not None and kind in ("shipped", "formation-aware"):
+        return Path(checkpoint)
     if kind == "shipped":
-        return load_leader_policy(checkpoint, device=device)
+        return SHIPPED_LEADER
+    if kind == "formation-aware":
+        if formation is None:
+            raise ValueError("leader 'formation-aware' needs the formation it was trained for")
+        return formation_aware_leader_path(formation)
+    return None
+
+
+def leader_feasibility(kind: str, checkpoint: str | Path | None = None,
+                       formation: str | None = None) -> FeasibilityConfig:
+    """The feasibility limit a leader kind was trained with (off for the paper leader and the scripted ones):
+    the env that runs the leader must apply it, or the policy drives a motion it never learned."""
+    path = leader_checkpoint_path(kind, checkpoint, formation)
+    return FeasibilityConfig() if path is None else load_leader_env_config(path).feasibility
+
+
+def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None,
+                       formation: str | None = None):
+    """A leader by name: ``shipped`` (the paper leader; ``checkpoint`` overrides the file), ``formation-aware``
+    (the leader shipped for ``formation``, see :func:`formation_aware_leader_path`; ``checkpoint`` overrides it),
+    ``pursuit`` (SPEC §10's scripted pursuit) or ``pursuit-slow`` (pursuit that slows while turning; reproduces
+    SPEC §10's figures)."""
+    path = leader_checkpoint_path(kind, checkpoint, formation)
+    if path is not None:
+        return load_leader_policy(path, device=device)
     from .scripted import PursuitLeader
     return PursuitLeader(turn_slowdown_floor=0.4 if kind == "pursuit-slow" else None)

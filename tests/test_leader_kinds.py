@@ -1,0 +1,125 @@
+"""``--leader formation-aware``: each recipe picks the leader shipped for its formation and runs it under the
+limit it was trained with; a formation without a shipped leader is one clear error. No training here: the
+assets are small policy files written into a temporary assets folder."""
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from hhypidrl.agents import leader as leader_mod
+from hhypidrl.agents.leader import (LEADER_KINDS, leader_feasibility, leader_policy_state, load_leader_env_config,
+                                    make_leader_policy)
+from hhypidrl.agents.sac import make_actor
+from hhypidrl.checkpoints import CheckpointError, save_checkpoint
+from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig
+from hhypidrl.observations import leader_obs_dim
+
+
+def _recipe(name):
+    path = Path(__file__).resolve().parents[1] / "recipes" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+KAPPA = {"triangle": 0.8, "line": 0.7}          # distinct per formation, and not the default 0.9
+
+
+def _write_leader(path: Path, formation: str, kappa: float, observe: bool = True) -> None:
+    feas = FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=formation), observe=observe)
+    actor = make_actor(leader_obs_dim(observe), 2, 16)
+    state = leader_policy_state(actor, hidden=16, env_config=LeaderEnvConfig(feasibility=feas),
+                                meta={"formation": formation})
+    save_checkpoint(state, path, "leader")
+
+
+@pytest.fixture
+def assets(tmp_path, monkeypatch):
+    """A temporary assets folder with the paper leader and formation-aware leaders for triangle and line."""
+    folder = tmp_path / "assets"
+    folder.mkdir()
+    (folder / "leader.pt").write_bytes(leader_mod.SHIPPED_LEADER.read_bytes())
+    for formation, kappa in KAPPA.items():
+        _write_leader(folder / f"leader_{formation}.pt", formation, kappa)
+    monkeypatch.setattr(leader_mod, "ASSETS", folder)
+    monkeypatch.setattr(leader_mod, "SHIPPED_LEADER", folder / "leader.pt")
+    return folder
+
+
+def test_formation_aware_kind_picks_the_formations_asset_and_its_limit(assets):
+    assert "formation-aware" in LEADER_KINDS
+    for formation, kappa in KAPPA.items():
+        assert leader_mod.leader_checkpoint_path("formation-aware", formation=formation) == \
+            assets / f"leader_{formation}.pt"
+        feas = leader_feasibility("formation-aware", formation=formation)
+        assert feas.enabled and feas.kappa == kappa and feas.formation.name == formation and feas.observe
+        policy = make_leader_policy("formation-aware", formation=formation)
+        assert policy.module[0].module[0][0].in_features == 11           # sees [phi, phi_lo, phi_hi]
+    assert not leader_feasibility("shipped").enabled and not leader_feasibility("pursuit", formation="line").enabled
+    assert make_leader_policy("shipped").module[0].module[0][0].in_features == 8
+
+
+def test_missing_asset_is_a_clear_error(assets):
+    with pytest.raises(CheckpointError, match=r"no formation-aware leader is shipped for formation 'square' "
+                                              r"\(shipped for: line, triangle\).*--formation square"):
+        make_leader_policy("formation-aware", formation="square")
+    with pytest.raises(ValueError, match="needs the formation"):
+        leader_feasibility("formation-aware")
+    with pytest.raises(ValueError, match="unknown leader"):
+        make_leader_policy("fast")
+
+
+def test_evaluate_followers_runs_the_formation_leader_under_its_limit(assets):
+    evaluate_followers = _recipe("evaluate_followers")
+    for formation, kappa in KAPPA.items():
+        out = evaluate_followers.main(["--leader", "formation-aware", "--formation", formation, "--episodes", "2",
+                                       "--ff-source", "intent", "--no-figures"])
+        feas = out["config"]["feasibility"]
+        assert feas["enabled"] and feas["kappa"] == kappa and feas["formation"]["name"] == formation
+        assert feas["observe"] and out["leader"] == "formation-aware"
+    with pytest.raises(CheckpointError, match="formation 'square'"):
+        evaluate_followers.main(["--leader", "formation-aware", "--formation", "square", "--episodes", "2",
+                                 "--no-figures"])
+
+
+def test_evaluate_leader_leader_and_formation_flags(assets):
+    evaluate_leader = _recipe("evaluate_leader")
+    out = evaluate_leader.main(["--leader", "formation-aware", "--formation", "line", "--episodes", "2",
+                                "--device", "cpu"])
+    assert out["checkpoint"] == str(assets / "leader_line.pt")
+    assert out["feasibility"]["kappa"] == KAPPA["line"] and out["formation"] == "line"
+    out = evaluate_leader.main(["--leader", "paper", "--formation", "triangle", "--kappa", "0.6", "--episodes", "2",
+                                "--device", "cpu"])
+    assert out["checkpoint"] == str(assets / "leader.pt") and out["formation"] == "triangle"
+    assert out["feasibility"]["enabled"] and out["feasibility"]["kappa"] == 0.6 and not out["feasibility"]["observe"]
+    out = evaluate_leader.main(["--episodes", "2", "--device", "cpu"])                 # the paper's setting
+    assert out["formation"] is None and not out["feasibility"]["enabled"]
+    with pytest.raises(SystemExit):
+        evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
+    with pytest.raises(CheckpointError, match="formation 'square'"):
+        evaluate_leader.main(["--leader", "formation-aware", "--formation", "square", "--episodes", "2"])
+
+
+def test_baselines_and_tracking_bound_apply_the_formation_leaders_limit(assets, tmp_path):
+    fb, seen = _recipe("formation_baselines"), []
+    env_class = fb.FormationEnv
+    fb.FormationEnv = lambda cfg, **kw: seen.append(cfg.feasibility) or env_class(cfg, **kw)
+    rows = fb.main(["--leaders", "formation-aware", "--formations", "line", "--controllers", "ff+pd",
+                    "--episodes", "2", "--out", str(tmp_path / "b")])
+    assert rows[0]["leader"] == "formation-aware" and len(rows) == 1
+    assert seen and all(f.enabled and f.kappa == KAPPA["line"] and f.formation.name == "line" for f in seen)
+    tb, seen = _recipe("tracking_bound"), []
+    real = tb.make_formation_env
+    tb.make_formation_env = lambda cfg, **kw: seen.append(cfg.feasibility) or real(cfg, **kw)
+    rows = tb.main(["--leader", "formation-aware", "--formations", "triangle", "--episodes", "2", "--iters", "5",
+                    "--authority", "1", "--plan-iters", "0"])
+    assert rows[0]["feasibility"]["kappa"] == KAPPA["triangle"]
+    assert seen and all(f.enabled and f.kappa == KAPPA["triangle"] and f.formation.name == "triangle" for f in seen)
+
+
+@pytest.mark.parametrize("formation", ["triangle", "line"])
+def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation):
+    path = leader_mod.ASSETS / f"leader_{formation}.pt"
+    feas = load_leader_env_config(path).feasibility
+    assert feas.enabled and feas.formation.name == formation and feas.observe
