@@ -91,18 +91,33 @@ def test_simulated_followers_match_the_env():
     assert torch.allclose(err.float(), ffpd, atol=1e-5)
 
 
-def test_preview_residual_predicts_the_leader_exactly():
-    # with unlimited authority and speed, the deadbeat preview residual lands every follower on its slot
+@pytest.mark.parametrize("kappa", [None, 0.6])
+def test_preview_residual_predicts_the_leader_exactly(kappa):
+    # with unlimited authority and speed, the deadbeat preview residual lands every follower on its slot,
+    # also when the leader's action is limited for the formation (the residual runs the same limited step)
     from hhypidrl.agents.leader import load_leader_policy
+    from hhypidrl.config import FeasibilityConfig, FormationConfig
     from hhypidrl.envs import make_formation_env
-    mod = _recipe()
-    cfg = mod.test_config("triangle", a_scaling=1e4)
+    from hhypidrl.oracle_residuals import PreviewResidual
+    feas = None if kappa is None else FeasibilityConfig(enabled=True, kappa=kappa,
+                                                        formation=FormationConfig(name="triangle"))
+    cfg = _recipe().test_config("triangle", feas, a_scaling=1e4)
     cfg = cfg.replace(follower=cfg.follower.replace(max_speed=1e4))
     env = make_formation_env(cfg, num_envs=3, leader_policy=load_leader_policy())
     env.set_seed(0)
     td = env.reset()
     assert float(td["followers", "position_error"].max()) > 0.05          # spawned off the slots
-    policy = mod.PreviewResidual(env)
+    policy = PreviewResidual(env)
     for _ in range(5):
         td = env.step(policy(td))["next"]
         assert float(td["followers", "position_error"].max()) < 1e-3
+
+
+def test_open_loop_residual_replays_its_sequence_by_step_count():
+    from tensordict import TensorDict
+    from hhypidrl.oracle_residuals import OpenLoopResidual
+    actions = torch.arange(2 * 3 * 1 * 2, dtype=torch.float64).reshape(2, 3, 1, 2)
+    td = TensorDict({"step_count": torch.tensor([[0], [5]])}, batch_size=[2])
+    out = OpenLoopResidual(actions)(td)["followers", "action"]
+    # world 0 at step 0, world 1 past the end: its last action
+    assert torch.equal(out, torch.stack((actions[0, 0], actions[1, 2])).float())
