@@ -59,7 +59,7 @@ def markdown(rows: list[dict], sweep: list[dict], command: str, wall: float, epi
     head = ["| leader | formation | feed-forward | leader limit | AvgPosErr [m] | AvgDistErr [m] | success [%] | "
             "leader reached [%] | mean steps |", "|---|---|---|---|---|---|---|---|---|"]
     lines = [f"Command: `{command}`; {episodes} episodes per row from seed {seed}, FF + PD, nominal; total wall "
-             f"{wall:.0f} s ({threads} thread(s)).", ""] + head + [_line(r) for r in rows]
+             f"{wall:.0f} s ({threads} thread(s)).", ""] + (head + [_line(r) for r in rows] if rows else [])
     if sweep:
         lines += ["", "Sweep of κ:", ""] + head + [_line(r) for r in sweep]
     return "\n".join(lines) + "\n"
