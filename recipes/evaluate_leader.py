@@ -69,7 +69,8 @@ def main(argv=None) -> dict:
                    else None, feasibility=config.feasibility.to_dict())
     summary["seed"] = args.seed
     lo, hi = summary["success_rate_ci"]
-    print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {args.leader} ({path})")
+    label = args.leader if args.checkpoint is None else "checkpoint"
+    print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")
     if config.feasibility.enabled:
         f = config.feasibility
         print(f"  feasibility limit: formation {f.formation.name}, kappa {f.kappa:g}, {f.gives_way} gives way")
