@@ -93,6 +93,9 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
                                 "--device", "cpu"])
     assert out["checkpoint"] == str(assets / "leader.pt") and out["formation"] == "triangle"
     assert out["feasibility"]["enabled"] and out["feasibility"]["kappa"] == 0.6 and not out["feasibility"]["observe"]
+    out = evaluate_leader.main(["--checkpoint", str(assets / "leader_triangle.pt"), "--episodes", "2",
+                                "--device", "cpu"])                                 # a file's own limit
+    assert out["feasibility"]["kappa"] == KAPPA["triangle"] and out["formation"] == "triangle"
     out = evaluate_leader.main(["--episodes", "2", "--device", "cpu"])                 # the paper's setting
     assert out["formation"] is None and not out["feasibility"]["enabled"]
     with pytest.raises(SystemExit):
