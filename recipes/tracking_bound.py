@@ -2,8 +2,8 @@
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
 
-Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic, nominal: ``--episodes`` from
-``--seed``, the episodes of every Table 6 figure) with collisions switched off, so that every episode has
+Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic,
+nominal: ``--episodes`` from ``--seed``, the episodes of every Table 6 figure) with collisions switched off, so that every episode has
 the length the leader gives it (reached, left the region, or 300 steps; a controller that meets the
 success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
 for every controller) and computes, per episode and follower, certified bounds on the least error sum a
@@ -56,7 +56,8 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
     rows = []
     for scale in args.authority:
-        env = make_formation_env(test_config(formation, args.feasibility, a_scaling=scale), num_envs=args.episodes, leader_policy=leader)
+        env = make_formation_env(test_config(formation, args.feasibility, a_scaling=scale), num_envs=args.episodes,
+                                 leader_policy=leader)
         s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
                         chunk=args.episodes)
         rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
@@ -123,7 +124,8 @@ def bound(formation: str, args) -> dict:
     steps = ep["valid"].sum(-1).double()
     per_episode = {k: v.reshape(e, n).sum(-1) / (n * steps) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / steps
-    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(), "episodes": e, "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
+    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(), "episodes": e,
+           "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
            "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
         row[k], row[k + "_ci95"] = mean_ci(v)
