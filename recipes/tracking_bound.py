@@ -4,8 +4,8 @@
 
 Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic,
 nominal: ``--episodes`` from ``--seed``, the episodes of every Table 6 figure) with collisions switched off, so
-that every episode has the length the leader gives it (reached, left the region, or 300 steps; a controller that meets the
-success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
+that every episode has the length the leader gives it (reached, left the region, or 300 steps; a controller that
+meets the success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
 for every controller) and computes, per episode and follower, certified bounds on the least error sum a
 follower limited to ``v_f,max`` could reach knowing the whole path in advance
 (:func:`hhypidrl.oracle.tracking_bounds`), and the error of greedy pursuit at full speed.
