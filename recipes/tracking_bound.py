@@ -2,10 +2,10 @@
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
 
-Part 1: rolls out FF + PD on the test episodes (shipped leader, deterministic, nominal: ``--episodes`` from
-``--seed``, the episodes of every Table 6 figure) with collisions switched off, so that every episode has
-the length the leader gives it (reached, left the region, or 300 steps; a controller that meets the
-success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
+Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic,
+nominal: ``--episodes`` from ``--seed``, the episodes of every Table 6 figure) with collisions switched off, so
+that every episode has the length the leader gives it (reached, left the region, or 300 steps; a controller that
+meets the success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
 for every controller) and computes, per episode and follower, certified bounds on the least error sum a
 follower limited to ``v_f,max`` could reach knowing the whole path in advance
 (:func:`hhypidrl.oracle.tracking_bounds`), and the error of greedy pursuit at full speed.
@@ -29,19 +29,15 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import FormationConfig, FormationEnvConfig
-from hhypidrl.control import hm_drl_command
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
 from hhypidrl.formation_eval import ZeroResidual, evaluate
-from hhypidrl.formations import desired_positions
-from hhypidrl.geometry import world_to_local
 from hhypidrl.kinematics import yaw_rate
 from hhypidrl.oracle import plan_residual, tracking_bounds
+from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
@@ -49,53 +45,10 @@ from hhypidrl.stats import mean_ci
 PAPER = {"triangle": 0.191}
 
 
-class PreviewResidual(TensorDictModuleBase):
-    """A residual that cheats: it runs the env's leader policy and kinematics to know the desired positions
-    after this step, ``d_{t+1}``, and asks for ``(d_{t+1} - p_t) / dt`` (deadbeat), i.e. the residual
-    ``clip((v* - v_ff+pd) / a_scaling, -1, 1)`` in ``O_L``. Nominal conditions only (true leader state)."""
-
-    def __init__(self, env):
-        super().__init__()
-        self.env = env.base_env if hasattr(env, "base_env") else env
-        self.in_keys = ["leader_pose", "leader_speed", "leader_steer", "leader_omega", "leader_alpha",
-                        "leader_observation", ("followers", "position"), ("followers", "error"),
-                        ("followers", "error_rate")]
-        self.out_keys = [("followers", "action")]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        cfg = self.env.config
-        dt = cfg.world.dt
-        pose, v, phi = td.get("leader_pose"), td.get("leader_speed")[:, 0], td.get("leader_steer")[:, 0]
-        x, y, th, v1, phi1 = self.env.leader_move(pose, v, phi, self.env.leader_action(td.get("leader_observation"),
-                                                                                      phi))
-        d_next = desired_positions(torch.stack((x, y), -1), th, self.env.offsets)
-        f = td.get("followers")
-        v_star = world_to_local((d_next - f.get("position")) / dt, pose[:, 2].unsqueeze(-1))
-        base = hm_drl_command(error=f.get("error"), error_rate=f.get("error_rate"), leader_theta=pose[:, 2],
-                              leader_v=v, omega=td.get("leader_omega")[:, 0], alpha=td.get("leader_alpha")[:, 0],
-                              offsets=self.env.offsets, action=torch.zeros_like(v_star), dt=dt,
-                              control=cfg.control.replace(use_rl=False), follower=cfg.follower, leader_v_next=v1,
-                              omega_next=yaw_rate(v1, phi1, cfg.leader.wheelbase))["v_local"]
-        td.set(self.out_keys[0], ((v_star - base) / cfg.control.a_scaling).clamp(-1.0, 1.0))
-        return td
-
-
-class OpenLoopResidual(TensorDictModuleBase):
-    """Replays a fixed action sequence ``[E, T, N, 2]``: world ``i`` at step ``k`` gets ``actions[i, k]``."""
-
-    def __init__(self, actions: torch.Tensor):
-        super().__init__()
-        self.actions = actions.float()
-        self.in_keys, self.out_keys = ["step_count"], [("followers", "action")]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        k = td.get("step_count").view(-1).clamp(max=self.actions.shape[1] - 1)
-        td.set(self.out_keys[0], self.actions[torch.arange(k.numel()), k])
-        return td
-
-
-def test_config(formation: str, **control) -> FormationEnvConfig:
-    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True)
+def test_config(formation: str, feasibility: FeasibilityConfig | None = None, **control) -> FormationEnvConfig:
+    """The test episodes' env; ``feasibility``: the limit the leader runs under (that of a formation-aware leader)."""
+    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True,
+                             feasibility=feasibility or FeasibilityConfig())
     return cfg.replace(control=cfg.control.replace(**control))
 
 
@@ -103,7 +56,8 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
     rows = []
     for scale in args.authority:
-        env = make_formation_env(test_config(formation, a_scaling=scale), num_envs=args.episodes, leader_policy=leader)
+        env = make_formation_env(test_config(formation, args.feasibility, a_scaling=scale), num_envs=args.episodes,
+                                 leader_policy=leader)
         s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
                         chunk=args.episodes)
         rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
@@ -113,10 +67,10 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     return rows
 
 
-def episodes(formation: str, n: int, seed: int, leader) -> dict:
+def episodes(formation: str, n: int, seed: int, leader, feasibility: FeasibilityConfig | None = None) -> dict:
     """FF + PD on ``n`` test episodes, collisions off: starts ``[E, N, 2]``, desired paths ``[E, T, N, 2]``,
     step mask ``[E, T]`` and the per-step formation-mean position error ``[E, T]``."""
-    cfg = test_config(formation, use_rl=False)
+    cfg = test_config(formation, feasibility, use_rl=False)
     cfg = cfg.replace(follower=cfg.follower.replace(collide_follower=0.0, collide_leader=0.0))
     env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
     env.set_seed(seed)
@@ -142,7 +96,7 @@ def episodes(formation: str, n: int, seed: int, leader) -> dict:
 
 def planned_row(formation: str, ep: dict, args, leader) -> dict:
     """Part 3: plan the open-loop residual at ``a_scaling = 1`` on these episodes, replay it in the env."""
-    cfg = test_config(formation)
+    cfg = test_config(formation, args.feasibility)
     t0 = time.perf_counter()
     actions, simulated = plan_residual(ep["start"], ep["leader_path"], ep["valid"], ep["offsets"], cfg.world.dt,
                                        cfg.control, cfg.follower, iters=args.plan_iters)
@@ -157,8 +111,10 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
             **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate", "collided_rate")}}
 
 
-def bound(formation: str, args, leader) -> dict:
-    ep = episodes(formation, args.episodes, args.seed, leader)
+def bound(formation: str, args) -> dict:
+    leader = make_leader_policy(args.leader, formation=formation)
+    args.feasibility = leader_feasibility(args.leader, formation=formation)
+    ep = episodes(formation, args.episodes, args.seed, leader, args.feasibility)
     e, t, n, _ = ep["desired"].shape
     t0 = time.perf_counter()
     flat = lambda x: x.transpose(1, 2).reshape(e * n, t, 2)  # noqa: E731  [E, T, N, 2] -> [E N, T, 2]
@@ -168,7 +124,8 @@ def bound(formation: str, args, leader) -> dict:
     steps = ep["valid"].sum(-1).double()
     per_episode = {k: v.reshape(e, n).sum(-1) / (n * steps) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / steps
-    row = {"formation": formation, "episodes": e, "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
+    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(), "episodes": e,
+           "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
            "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
         row[k], row[k + "_ci95"] = mean_ci(v)
@@ -183,7 +140,8 @@ def bound(formation: str, args, leader) -> dict:
 
 
 def markdown(rows: list[dict], command: str) -> str:
-    lines = [f"Command: `{command}`; test episodes, shipped leader, deterministic, nominal. AvgPosErr [m].",
+    lines = [f"Command: `{command}`; test episodes, leader {rows[0]['leader'] if rows else ''}, deterministic, "
+             "nominal. AvgPosErr [m].",
              "",
              "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
              "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout, collisions off) | paper HM-DRL "
@@ -220,6 +178,9 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
+                   help="the leader of the test episodes; formation-aware: the one shipped for each formation, "
+                        "under the limit it was trained with")
     p.add_argument("--iters", type=cli.int_in(1, 10**7), default=4000, help="primal-dual iterations")
     p.add_argument("--authority", type=cli.float_in(0.0, 1e6), nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
@@ -230,8 +191,7 @@ def main(argv=None) -> list[dict]:
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
     torch.set_num_threads(args.threads)
-    leader = load_leader_policy()
-    rows = [bound(f, args, leader) for f in args.formations]
+    rows = [bound(f, args) for f in args.formations]
     if args.out is not None:
         command = "python recipes/tracking_bound.py " + " ".join(sys.argv[1:] if argv is None else argv)
         args.out.mkdir(parents=True, exist_ok=True)
