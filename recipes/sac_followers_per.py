@@ -5,7 +5,8 @@
     python recipes/sac_followers_per.py --formation line --run-dir runs/f_line
     python recipes/sac_followers_per.py --run-dir runs/x --resume
 
-The leader is the frozen shipped policy. After training, ``best.pt`` is evaluated on 200 test
+The leader is a frozen shipped policy: the paper's, or with ``--leader formation-aware`` the one trained
+under --formation's feasibility limit (docs/hierarchy.md). After training, ``best.pt`` is evaluated on 200 test
 episodes (seed 0) beside the FF + PD baseline on the same episodes, on the training formation and,
 to test the paper's scalability claim, on the other of triangle / line; results go to
 ``final_eval.json`` and figures (Figs. 8-12, a GIF) to ``figures/``.
@@ -13,13 +14,14 @@ to test the paper's scalability claim, on the other of triangle / line; results 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
-from hhypidrl.agents.leader import load_leader_policy
+from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
@@ -35,6 +37,9 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=sorted(FOLLOWER_PRESETS), default=None, help="default: quick")
     p.add_argument("--formation", default=None, help="named formation (default: triangle)")
+    p.add_argument("--leader", choices=("shipped", "formation-aware"), default=None,
+                   help="the frozen leader: the paper's (default) or the one shipped for --formation, trained with "
+                        "its feasibility limit, which the env then applies (a resumed run keeps its leader)")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -68,8 +73,16 @@ def main(argv=None) -> dict:
     run_dir = args.run_dir or Path("runs") / f"followers_{preset}_{formation}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
-    env_cfg = with_overrides(FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False),
-                             parse_overrides(args.env_set))
+    leader_kind = args.leader or "shipped"
+    if args.resume and (run_dir / "config.json").exists():          # the run's own leader and formation
+        saved = json.loads((run_dir / "config.json").read_text())["env"]
+        formation = args.formation or saved["formation"]["name"]
+        if args.leader is None:
+            leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
+    base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
+                              feasibility=leader_feasibility(leader_kind, formation=formation))
+    env_cfg = with_overrides(base, parse_overrides(args.env_set))
+    leader = make_leader_policy(leader_kind, device=args.device, formation=formation)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
@@ -78,7 +91,7 @@ def main(argv=None) -> dict:
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
-                              progress=not args.no_progress, logger=args.logger)
+                              progress=not args.no_progress, logger=args.logger, leader_policy=leader)
     if args.resume and overrides:
         trainer.extend_budget(**overrides)
     result = trainer.run()
@@ -87,14 +100,13 @@ def main(argv=None) -> dict:
           f"{result['best_score']}")
     cli.warn_if_wall_capped(result, trainer.cfg.max_minutes, run_dir)
     policy = load_follower_policy(run_dir / "best.pt", device=args.device)
-    leader = load_leader_policy(device=args.device)
     report = {"train_wall_s": result["wall_s"], "updates": result["updates"], "frames": result["frames"],
               "stopped_by": result["stopped_by"]}
     fig_dir = run_dir / "figures"
     trained = trainer.env_cfg.formation
     trained_on = formation_label(trained.to_dict())
     tests = {trained_on: trainer.env_cfg}
-    for name in ("triangle", "line"):          # the paper's scalability test, where the follower count fits
+    for name in ("triangle", "line") if leader_kind == "shipped" else ():  # scalability test: same N, same leader
         cfg = trainer.env_cfg.replace(formation=FormationConfig(name=name))
         if name not in tests and trained.offsets == () and residual_mismatch(trainer.env_cfg.to_dict(), cfg) is None:
             tests[name] = cfg
