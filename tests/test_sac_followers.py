@@ -24,7 +24,8 @@ def test_follower_view_splits_agents():
 
 
 def test_smoke_train_three_independent_learners(tmp_path):
-    trainer = FollowerTrainer(tmp_path / "run", SMOKE, seed=0, progress=False, leader_policy=PursuitLeader())
+    trainer = FollowerTrainer(tmp_path / "run", SMOKE.replace(learner="list"), seed=0, progress=False,
+                              leader_policy=PursuitLeader())
     team = trainer.team
     assert len(team) == 3 and len({id(a.loss.log_alpha) for a in team.agents}) == 3
     p0 = [a.actor.state_dict() for a in team.agents]

@@ -1,11 +1,11 @@
 """One independent SAC learner per follower, each with its own prioritised buffer (paper Algorithm 1).
 
-Construction choice: a list of ``N`` plain TorchRL ``SACLoss`` modules (one per follower) rather
-than one ``SACLoss`` over a ``MultiAgentMLP(share_params=False)``. Both keep the networks
-independent, but only the list gives each follower its own temperature (the paper learns one
-per agent toward entropy -1.5) and its own prioritised buffer with per-follower priorities; a
-single loss has one alpha and one priority per joint transition (TORCHRL_NOTES §6). The price is
-N smaller updates instead of one vmapped update (measured in benchmarks/sac_update.py).
+Two learners with the same update: :class:`FollowerTeam` here, a list of ``N`` plain TorchRL ``SACLoss``
+modules stepped one after the other, and :class:`~.team.BatchedFollowerTeam`, the same ``N`` learners
+stacked over a follower dimension and stepped in one batched update (the default of the follower
+recipe). Both keep each follower's own temperature (the paper learns one per agent toward entropy
+-1.5) and its own prioritised buffer with per-follower priorities (:class:`FollowerBuffers`), and
+both read and write the same checkpoint format (one SAC state per follower).
 """
 from __future__ import annotations
 
@@ -76,39 +76,25 @@ class FollowerPolicy(TensorDictModuleBase):
         return tensordict
 
 
-class FollowerTeam:
-    """``N`` SAC learners and ``N`` prioritised buffers; ``update()`` does one step of each.
+class FollowerBuffers:
+    """``N`` prioritised buffers, one per follower, filled from formation batches: what both learners share.
 
     With ``hold > 1`` (the env's ``control.residual_hold``) a stored sample is one decision and its
     held steps (:func:`~.hold.decision_transitions`); the last ``hold - 1`` steps of each batch are
     kept to complete the decisions that straddle into the next one.
     """
 
-    def __init__(self, n_followers: int, obs_dim: int, *, hidden: int = 256, gamma: float = 0.99,
-                 tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
-                 alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
-                 buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
-                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, critic: str = "mlp", hold: int = 1,
-                 terminal_key=None, device=None):
+    def __init__(self, n_followers: int, obs_dim: int, *, gamma: float, batch_size: int, buffer_size: int,
+                 per_alpha: float, beta: BetaSchedule | None, per_eps: float, hold: int, terminal_key, device):
         if n_followers < 1:
-            raise ValueError(f"FollowerTeam needs n_followers >= 1, got {n_followers}")
+            raise ValueError(f"{type(self).__name__} needs n_followers >= 1, got {n_followers}")
         if hold < 1:
-            raise ValueError(f"FollowerTeam needs hold >= 1, got {hold}")
-        self.hold, self.gamma, self._tail = hold, gamma, None
+            raise ValueError(f"{type(self).__name__} needs hold >= 1, got {hold}")
+        self.obs_dim, self.hold, self.gamma, self._tail = obs_dim, hold, gamma, None
         self.beta = beta or BetaSchedule()
         self.terminal_key = terminal_key
-        self.agents: list[SACAgent] = []
-        for _ in range(n_followers):
-            agent = make_sac_agent(obs_dim, 2, hidden=hidden, gamma=gamma, tau=tau, actor_lr=actor_lr,
-                                   critic_lr=critic_lr, alpha=alpha_init, learn_alpha=True, alpha_lr=alpha_lr,
-                                   target_entropy=target_entropy, critic=critic, loss_cls=CriticWeightedSACLoss,
-                                   device=device)
-            if actor_init_scale != 1.0:
-                _scale_last_layer(agent, actor_init_scale)
-            self.agents.append(agent)
         self.buffers = [make_per_buffer(buffer_size, batch_size, alpha=per_alpha, beta=self.beta.start,
                                         eps=per_eps, device=device) for _ in range(n_followers)]
-        self.policy = FollowerPolicy([a.actor for a in self.agents])
 
     def extend(self, batch: TensorDictBase) -> None:
         """Store a ``[B, T]`` batch from the formation env (flat is fine without hold), one view per follower."""
@@ -118,7 +104,8 @@ class FollowerTeam:
                 rb.extend(follower_view(flat, i, terminal_key=self.terminal_key))
             return
         if batch.ndim != 2:
-            raise ValueError(f"FollowerTeam with hold = {self.hold} needs [worlds, time] batches, got {batch.shape}")
+            raise ValueError(f"{type(self).__name__} with hold = {self.hold} needs [worlds, time] batches, "
+                             f"got {batch.shape}")
         new_from = 0 if self._tail is None else self._tail.shape[1]
         seq = batch if self._tail is None else torch.cat((self._tail, batch), 1)
         decision = decision_steps(seq.get("step_count")[..., 0], self.hold)
@@ -128,6 +115,38 @@ class FollowerTeam:
             if samples.shape[0]:                       # TensorDict.numel() is 1 when empty
                 rb.extend(samples)
         self._tail = seq[:, -(self.hold - 1):]
+
+    def critic_levels(self, gamma: float) -> list[float]:
+        """``mean(reward) / (1 - gamma ** hold)`` of each follower's buffer (a sample's reward is the
+        discounted sum over its ``hold`` steps): where its critics should start."""
+        return [float(rb[: len(rb)]["next", "reward"].mean()) / (1.0 - gamma ** self.hold) for rb in self.buffers]
+
+    def __len__(self) -> int:
+        return len(self.buffers)
+
+
+class FollowerTeam(FollowerBuffers):
+    """``N`` SAC learners and ``N`` prioritised buffers; ``update()`` does one step of each, one after the other."""
+
+    def __init__(self, n_followers: int, obs_dim: int, *, hidden: int = 256, gamma: float = 0.99,
+                 tau: float = 0.005, actor_lr: float = 3e-5, critic_lr: float = 3e-4, alpha_lr: float = 3e-4,
+                 alpha_init: float = 1.0, target_entropy: float = -1.5, batch_size: int = 128,
+                 buffer_size: int = 800_000, per_alpha: float = 0.6, beta: BetaSchedule | None = None,
+                 per_eps: float = 1e-6, actor_init_scale: float = 1.0, critic: str = "mlp", hold: int = 1,
+                 terminal_key=None, device=None):
+        super().__init__(n_followers, obs_dim, gamma=gamma, batch_size=batch_size, buffer_size=buffer_size,
+                         per_alpha=per_alpha, beta=beta, per_eps=per_eps, hold=hold, terminal_key=terminal_key,
+                         device=device)
+        self.agents: list[SACAgent] = []
+        for _ in range(n_followers):
+            agent = make_sac_agent(obs_dim, 2, hidden=hidden, gamma=gamma, tau=tau, actor_lr=actor_lr,
+                                   critic_lr=critic_lr, alpha=alpha_init, learn_alpha=True, alpha_lr=alpha_lr,
+                                   target_entropy=target_entropy, critic=critic, loss_cls=CriticWeightedSACLoss,
+                                   device=device)
+            if actor_init_scale != 1.0:
+                _scale_last_layer(agent, actor_init_scale)
+            self.agents.append(agent)
+        self.policy = FollowerPolicy([a.actor for a in self.agents])
 
     def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:
         """One optimisation step of every follower; priorities are refreshed right after each."""
@@ -140,17 +159,15 @@ class FollowerTeam:
         return out
 
     def init_critics_from_data(self, gamma: float) -> list[float]:
-        """Start each follower's critics at ``mean(reward) / (1 - gamma ** hold)`` of its buffer (a
-        sample's reward is the discounted sum over its ``hold`` steps)."""
-        levels = []
-        for agent, rb in zip(self.agents, self.buffers):
-            level = float(rb[: len(rb)]["next", "reward"].mean()) / (1.0 - gamma ** self.hold)
+        """Start each follower's critics at its :meth:`critic_levels`."""
+        levels = self.critic_levels(gamma)
+        for agent, level in zip(self.agents, levels):
             agent.set_critic_bias(level)
-            levels.append(level)
         return levels
 
-    def __len__(self) -> int:
-        return len(self.agents)
+    def actor_states(self) -> list[dict[str, torch.Tensor]]:
+        """Each follower's actor weights (on the CPU), as :func:`load_follower_policy` reads them."""
+        return [{k: v.detach().cpu() for k, v in a.actor.state_dict().items()} for a in self.agents]
 
     def state_dict(self) -> dict:
         return {"agents": [a.state_dict() for a in self.agents]}
@@ -176,10 +193,10 @@ def shipped_followers_path(formation: str = "triangle") -> Path:
     return SHIPPED_FOLLOWERS / f"followers_{formation}.pt"
 
 
-def follower_policy_state(team: FollowerTeam, *, hidden: int, env_config, meta: dict | None = None) -> dict:
-    """A small, self-describing file: each follower's actor weights and the env config trained on."""
-    return {"actors": [{k: v.detach().cpu() for k, v in a.actor.state_dict().items()} for a in team.agents],
-            "hidden": hidden, "obs_dim": team.agents[0].actor.module[0].module[0][0].in_features,
+def follower_policy_state(team, *, hidden: int, env_config, meta: dict | None = None) -> dict:
+    """A small, self-describing file: each follower's actor weights and the env config trained on
+    (the same for both learners, ``team`` a :class:`FollowerTeam` or a ``BatchedFollowerTeam``)."""
+    return {"actors": team.actor_states(), "hidden": hidden, "obs_dim": team.obs_dim,
             "env_config": env_config.to_dict(), "meta": meta or {}}
 
 

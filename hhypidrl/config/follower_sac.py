@@ -8,7 +8,8 @@ from .base import ConfigError, LoopConfig, param
 
 @dataclass(frozen=True)
 class FollowerSACConfig(LoopConfig):
-    """One SAC learner and one prioritised buffer per follower.
+    """One SAC learner and one prioritised buffer per follower (``learner``: stepped in one batched update or
+    one after the other; the same update either way).
 
     Defaults are the quick preset for a 2-core CPU; ``FOLLOWER_PRESETS["paper"]`` holds Table 5 with
     10 000 episodes.
@@ -44,6 +45,9 @@ class FollowerSACConfig(LoopConfig):
                                                     "its near-zero start (residual RL's critic burn-in)")
     critic_init_from_data: bool = param(True, doc="start the critics' output bias at mean(reward) / (1 - gamma) "
                                                   "of the first stored data (with bootstrap_leader_end)")
+    learner: str = param("team", choices=("team", "list"),
+                         doc="'team': the followers' learners stacked and updated in one batched step "
+                             "(BatchedFollowerTeam); 'list': one after the other (FollowerTeam); same update")
     per_alpha: float = param(0.6, lo=0.0, hi=1.0, doc="priority exponent nu")
     per_beta_start: float = param(0.4, lo=0.0, hi=1.0, doc="importance-weight exponent at the start")
     per_beta_end: float = param(1.0, lo=0.0, hi=1.0, doc="importance-weight exponent at the end of annealing")

@@ -1,4 +1,5 @@
-"""Training of the HM-DRL residual: one SAC + PER learner per follower (paper Algorithm 1, Table 5).
+"""Training of the HM-DRL residual: one SAC + PER learner per follower (paper Algorithm 1, Table 5),
+stepped in one batched update (``learner = "team"``) or one after the other (``"list"``).
 
 The leader is the frozen shipped policy, *sampled* during training (Algorithm 1: "sample the
 leader's action") and deterministic at evaluation (both configurable through
@@ -15,6 +16,7 @@ import torch
 from ..agents.followers import FollowerTeam, follower_policy_state
 from ..agents.leader import load_leader_policy
 from ..agents.per import BetaSchedule
+from ..agents.team import BatchedFollowerTeam
 from ..config import FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
@@ -65,7 +67,8 @@ class EpisodeTracker:
 
 
 class FollowerTrainer(OffPolicyTrainer):
-    """``N`` independent SAC + PER learners on ``num_envs`` batched formation worlds."""
+    """``N`` independent SAC + PER learners on ``num_envs`` batched formation worlds (``cfg.learner``: batched or a
+    list; both save the same checkpoints, so a run folder of either resumes into the other)."""
 
     train_cfg_cls, env_cfg_cls, desc = FollowerSACConfig, FormationEnvConfig, "followers SAC+PER"
 
@@ -78,14 +81,15 @@ class FollowerTrainer(OffPolicyTrainer):
         self.leader = self._leader if self._leader is not None else load_leader_policy(device=self.device)
         self.n_followers = int(formation_offsets(self.env_cfg.formation, self.env_cfg.follower).shape[0])
         self.obs_dim = follower_obs_dim(self.n_followers)
-        self.team = FollowerTeam(self.n_followers, self.obs_dim, hidden=c.hidden, gamma=c.gamma, tau=c.tau,
-                                 actor_lr=c.actor_lr, critic_lr=c.critic_lr, alpha_lr=c.alpha_lr,
-                                 alpha_init=c.alpha_init, target_entropy=c.target_entropy, batch_size=c.batch_size,
-                                 buffer_size=c.buffer_size, per_alpha=c.per_alpha, per_eps=c.per_eps,
-                                 beta=BetaSchedule(c.per_beta_start, c.per_beta_end, c.per_beta_updates),
-                                 actor_init_scale=c.actor_init_scale, critic=c.critic,
-                                 hold=self.env_cfg.control.residual_hold,
-                                 terminal_key="collision" if c.bootstrap_leader_end else None, device=self.device)
+        learner = {"team": BatchedFollowerTeam, "list": FollowerTeam}[c.learner]
+        self.team = learner(self.n_followers, self.obs_dim, hidden=c.hidden, gamma=c.gamma, tau=c.tau,
+                             actor_lr=c.actor_lr, critic_lr=c.critic_lr, alpha_lr=c.alpha_lr,
+                             alpha_init=c.alpha_init, target_entropy=c.target_entropy, batch_size=c.batch_size,
+                             buffer_size=c.buffer_size, per_alpha=c.per_alpha, per_eps=c.per_eps,
+                             beta=BetaSchedule(c.per_beta_start, c.per_beta_end, c.per_beta_updates),
+                             actor_init_scale=c.actor_init_scale, critic=c.critic,
+                             hold=self.env_cfg.control.residual_hold,
+                             terminal_key="collision" if c.bootstrap_leader_end else None, device=self.device)
         self.tracker = EpisodeTracker(c.num_envs, self.n_followers, self.env_cfg.world.max_steps, self.device)
         self.baseline: dict | None = None
 
