@@ -6,10 +6,14 @@
 ``torchrl_ms``: one ``SACAgent.update`` from :func:`hhypidrl.agents.sac.make_sac_agent` (batch 256,
 MLPs 2 x 256, obs 8 / act 2 like the leader, learnable alpha, soft target update).
 ``plain_torch_ms``: the same networks, batch and losses written by hand in plain PyTorch, timed in the
-same run. ``followers_ms``: one ``FollowerTeam.update`` (three followers, obs 20, batch 128, PER
-sampling and priority updates included). ``collector_frames_per_s``: TorchRL ``Collector`` on the
-leader env (8 worlds) with the SAC actor. Times are medians; ``*_cpu_ms`` use process CPU time, which a
-busy shared machine disturbs less than wall time. ``os.getloadavg()`` is recorded.
+same run. ``followers_ms``: one ``BatchedFollowerTeam.update`` (three followers stacked, one batched step;
+obs 20, batch 128 per follower, PER sampling and priority updates included); ``followers_list_ms``: the
+same with the list of three learners (``FollowerTeam``); ``one_follower_ms``: one follower's
+``SACAgent.update`` alone (batch 128, obs 20). ``*_gflop``: matrix-multiply work of one update, counted
+at dispatch; ``*_matmul_ms``: those matrix multiplies alone, replayed on random tensors of the same
+shapes (the part no framework can remove). ``collector_frames_per_s``: TorchRL ``Collector`` on the
+leader env (8 worlds) with the SAC actor. Times are medians, the variants interleaved; ``*_cpu_ms`` use
+process CPU time, which a busy shared machine disturbs less than wall time. ``os.getloadavg()`` is recorded.
 """
 from __future__ import annotations
 
@@ -25,9 +29,12 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from hhypidrl.agents.followers import FollowerTeam
+from hhypidrl.agents.per import CriticWeightedSACLoss
 from hhypidrl.agents.sac import make_sac_agent
+from hhypidrl.agents.team import BatchedFollowerTeam
 from hhypidrl.envs import make_leader_env
 
 
@@ -105,11 +112,39 @@ class PlainSAC:
                 p_t.lerp_(p, self.tau)
 
 
-def follower_team(obs_dim: int, batch: int, fill: int) -> FollowerTeam:
-    team = FollowerTeam(3, obs_dim, batch_size=batch, buffer_size=fill)
+def follower_team(obs_dim: int, batch: int, fill: int, hidden: int = 256, learner=BatchedFollowerTeam):
+    team = learner(3, obs_dim, hidden=hidden, batch_size=batch, buffer_size=fill)
     for rb in team.buffers:
         rb.extend(random_batch(fill, obs_dim, 2))
     return team
+
+
+MATMULS = {torch.ops.aten.mm, torch.ops.aten.addmm, torch.ops.aten.bmm, torch.ops.aten.baddbmm}
+
+
+class MatmulRecorder(TorchDispatchMode):
+    """Records the matrix multiplies (op and operand shapes) that reach the kernels."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls: list[tuple] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func._overloadpacket in MATMULS:
+            self.calls.append((func, [a.shape if isinstance(a, torch.Tensor) else a for a in args]))
+        return func(*args, **(kwargs or {}))
+
+
+def matmul_work(fn, iters: int) -> tuple[float, float]:
+    """``(GFLOP, ms)`` of the matrix multiplies in one ``fn()``: counted, then replayed alone (median CPU time)."""
+    with MatmulRecorder() as rec:
+        fn()
+    replay = [(func, [torch.randn(a) if isinstance(a, torch.Size) else a for a in shapes]) for func, shapes in rec.calls]
+    flop = 0
+    for func, shapes in rec.calls:
+        left, right = shapes[-2], shapes[-1]                        # (bias,) left, right
+        flop += 2 * left.numel() * right[-1]
+    return flop / 1e9, median_ms(lambda: [func(*a) for func, a in replay], iters)[1]
 
 
 def collector_frames_per_s(agent, num_envs: int, frames_per_batch: int, batches: int) -> float:
@@ -148,7 +183,14 @@ def main(argv=None) -> dict:
     plain = PlainSAC(8, 2, args.hidden)
     tensors = (batch["observation"], batch["action"], batch["next", "reward"][:, 0], batch["next", "observation"],
                batch["next", "terminated"][:, 0].float())
-    runs = {"torchrl": lambda: agent.update(batch.clone()), "plain_torch": lambda: plain.update(*tensors)}
+    team = follower_team(20, args.follower_batch, 4 * args.follower_batch, args.hidden)
+    listed = follower_team(20, args.follower_batch, 4 * args.follower_batch, args.hidden, learner=FollowerTeam)
+    one = make_sac_agent(20, 2, hidden=args.hidden, loss_cls=CriticWeightedSACLoss)
+    one_batch = team.buffers[0].sample()
+    step = iter(range(10**9))
+    runs = {"torchrl": lambda: agent.update(batch.clone()), "plain_torch": lambda: plain.update(*tensors),
+            "followers": lambda: team.update(next(step)), "followers_list": lambda: listed.update(next(step)),
+            "one_follower": lambda: one.update(one_batch.clone())}
     if args.compile:
         compiled = make_sac_agent(8, 2, hidden=args.hidden)
         compiled.loss = torch.compile(compiled.loss)
@@ -164,11 +206,14 @@ def main(argv=None) -> dict:
     for name in runs:
         out[f"{name}_ms"] = min(out.pop(f"{name}_ms_all"))
         out[f"{name}_cpu_ms"] = min(out.pop(f"{name}_cpu_ms_all"))
-    team = follower_team(20, args.follower_batch, fill=4 * args.follower_batch)
-    step = iter(range(10**9))
-    out["followers_ms"], out["followers_cpu_ms"] = median_ms(lambda: team.update(next(step)), args.iters)
+    for name in ("torchrl", "followers"):
+        out[f"{name}_gflop"], out[f"{name}_matmul_ms"] = matmul_work(runs[name], args.iters)
     out["torchrl_over_plain"] = out["torchrl_cpu_ms"] / out["plain_torch_cpu_ms"]
     out["followers_over_torchrl"] = out["followers_cpu_ms"] / out["torchrl_cpu_ms"]
+    out["followers_list_over_torchrl"] = out["followers_list_cpu_ms"] / out["torchrl_cpu_ms"]
+    out["followers_over_list"] = out["followers_cpu_ms"] / out["followers_list_cpu_ms"]
+    out["followers_over_one_follower"] = out["followers_cpu_ms"] / out["one_follower_cpu_ms"]
+    out["gflop_followers_over_torchrl"] = out["followers_gflop"] / out["torchrl_gflop"]
     out["collector_frames_per_s"] = collector_frames_per_s(agent, 8, 1000, args.collector_batches)
     out["loadavg"] = os.getloadavg()[0]
     for k, v in out.items():

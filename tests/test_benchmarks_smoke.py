@@ -37,8 +37,11 @@ def test_sac_update_writes_times(tmp_path):
     _run("sac_update.py", "--iters", "2", "--batch", "16", "--follower-batch", "8", "--hidden", "16",
          "--collector-batches", "1", "--json", str(out))
     res = json.loads(out.read_text())
-    for key in ("torchrl_ms", "plain_torch_ms", "followers_ms", "collector_frames_per_s"):
+    for key in ("torchrl_ms", "plain_torch_ms", "followers_ms", "followers_list_ms", "collector_frames_per_s",
+                "followers_gflop", "followers_matmul_ms"):
         assert res[key] > 0
+    # three followers of batch 8, obs 20 against one agent of batch 16, obs 8: more matmul work, counted
+    assert 1.0 < res["gflop_followers_over_torchrl"] < 3.0
 
 
 def _fake_run(root: Path, logs: dict) -> Path:

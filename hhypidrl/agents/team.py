@@ -162,9 +162,9 @@ class BatchedFollowerTeam(FollowerBuffers):
                                 target_entropy=target_entropy)
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
         self.target_updater = SoftUpdate(self.loss, tau=tau)
-        self.optimizers = {"actor": torch.optim.Adam(_stacked(self.loss.actor_network_params), lr=actor_lr),
-                           "critic": torch.optim.Adam(_stacked(self.loss.qvalue_network_params), lr=critic_lr),
-                           "alpha": torch.optim.Adam([self.loss.log_alpha], lr=alpha_lr)}
+        self.optimizers = {"actor": _adam(_stacked(self.loss.actor_network_params), actor_lr),
+                           "critic": _adam(_stacked(self.loss.qvalue_network_params), critic_lr),
+                           "alpha": _adam([self.loss.log_alpha], alpha_lr)}
         if actor_init_scale != 1.0:
             with torch.no_grad():
                 for value in _last_layer(self.loss.actor_network_params):
@@ -255,6 +255,12 @@ _OPTIM_AGENT_DIM = {"actor": 0, "critic": 1, "alpha": 0}
 def _loss_agent_dim(key: str) -> int:
     """Where the follower dimension sits in a stacked loss entry: after the twin-Q dimension for critics."""
     return 1 if key.startswith(("qvalue_network_params.", "target_qvalue_network_params.")) else 0
+
+
+def _adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel (CPU and CUDA): one pass over the three followers' stacked moments; the
+    same arithmetic as the list's per-follower ``Adam`` to float rounding."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def _stacked(params) -> list[torch.Tensor]:
