@@ -119,11 +119,11 @@ def follower_team(obs_dim: int, batch: int, fill: int, hidden: int = 256, learne
     return team
 
 
-MATMULS = {torch.ops.aten.mm, torch.ops.aten.addmm, torch.ops.aten.bmm, torch.ops.aten.baddbmm}
+MATMULS = {torch.ops.aten.mm: 0, torch.ops.aten.bmm: 0, torch.ops.aten.addmm: 1, torch.ops.aten.baddbmm: 1}
 
 
 class MatmulRecorder(TorchDispatchMode):
-    """Records the matrix multiplies (op and operand shapes) that reach the kernels."""
+    """Records the matrix multiplies that reach the kernels: ``(op, operand shapes, kwargs)``."""
 
     def __init__(self):
         super().__init__()
@@ -131,20 +131,24 @@ class MatmulRecorder(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         if func._overloadpacket in MATMULS:
-            self.calls.append((func, [a.shape if isinstance(a, torch.Tensor) else a for a in args]))
+            shapes = [a.shape if isinstance(a, torch.Tensor) else a for a in args]
+            self.calls.append((func, shapes, dict(kwargs or {})))
         return func(*args, **(kwargs or {}))
 
 
 def matmul_work(fn, iters: int) -> tuple[float, float]:
-    """``(GFLOP, ms)`` of the matrix multiplies in one ``fn()``: counted, then replayed alone (median CPU time)."""
+    """``(GFLOP, ms)`` of the matrix multiplies in one ``fn()``: counted, then replayed alone on random
+    contiguous tensors of the same shapes (median CPU time)."""
     with MatmulRecorder() as rec:
         fn()
-    replay = [(func, [torch.randn(a) if isinstance(a, torch.Size) else a for a in shapes]) for func, shapes in rec.calls]
     flop = 0
-    for func, shapes in rec.calls:
-        left, right = shapes[-2], shapes[-1]                        # (bias,) left, right
+    replay = []
+    for func, shapes, kwargs in rec.calls:
+        first = MATMULS[func._overloadpacket]                       # addmm / baddbmm: (bias, left, right)
+        left, right = shapes[first], shapes[first + 1]
         flop += 2 * left.numel() * right[-1]
-    return flop / 1e9, median_ms(lambda: [func(*a) for func, a in replay], iters)[1]
+        replay.append((func, [torch.randn(a) if isinstance(a, torch.Size) else a for a in shapes], kwargs))
+    return flop / 1e9, median_ms(lambda: [func(*a, **kw) for func, a, kw in replay], iters)[1]
 
 
 def collector_frames_per_s(agent, num_envs: int, frames_per_batch: int, batches: int) -> float:

@@ -4,6 +4,11 @@
     python recipes/sac_followers_per.py --preset paper           # Table 5 values, 10 000 episodes
     python recipes/sac_followers_per.py --formation line --run-dir runs/f_line
     python recipes/sac_followers_per.py --run-dir runs/x --resume
+    python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
+
+The followers' learners are updated in one batched step by default (``learner=team``,
+``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
+update, and the same checkpoints, so a run folder of either resumes with the other.
 
 The leader is the frozen shipped policy. After training, ``best.pt`` is evaluated on 200 test
 episodes (seed 0) beside the FF + PD baseline on the same episodes, on the training formation and,

@@ -156,6 +156,9 @@ def test_a_checkpoint_of_another_shape_names_the_entry():
         team.load_state_dict({"agents": ref.state_dict()["agents"][:2]})
     with pytest.raises(ValueError, match="lacks"):
         BatchedFollowerTeam(N, OBS, hidden=16, buffer_size=1, critic="quadratic").load_state_dict(ref.state_dict())
+    shipped = torch.load(shipped_followers_path(), map_location="cpu", weights_only=False)
+    with pytest.raises(ValueError, match="policy file.*load_actor_states"):
+        team.load_state_dict(shipped)
 
 
 SMOKE = FollowerSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=2, max_frames=128, max_minutes=0.0,

@@ -239,6 +239,10 @@ class BatchedFollowerTeam(FollowerBuffers):
     def load_state_dict(self, state: dict) -> None:
         """Load :meth:`state_dict`'s format, which is also what a :class:`~.followers.FollowerTeam` saves."""
         agents = state.get("agents") if isinstance(state, dict) else None
+        if agents is None and isinstance(state, dict) and "actors" in state:
+            raise ValueError("this is a follower policy file (actors only: best.pt, hhypidrl/assets/followers_*.pt), "
+                             "not a learner state (last.pt's 'learner'): act with load_follower_policy(path), or "
+                             "set a learner's actors with BatchedFollowerTeam.load_actor_states(state['actors'])")
         if not agents or len(agents) != len(self):
             raise ValueError(f"expected a follower learner state with {len(self)} followers "
                              f"({{'agents': [...]}}, as FollowerTeam and BatchedFollowerTeam save), got "
