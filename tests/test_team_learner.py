@@ -190,3 +190,17 @@ def test_an_old_list_run_folder_resumes_into_the_team(tmp_path):
     _assert_same_state(saved, resumed.team.state_dict(), atol=0.0)
     resumed.extend_budget(max_frames=192)
     assert resumed.run()["frames"] == 192
+
+
+def test_stacked_linear_is_one_linear_layer_per_agent():
+    from hhypidrl.agents.stacked import StackedLinear
+    torch.manual_seed(0)
+    layer = StackedLinear(5, 4, n_agents=3)
+    x = torch.randn(2, 7, 3, 5)
+    y = layer(x)
+    assert y.shape == (2, 7, 3, 4)
+    for i in range(3):
+        torch.testing.assert_close(y[..., i, :], torch.nn.functional.linear(x[..., i, :], layer.weight[i], layer.bias[i]))
+    assert layer.weight.abs().max() <= 5 ** -0.5                      # nn.Linear's init bound 1/sqrt(fan_in)
+    with pytest.raises(ValueError, match="3 agents"):
+        layer(torch.randn(7, 2, 5))

@@ -20,6 +20,7 @@ from ..transforms.follower import decision_steps
 from .hold import decision_transitions
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
 from .sac import SACAgent, make_actor, make_sac_agent
+from .stacked import StackedLinear
 
 GROUP = "followers"
 VIEW_KEYS = ("observation", "action")
@@ -144,7 +145,7 @@ class FollowerTeam(FollowerBuffers):
                                    target_entropy=target_entropy, critic=critic, loss_cls=CriticWeightedSACLoss,
                                    device=device)
             if actor_init_scale != 1.0:
-                _scale_last_layer(agent, actor_init_scale)
+                scale_last_layer(agent.actor, actor_init_scale)
             self.agents.append(agent)
         self.policy = FollowerPolicy([a.actor for a in self.agents])
 
@@ -177,9 +178,10 @@ class FollowerTeam(FollowerBuffers):
             agent.load_state_dict(s)
 
 
-def _scale_last_layer(agent: SACAgent, scale: float) -> None:
-    """Shrink the actor's output layer so the residual starts near zero (deterministic action tanh(loc))."""
-    last = [m for m in agent.actor.modules() if isinstance(m, nn.Linear)][-1]
+def scale_last_layer(actor: nn.Module, scale: float) -> None:
+    """Shrink the actor's output layer (of every follower, if stacked) so the residual starts near zero
+    (deterministic action tanh(loc))."""
+    last = [m for m in actor.modules() if isinstance(m, (nn.Linear, StackedLinear))][-1]
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.mul_(scale)

@@ -8,6 +8,7 @@ the value is small against its variation across states: docs/followers.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 from tensordict.nn import NormalParamExtractor
@@ -17,6 +18,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from ._modules import TensorOutModule
+from .stacked import StackedLinear, stacked_layers
 
 
 @dataclass
@@ -90,17 +92,21 @@ class QuadraticAdvantageQ(nn.Module):
     directly and ``L`` is lower triangular, so the advantage is concave in ``a``. The state's value and
     the action's effect have their own outputs: a value that varies a lot across states cannot drown
     the small action dependence in one shared output, as it can in an MLP on ``[s, a]``.
+
+    With ``n_agents``: that many independent ones over the agent dimension -2 (:class:`~.stacked.StackedLinear`).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, device=None):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, device=None, n_agents: int | None = None):
         super().__init__()
         self.act_dim = act_dim
         self.trunk = MLP(in_features=obs_dim, out_features=hidden, num_cells=[hidden], activation_class=nn.ReLU,
-                         activate_last_layer=True, device=device)
-        self.value_head = nn.Linear(hidden, 1, device=device)
-        self.gain_head = nn.Linear(hidden, act_dim, device=device)
-        self.curvature_head = nn.Linear(hidden, act_dim * act_dim, device=device)
-        self.register_buffer("tril", torch.ones(act_dim, act_dim, device=device).tril())
+                         activate_last_layer=True, device=device, **stacked_layers(n_agents))
+        head = nn.Linear if n_agents is None else partial(StackedLinear, n_agents=n_agents)
+        self.value_head = head(hidden, 1, device=device)
+        self.gain_head = head(hidden, act_dim, device=device)
+        self.curvature_head = head(hidden, act_dim * act_dim, device=device)
+        tril = torch.ones(act_dim, act_dim, device=device).tril()
+        self.register_buffer("tril", tril if n_agents is None else tril.expand(n_agents, act_dim, act_dim).clone())
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         h = self.trunk(obs)
@@ -111,24 +117,28 @@ class QuadraticAdvantageQ(nn.Module):
 
 
 def make_critic(obs_dim: int, act_dim: int, hidden: int = 256, *, critic: str = "mlp", obs_key="observation",
-                device=None) -> TensorOutModule:
-    """One Q-net ``(s, a) -> "state_action_value"``, ``critic`` one of :data:`CRITICS`."""
+                n_agents: int | None = None, device=None) -> TensorOutModule:
+    """One Q-net ``(s, a) -> "state_action_value"``, ``critic`` one of :data:`CRITICS`; with ``n_agents``,
+    that many independent ones stacked over dimension -2 (``[*, N, obs]``, ``[*, N, act]`` -> ``[*, N, 1]``)."""
     if critic == "mlp":
         net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
-                  activation_class=nn.ReLU, device=device)
+                  activation_class=nn.ReLU, device=device, **stacked_layers(n_agents))
     elif critic == "quadratic":
-        net = QuadraticAdvantageQ(obs_dim, act_dim, hidden, device=device)
+        net = QuadraticAdvantageQ(obs_dim, act_dim, hidden, device=device, n_agents=n_agents)
     else:
         raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
     return TensorOutModule(net, in_keys=[obs_key, "action"], out_keys=["state_action_value"])
 
 
 def make_actor(obs_dim: int, act_dim: int, hidden: int = 256, *, obs_key="observation", action_key="action",
-               device=None) -> ProbabilisticActor:
-    """Gaussian policy squashed by tanh to ``[-1, 1]^act_dim``; MLP 2 x ``hidden`` ReLU."""
+               n_agents: int | None = None, device=None) -> ProbabilisticActor:
+    """Gaussian policy squashed by tanh to ``[-1, 1]^act_dim``; MLP 2 x ``hidden`` ReLU. With ``n_agents``,
+    that many independent actors stacked over dimension -2 (``[*, N, obs]`` -> ``[*, N, act_dim]``)."""
     net = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[hidden, hidden],
-                            activation_class=nn.ReLU, device=device), NormalParamExtractor())
-    spec = Bounded(low=-1.0, high=1.0, shape=(act_dim,), device=device)
+                            activation_class=nn.ReLU, device=device, **stacked_layers(n_agents)),
+                        NormalParamExtractor())
+    shape = (act_dim,) if n_agents is None else (n_agents, act_dim)
+    spec = Bounded(low=-1.0, high=1.0, shape=shape, device=device)
     return ProbabilisticActor(TensorOutModule(net, in_keys=[obs_key], out_keys=["loc", "scale"]),
                               in_keys=["loc", "scale"], out_keys=[action_key], spec=spec,
                               distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0},

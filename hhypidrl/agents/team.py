@@ -3,10 +3,10 @@ stepped in one batched update.
 
 Each follower keeps its own networks, temperature ``alpha_i`` (toward its own target entropy),
 Adam moments and prioritised buffer; only the arithmetic is batched. Sampled minibatches of the ``N``
-buffers are stacked into one ``[B, N]`` tensordict; the actor and critics are TorchRL
-``MultiAgentMLP(share_params=False)`` (parameters ``[N, ...]``, vmapped over the follower dimension),
-so one ``SACLoss`` forward and one backward serve all followers; ``SoftUpdate`` moves all targets.
-The TD error ``[B, N]`` goes back to each follower's buffer as its priorities.
+buffers are stacked into one ``[B, N]`` tensordict; the actor and the critics are the list's networks
+stacked (TorchRL ``MLP``\ s of :class:`~.stacked.StackedLinear` layers, parameters ``[N, ...]``), so one
+``SACLoss`` forward and one backward serve all followers, and one ``SoftUpdate`` moves all targets. The
+TD error ``[B, N]`` goes back to each follower's buffer as its priorities.
 
 What ``SACLoss`` cannot carry: a temperature per agent. Its ``_alpha`` multiplies a log-prob of shape
 ``[B, N]`` in the actor loss and one of shape ``[B, N, 1]`` in the value target, so no single alpha
@@ -26,72 +26,17 @@ import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import NormalParamExtractor
 from torch import nn
-from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
-from torchrl.modules.models.multiagent import MultiAgentNetBase
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import SoftUpdate, ValueEstimators
 from torchrl.objectives.sac import compute_rsample_log_prob
 
-from ._modules import TensorOutModule
-from .followers import FollowerBuffers, FollowerPolicy
+from .followers import FollowerBuffers, FollowerPolicy, scale_last_layer
 from .per import BetaSchedule, CriticWeightedSACLoss
-from .sac import CRITICS, QuadraticAdvantageQ
+from .sac import make_actor, make_critic
 
 ACT_DIM = 2
-OPTIMIZERS = ("actor", "critic", "alpha")
-
-
-class MultiAgentQuadraticQ(MultiAgentNetBase):
-    """``N`` independent :class:`~.sac.QuadraticAdvantageQ` over the agent dimension (-2), vmapped as
-    ``MultiAgentMLP`` does; ``forward(obs [*, N, obs_dim], action [*, N, act_dim]) -> [*, N, 1]``."""
-
-    def __init__(self, obs_dim: int, act_dim: int, n_agents: int, hidden: int, device=None):
-        super().__init__(n_agents=n_agents, centralized=False, share_params=False, agent_dim=-2,
-                         obs_dim=obs_dim, act_dim=act_dim, hidden=hidden, device=device)
-
-    def _build_single_net(self, *, obs_dim, act_dim, hidden, device):
-        return QuadraticAdvantageQ(obs_dim, act_dim, hidden, device=device)
-
-    def _pre_forward_check(self, inputs):
-        if inputs.shape[-2] != self.n_agents:
-            raise ValueError(f"MultiAgentQuadraticQ expects shape[-2] = {self.n_agents}, got {tuple(inputs.shape)}")
-        return inputs
-
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        dim = obs.ndim - 2
-        obs, action = self._pre_forward_check(obs), self._pre_forward_check(action)
-        return self.vmap_func_module(self._empty_net, in_dims=(0, dim, dim), out_dims=(dim,),
-                                     randomness=self.vmap_randomness)(self.params, obs, action)
-
-
-def _mlp(n_in: int, n_out: int, n_agents: int, hidden: int, device) -> MultiAgentMLP:
-    return MultiAgentMLP(n_agent_inputs=n_in, n_agent_outputs=n_out, n_agents=n_agents, centralized=False,
-                         share_params=False, depth=2, num_cells=hidden, activation_class=nn.ReLU, device=device)
-
-
-def make_team_actor(n_agents: int, obs_dim: int, hidden: int = 256, *, device=None) -> ProbabilisticActor:
-    """``N`` actors of :func:`~.sac.make_actor`'s form, stacked: ``observation [*, N, obs_dim] -> action [*, N, 2]``."""
-    net = nn.Sequential(_mlp(obs_dim, 2 * ACT_DIM, n_agents, hidden, device), NormalParamExtractor())
-    spec = Bounded(low=-1.0, high=1.0, shape=(n_agents, ACT_DIM), device=device)
-    return ProbabilisticActor(TensorOutModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
-                              in_keys=["loc", "scale"], out_keys=["action"], spec=spec,
-                              distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0},
-                              return_log_prob=False)
-
-
-def make_team_critic(n_agents: int, obs_dim: int, hidden: int = 256, *, critic: str = "mlp",
-                     device=None) -> TensorOutModule:
-    """``N`` Q-nets of :func:`~.sac.make_critic`'s form ``critic``, stacked: ``-> state_action_value [*, N, 1]``."""
-    if critic == "mlp":
-        net = _mlp(obs_dim + ACT_DIM, 1, n_agents, hidden, device)
-    elif critic == "quadratic":
-        net = MultiAgentQuadraticQ(obs_dim, ACT_DIM, n_agents, hidden, device=device)
-    else:
-        raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
-    return TensorOutModule(net, in_keys=["observation", "action"], out_keys=["state_action_value"])
 
 
 class TeamSACLoss(CriticWeightedSACLoss):
@@ -156,19 +101,17 @@ class BatchedFollowerTeam(FollowerBuffers):
         super().__init__(n_followers, obs_dim, gamma=gamma, batch_size=batch_size, buffer_size=buffer_size,
                          per_alpha=per_alpha, beta=beta, per_eps=per_eps, hold=hold, terminal_key=terminal_key,
                          device=device)
-        self.actor = make_team_actor(n_followers, obs_dim, hidden, device=device)
-        qvalue = make_team_critic(n_followers, obs_dim, hidden, critic=critic, device=device)
+        self.actor = make_actor(obs_dim, ACT_DIM, hidden, n_agents=n_followers, device=device)
+        qvalue = make_critic(obs_dim, ACT_DIM, hidden, critic=critic, n_agents=n_followers, device=device)
         self.loss = TeamSACLoss(self.actor, qvalue, n_agents=n_followers, alpha_init=alpha_init,
                                 target_entropy=target_entropy)
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
         self.target_updater = SoftUpdate(self.loss, tau=tau)
-        self.optimizers = {"actor": _adam(_stacked(self.loss.actor_network_params), actor_lr),
-                           "critic": _adam(_stacked(self.loss.qvalue_network_params), critic_lr),
+        self.optimizers = {"actor": _adam(self.loss.actor_network_params, actor_lr),
+                           "critic": _adam(self.loss.qvalue_network_params, critic_lr),
                            "alpha": _adam([self.loss.log_alpha], alpha_lr)}
         if actor_init_scale != 1.0:
-            with torch.no_grad():
-                for value in _last_layer(self.loss.actor_network_params):
-                    value.mul_(actor_init_scale)
+            scale_last_layer(self.actor, actor_init_scale)
         self.policy = TeamPolicy(self.actor)
 
     def update(self, step: int, *, critic_only: bool = False) -> list[dict[str, torch.Tensor]]:
@@ -261,54 +204,30 @@ def _loss_agent_dim(key: str) -> int:
     return 1 if key.startswith(("qvalue_network_params.", "target_qvalue_network_params.")) else 0
 
 
-def _adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:
-    """Adam with its fused kernel (CPU and CUDA): one pass over the three followers' stacked moments; the
-    same arithmetic as the list's per-follower ``Adam`` to float rounding."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
-
-
-def _stacked(params) -> list[torch.Tensor]:
-    """The stacked tensors of a loss's parameter tensordict, in order, without the weightless (``meta``)
-    template net that ``MultiAgentNetBase`` keeps beside them (``_empty_net``, e.g. its buffers)."""
-    return [v for k, v in params.flatten_keys().items() if not _is_template(k)]
-
-
-def _is_template(key: str) -> bool:
-    return "_empty_net" in key.split(".")
-
-
-def _agent_key(key: str) -> str:
-    """A stacked entry's name in one follower's module: ``MultiAgentMLP`` keeps its nets under ``params``."""
-    return ".".join(part for part in key.split(".") if part != "params")
-
-
-def _last_layer(params) -> list[torch.Tensor]:
-    """The output layer's weight and bias of a stacked MLP's parameters."""
-    flat = params.flatten_keys()
-    weight = [k for k in flat.keys() if k.endswith("weight")][-1]
-    return [flat[weight], flat[weight[: -len("weight")] + "bias"]]
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel (CPU and CUDA) over a loss's parameter tensordict (or a list), in the order
+    the list's optimisers hold them: the same arithmetic as the list's per-follower ``Adam`` to float rounding."""
+    tensors = list(params.flatten_keys().values()) if isinstance(params, TensorDictBase) else params
+    return torch.optim.Adam(tensors, lr=lr, fused=True)
 
 
 def stack_state(states: list[dict], like: dict, agent_dim) -> dict:
     """Per-follower state dicts -> one stacked state dict with ``like``'s keys and shapes.
 
-    Entries that carry no follower dimension in ``like`` (e.g. the discount) are taken from follower 0.
-    A checkpoint of another shape raises a ``ValueError`` that names the entry.
+    0-d entries (the discount, ``alpha_init``) are the same for every follower and taken from follower 0;
+    every other entry gets the follower dimension at ``agent_dim(key)``. A checkpoint of another shape
+    raises a ``ValueError`` that names the entry.
     """
     out = {}
     for key, ref in like.items():
-        if _is_template(key):
-            out[key] = ref
-            continue
-        name = _agent_key(key)
-        missing = [i for i, s in enumerate(states) if name not in s]
+        missing = [i for i, s in enumerate(states) if key not in s]
         if missing:
-            raise ValueError(f"follower checkpoint lacks {name!r} (follower {missing[0]}): it was not saved by a "
+            raise ValueError(f"follower checkpoint lacks {key!r} (follower {missing[0]}): it was not saved by a "
                              f"follower learner of this critic form")
-        values = [s[name].to(ref.device) for s in states]
-        value = values[0] if values[0].ndim == ref.ndim else torch.stack(values, agent_dim(key))
+        values = [s[key].to(ref.device) for s in states]
+        value = values[0] if ref.ndim == 0 else torch.stack(values, agent_dim(key))
         if value.shape != ref.shape:
-            raise ValueError(f"follower checkpoint entry {name!r} has shape {tuple(values[0].shape)} per follower, "
+            raise ValueError(f"follower checkpoint entry {key!r} has shape {tuple(values[0].shape)} per follower, "
                              f"this learner needs {tuple(ref.shape)} for {len(states)} followers (other hidden "
                              f"width, observation size or number of followers?)")
         out[key] = value
@@ -316,15 +235,12 @@ def stack_state(states: list[dict], like: dict, agent_dim) -> dict:
 
 
 def unstack_state(state: dict, n: int, agent_dim) -> list[dict]:
-    """The inverse of :func:`stack_state`: one state dict per follower, on the CPU (``alpha_init`` and other
-    entries without a follower dimension, 0-d here, are copied to each)."""
+    """The inverse of :func:`stack_state`: one state dict per follower, on the CPU."""
     out = [{} for _ in range(n)]
     for key, value in state.items():
-        if _is_template(key):
-            continue
         value = value.detach().cpu()
         for i in range(n):
-            out[i][_agent_key(key)] = value.clone() if value.ndim == 0 else value.select(agent_dim(key), i).clone()
+            out[i][key] = value.clone() if value.ndim == 0 else value.select(agent_dim(key), i).clone()
     return out
 
 
