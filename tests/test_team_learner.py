@@ -128,6 +128,9 @@ def test_critic_levels_set_each_followers_value_bias():
     _fill(team)
     levels = team.init_critics_from_data(0.8)
     assert levels == ref.init_critics_from_data(0.8) and len(set(levels)) == N
+    for params in (team.loss.qvalue_network_params, team.loss.target_qvalue_network_params):
+        bias = params.flatten_keys()["module.value_head.bias"]                 # [twin Q, follower, 1]
+        torch.testing.assert_close(bias[..., 0], torch.tensor([levels, levels]))
     _assert_same_state(ref.state_dict(), team.state_dict(), atol=0.0)
 
 

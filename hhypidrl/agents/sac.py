@@ -61,16 +61,9 @@ class SACAgent:
         self.target_updater.step()
         return {k: v.detach() for k, v in out.items() if v.numel() == 1}
 
-    @torch.no_grad()
     def set_critic_bias(self, value: float) -> None:
-        """Set the value bias of both Q-nets and their targets to ``value`` (e.g. the discounted
-        mean reward), so the critics start at the right level instead of climbing to it slowly.
-
-        That is the last layer's bias of an MLP critic, ``value_head``'s of a quadratic one."""
-        for params in (self.loss.qvalue_network_params, self.loss.target_qvalue_network_params):
-            flat = params.flatten_keys()
-            biases = [k for k in flat.keys() if k.endswith("bias")]
-            flat[next((k for k in biases if k.endswith("value_head.bias")), biases[-1])].fill_(value)
+        """Set the value bias of both Q-nets and their targets to ``value`` (:func:`set_critic_bias`)."""
+        set_critic_bias(self.loss, value)
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(),
@@ -80,6 +73,21 @@ class SACAgent:
         self.loss.load_state_dict(state["loss"])
         for k, o in self.optimizers().items():
             o.load_state_dict(state[f"optim_{k}"])
+
+
+@torch.no_grad()
+def set_critic_bias(loss: SACLoss, value) -> None:
+    """Set the value bias of both Q-nets of ``loss`` and their targets to ``value`` (e.g. the discounted
+    mean reward), so the critics start at the right level instead of climbing to it slowly.
+
+    That is the last layer's bias of an MLP critic, ``value_head``'s of a quadratic one; ``value`` is a
+    number or a tensor that broadcasts to that bias without its twin-Q dimension (``[N, 1]`` for ``N``
+    stacked critics)."""
+    for params in (loss.qvalue_network_params, loss.target_qvalue_network_params):
+        flat = params.flatten_keys()
+        biases = [k for k in flat.keys() if k.endswith("bias")]
+        bias = flat[next((k for k in biases if k.endswith("value_head.bias")), biases[-1])]
+        bias.copy_(torch.as_tensor(value, dtype=bias.dtype, device=bias.device).expand_as(bias))
 
 
 CRITICS = ("mlp", "quadratic")

@@ -34,7 +34,7 @@ from torchrl.objectives.sac import compute_rsample_log_prob
 
 from .followers import FollowerBuffers, FollowerPolicy, scale_last_layer
 from .per import BetaSchedule, CriticWeightedSACLoss
-from .sac import make_actor, make_critic
+from .sac import make_actor, make_critic, set_critic_bias
 
 ACT_DIM = 2
 
@@ -149,17 +149,10 @@ class BatchedFollowerTeam(FollowerBuffers):
                                                                      "alpha")}
         return [{k: v[i] for k, v in per_agent.items()} for i in range(len(self))]
 
-    @torch.no_grad()
     def init_critics_from_data(self, gamma: float) -> list[float]:
-        """Start each follower's critics (both Q-nets and their targets) at its :meth:`critic_levels`:
-        the value bias (``value_head``'s of a quadratic critic, else the last layer's)."""
+        """Start each follower's critics at its :meth:`critic_levels`."""
         levels = self.critic_levels(gamma)
-        level = torch.tensor(levels, device=self.loss.log_alpha.device)
-        for params in (self.loss.qvalue_network_params, self.loss.target_qvalue_network_params):
-            flat = params.flatten_keys()
-            biases = [k for k in flat.keys() if k.endswith("bias")]
-            bias = flat[next((k for k in biases if k.endswith("value_head.bias")), biases[-1])]   # [2, N, 1]
-            bias.copy_(level.view(1, -1, 1).expand_as(bias))
+        set_critic_bias(self.loss, torch.tensor(levels).unsqueeze(-1))
         return levels
 
     def actor_states(self) -> list[dict[str, torch.Tensor]]:
