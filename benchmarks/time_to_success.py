@@ -1,13 +1,14 @@
 """Time-to-success of finished runs, read from their logs (trains nothing).
 
-    python benchmarks/time_to_success.py --leader runs/q1 --followers runs/f1 runs/g8 [--json OUT]
+    python benchmarks/time_to_success.py --leader runs/q1 --followers runs/f1 runs/g8 [--json OUT] [--plot PNG]
 
 Leader: the first evaluation whose ``eval/success_rate`` reaches ``--leader-threshold`` (99 %).
 Followers: the first evaluation whose ``eval/avg_pos_err`` is below the FF+PD baseline's
 ``eval/ff_pd_avg_pos_err`` logged beside it (``criterion = first``), and the first after which every
 later evaluation stays below it (``criterion = sustained``). Each reports the trainer's wall time
 (``eval/wall_s``), env frames (the log step) and optimisation steps (``eval/updates``) at that
-evaluation, or ``None`` where the run never got there (with its best value).
+evaluation, or ``None`` where the run never got there (with its best value). ``--plot`` draws the followers'
+validation curves against frames and wall time.
 """
 from __future__ import annotations
 
@@ -60,6 +61,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--followers", type=Path, nargs="*", default=[], help="finished follower run folders")
     p.add_argument("--leader-threshold", type=float, default=0.99)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--plot", type=Path, default=None, help="PNG of the follower runs' validation curves")
     args = p.parse_args(argv)
     rows = []
     if args.leader:
@@ -75,6 +77,9 @@ def main(argv=None) -> list[dict]:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))
+    if args.plot and args.followers:
+        from hhypidrl.plotting.followers import fig_runs_validation
+        fig_runs_validation(args.followers, args.plot)
     return rows
 
 

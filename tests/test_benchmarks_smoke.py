@@ -62,7 +62,8 @@ def test_time_to_success_reads_first_hit(tmp_path):
                                      "eval/updates": [(10, 1), (20, 2), (30, 3), (40, 4), (50, 5)]})
     sys.path.insert(0, str(BENCH))
     import time_to_success
-    rows = time_to_success.main(["--leader", str(leader), "--followers", str(fol)])
+    rows = time_to_success.main(["--leader", str(leader), "--followers", str(fol), "--plot", str(tmp_path / "c.png")])
+    assert (tmp_path / "c.png").stat().st_size > 0
     assert (rows[0]["frames"], rows[0]["wall_s"], rows[0]["updates"]) == (128, 2.0, 10)
     assert (rows[1]["frames"], rows[1]["wall_s"]) == (20, 9.0)  # first evaluation below FF + PD
     assert (rows[2]["frames"], rows[2]["wall_s"]) == (40, 17.0)  # below at every evaluation from then on

@@ -2,6 +2,7 @@
 (per-follower episode reward), Fig. 10 (formation error per episode) and evaluation curves."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -74,6 +75,29 @@ def fig_follower_eval_curves(run_dir, path) -> Path:
         ax.set_ylabel("m")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def fig_runs_validation(run_dirs: list, path) -> Path:
+    """Validation AvgPosErr of several follower runs against env frames and against the trainer's wall time,
+    with the FF + PD baseline of the same validation episodes (to compare learners or seeds)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    for run in map(Path, run_dirs):
+        frames, err = read_scalar(run, "eval/avg_pos_err")
+        _, wall = read_scalar(run, "eval/wall_s")
+        config = run / "config.json"
+        learner = json.loads(config.read_text())["train"].get("learner", "list") if config.exists() else "?"
+        style = {"ls": "-" if learner == "team" else ":", "marker": "."}
+        axes[0].plot(frames, err, label=f"{run.name} ({learner})", **style)
+        axes[1].plot(wall[:len(err)], err, **style)
+    base_frames, base = read_scalar(Path(run_dirs[0]), "eval/ff_pd_avg_pos_err")
+    axes[0].plot(base_frames, base, ls="--", color="k", label="FF + PD")
+    axes[1].axhline(base[-1], ls="--", color="k")
+    for ax, xlabel in zip(axes, ("env frames", "trainer wall time [s]")):
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("validation AvgPosErr [m]")
+    axes[0].legend(fontsize=7)
     return _save(fig, path)
 
 
