@@ -203,7 +203,8 @@ def test_stacked_linear_is_one_linear_layer_per_agent():
     y = layer(x)
     assert y.shape == (2, 7, 3, 4)
     for i in range(3):
-        torch.testing.assert_close(y[..., i, :], torch.nn.functional.linear(x[..., i, :], layer.weight[i], layer.bias[i]))
+        expected = torch.nn.functional.linear(x[..., i, :], layer.weight[i], layer.bias[i])
+        torch.testing.assert_close(y[..., i, :], expected)
     assert layer.weight.abs().max() <= 5 ** -0.5                      # nn.Linear's init bound 1/sqrt(fan_in)
     with pytest.raises(ValueError, match="3 agents"):
         layer(torch.randn(7, 2, 5))

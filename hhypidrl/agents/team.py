@@ -4,7 +4,7 @@ stepped in one batched update.
 Each follower keeps its own networks, temperature ``alpha_i`` (toward its own target entropy),
 Adam moments and prioritised buffer; only the arithmetic is batched. Sampled minibatches of the ``N``
 buffers are stacked into one ``[B, N]`` tensordict; the actor and the critics are the list's networks
-stacked (TorchRL ``MLP``\ s of :class:`~.stacked.StackedLinear` layers, parameters ``[N, ...]``), so one
+stacked (TorchRL ``MLP`` networks of :class:`~.stacked.StackedLinear` layers, parameters ``[N, ...]``), so one
 ``SACLoss`` forward and one backward serve all followers, and one ``SoftUpdate`` moves all targets. The
 TD error ``[B, N]`` goes back to each follower's buffer as its priorities.
 
