@@ -21,14 +21,17 @@ from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
-from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate, residual_mismatch
+from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate, paired_difference, residual_mismatch
 from hhypidrl.runs import write_json
 
 
-def load_residual_policy(path: Path | None, formation: str, device):
-    """The trained follower residual (``path`` or the checkpoint shipped for ``formation``)."""
+def load_residual_policy(path: Path | None, formation: str, leader: str, device):
+    """The trained follower residual: ``path``, else the one shipped for ``formation`` behind ``leader`` (the
+    paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
-    path = path or shipped_followers_path(formation)
+    if path is None:
+        path = shipped_followers_path(formation, "formation-aware") if leader == "formation-aware" else \
+            shipped_followers_path("triangle")
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
@@ -59,7 +62,8 @@ def main(argv=None) -> dict:
                         "the pursuit leader that slows while turning (reproduces SPEC §10's figures)")
     p.add_argument("--leader-checkpoint", type=Path, default=None)
     p.add_argument("--followers", type=Path, default=None,
-                   help="follower checkpoint for hm-drl (default: the one shipped for the triangle)")
+                   help="follower checkpoint for hm-drl (default: the paper leader's triangle residual; with "
+                        "--leader formation-aware the residual shipped for --formation behind that leader)")
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
     p.add_argument("--ff-centripetal-scale", type=cli.float_in(0.0, 2.0), default=ControlConfig().ff_centripetal_scale)
@@ -79,6 +83,9 @@ def main(argv=None) -> dict:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--out", type=Path, default=None, help="folder for the figure and GIF (default: next to --json)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--paired", action="store_true",
+                   help="also run FF + PD (this config without the residual) on the same episodes and report the "
+                        "paired per-episode differences (controller - FF + PD) with 95 %% intervals")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     control = controller_config(args.controller, ControlConfig(
@@ -86,8 +93,8 @@ def main(argv=None) -> dict:
         ff_source=args.ff_source))
     policy = None
     if args.controller == "hm-drl":
-        policy = load_residual_policy(args.followers, "triangle", args.device)
-        control = policy.residual_control(control)                  # its a_scaling and residual_hold
+        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device)
+        control = policy.residual_control(control)              # its a_scaling, residual_hold and ff_source
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation),
                                 feasibility=feasibility_from_args(args))
@@ -96,16 +103,30 @@ def main(argv=None) -> dict:
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation)
     t0 = time.perf_counter()
     summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),
-                             args.episodes, policy=policy, seed=args.seed)
+                             args.episodes, policy=policy, seed=args.seed, keep_episodes=args.paired)
+    if args.paired:
+        base = config.replace(control=controller_config("ff+pd", config.control))
+        ref, _ = evaluate(lambda b: make_formation_env(base, num_envs=b, device=args.device, leader_policy=leader),
+                          args.episodes, seed=args.seed, keep_episodes=True)
+        summary["paired_vs_ff_pd"] = {k: list(paired_difference(summary, ref, k))
+                                      for k in ("avg_pos_err", "avg_dist_err")}
+        summary["ff_pd"] = {k: v for k, v in ref.items() if k != "per_episode"}
+        summary.pop("per_episode")
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
                    leader=args.leader, seed=args.seed, config=config.to_dict())
-    print(f"{args.controller} / {args.formation} / leader={args.leader}: {summary['episodes']} episodes, seed {args.seed}")
+    print(f"{args.controller} / {args.formation} / leader={args.leader}: {summary['episodes']} episodes, "
+          f"seed {args.seed}")
     print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")
     print(f"  AvgDistErr {summary['avg_dist_err']:.3f} +- {summary['avg_dist_err_ci95']:.3f} m")
     print(f"  success    {100 * summary['success_rate']:.1f} % [{100 * summary['success_rate_ci95_low']:.1f}, "
           f"{100 * summary['success_rate_ci95_high']:.1f}]  (reached {100 * summary['reached_rate']:.1f} %, "
           f"collided {100 * summary['collided_rate']:.1f} %, mean steps {summary['steps']:.1f})")
     print(f"  wall time  {summary['wall_s']:.1f} s")
+    if args.paired:
+        (dp, hp), (dd, hd) = summary["paired_vs_ff_pd"]["avg_pos_err"], summary["paired_vs_ff_pd"]["avg_dist_err"]
+        ref = summary["ff_pd"]
+        print(f"  paired vs FF + PD ({ref['avg_pos_err']:.3f} m, {ref['avg_dist_err']:.3f} m) on the same episodes: "
+              f"AvgPosErr {dp:+.4f} ± {hp:.4f} m, AvgDistErr {dd:+.4f} ± {hd:.4f} m")
     out = args.out or (args.json.parent if args.json else None)
     if out is not None and not args.no_figures:
         from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory

@@ -4,6 +4,11 @@
     python recipes/sac_followers_per.py --preset paper           # Table 5 values, 10 000 episodes
     python recipes/sac_followers_per.py --formation line --run-dir runs/f_line
     python recipes/sac_followers_per.py --run-dir runs/x --resume
+    python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
+
+The followers' learners are updated in one batched step by default (``learner=team``,
+``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
+update, and the same checkpoints, so a run folder of either resumes with the other.
 
 The leader is a frozen shipped policy: the paper's, or with ``--leader formation-aware`` the one trained
 under --formation's feasibility limit (docs/hierarchy.md). After training, ``best.pt`` is evaluated on 200 test
@@ -76,7 +81,7 @@ def main(argv=None) -> dict:
     leader_kind = args.leader or "shipped"
     if args.resume and (run_dir / "config.json").exists():          # the run's own leader and formation
         saved = json.loads((run_dir / "config.json").read_text())["env"]
-        formation = args.formation or saved["formation"]["name"]
+        formation = args.formation or saved.get("formation", {}).get("name", formation)
         if args.leader is None:
             leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
