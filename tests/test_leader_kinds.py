@@ -126,3 +126,21 @@ def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation)
     path = leader_mod.ASSETS / f"leader_{formation}.pt"
     feas = load_leader_env_config(path).feasibility
     assert feas.enabled and feas.formation.name == formation and feas.observe
+
+
+@pytest.mark.parametrize("formation", ["triangle", "line"])
+def test_formation_aware_hm_drl_picks_its_residual_and_feed_forward(formation, tmp_path):
+    """``--leader formation-aware --controller hm-drl`` uses the residual shipped for that formation and leader,
+    with the feed-forward and hold it was trained on."""
+    from hhypidrl.agents.followers import shipped_followers_path
+    path = Path(__file__).resolve().parent.parent / "recipes" / "evaluate_followers.py"
+    spec = importlib.util.spec_from_file_location("evaluate_followers_recipe", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert shipped_followers_path(formation, "formation-aware").name == f"followers_{formation}_fa.pt"
+    out = mod.main(["--leader", "formation-aware", "--formation", formation, "--controller", "hm-drl",
+                    "--episodes", "2", "--no-figures", "--paired", "--json", str(tmp_path / "e.json")])
+    control = out["config"]["control"]
+    assert control["ff_source"] == "intent" and control["residual_hold"] == 3 and control["use_rl"]
+    assert out["config"]["feasibility"]["enabled"] and out["config"]["feasibility"]["formation"]["name"] == formation
+    assert set(out["paired_vs_ff_pd"]) == {"avg_pos_err", "avg_dist_err"}
