@@ -1,6 +1,6 @@
 """Train the HM-DRL residual: one SAC + prioritised-replay learner per follower (paper Algorithm 1).
 
-    python recipes/sac_followers_per.py                          # quick preset, triangle, ~15 min on 2 cores
+    python recipes/sac_followers_per.py                          # quick preset, triangle, 220 544 frames: ~10 min
     python recipes/sac_followers_per.py --preset paper           # Table 5 values, 10 000 episodes
     python recipes/sac_followers_per.py --formation line --run-dir runs/f_line
     python recipes/sac_followers_per.py --run-dir runs/x --resume
