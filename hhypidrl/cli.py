@@ -13,32 +13,30 @@ from .config import ConfigError
 SEED_MAX = 2 ** 32 - 1
 
 
-def int_in(lo: int, hi: int) -> Callable[[str], int]:
-    """An argparse ``type``: an integer in ``[lo, hi]`` (argparse names the flag in its error)."""
-    def parse(text: str) -> int:
+def _number_in(cast, what: str, lo, hi) -> Callable[[str], float]:
+    """An argparse ``type``: a ``cast`` value in ``[lo, hi]`` (argparse names the flag in its error)."""
+    def parse(text: str):
         try:
-            value = int(text)
+            value = cast(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {text!r}") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {value}")
+            raise argparse.ArgumentTypeError(f"must be {what} in [{lo}, {hi}], got {text!r}") from None
+        if not lo <= value <= hi:                      # also refuses nan and inf for floats
+            shown = value if cast is int else text
+            raise argparse.ArgumentTypeError(f"must be {'in' if cast is int else 'a finite number in'} "
+                                             f"[{lo}, {hi}], got {shown}")
         return value
-    parse.__name__ = "integer"
+    parse.__name__ = "integer" if cast is int else "number"
     return parse
+
+
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``[lo, hi]``."""
+    return _number_in(int, "an integer", lo, hi)
 
 
 def float_in(lo: float, hi: float) -> Callable[[str], float]:
     """An argparse ``type``: a finite number in ``[lo, hi]``."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number in [{lo}, {hi}], got {text!r}") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"must be a finite number in [{lo}, {hi}], got {text}")
-        return value
-    parse.__name__ = "number"
-    return parse
+    return _number_in(float, "a number", lo, hi)
 
 
 seed_type = int_in(0, SEED_MAX)
