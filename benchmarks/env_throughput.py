@@ -32,7 +32,7 @@ from tensordict.nn import TensorDictModule
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.envs import AckermannNavEnv, FormationEnv, make_formation_env, make_leader_env
-from hhypidrl.formation_eval import ZeroResidual
+from hhypidrl.follower_eval import ZeroResidual
 
 try:
     from numpy_formation_env import NumpyFormationEnv

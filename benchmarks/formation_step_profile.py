@@ -27,7 +27,7 @@ from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.envs import make_formation_env
 from hhypidrl.envs._reset_merge import merge_reset_rows, partial_reset_rows
-from hhypidrl.formation_eval import ZeroResidual
+from hhypidrl.follower_eval import ZeroResidual
 
 
 def timed(fn, calls: int, repeats: int) -> float:

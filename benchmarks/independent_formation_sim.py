@@ -284,7 +284,7 @@ def crosscheck(o):
     from hhypidrl.agents.scripted import PursuitLeader
     from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig
     from hhypidrl.envs import FormationEnv
-    from hhypidrl.formation_eval import run_episodes
+    from hhypidrl.follower_eval import run_episodes
     ctrl = ControlConfig(derivative=o.derivative, ff_signs=o.ff_signs, ff_centripetal_scale=o.cen_scale, kd=o.kd,
                          kp=o.kp, use_ff=o.ff, use_pd=True, use_rl=False)
     cfg = FormationEnvConfig(formation=FormationConfig(name=o.formation), control=ctrl,

@@ -2,7 +2,7 @@
 
 :class:`PreviewResidual` knows the leader's next move, :class:`OpenLoopResidual` replays a sequence planned on the
 leader's whole path (:func:`hhypidrl.oracle.plan_residual`). Both are TensorDict modules writing
-``("followers", "action")`` like the learned residual, beside :class:`hhypidrl.formation_eval.DampingResidual`;
+``("followers", "action")`` like the learned residual, beside :class:`hhypidrl.follower_eval.DampingResidual`;
 ``recipes/tracking_bound.py`` measures them.
 """
 from __future__ import annotations

@@ -33,7 +33,7 @@ from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FormationConfig
 from hhypidrl.config.base import parse_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
-from hhypidrl.formation_eval import evaluate
+from hhypidrl.follower_eval import evaluate
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 from hhypidrl.sweeps import Run, grid, read_result, run_study

@@ -21,7 +21,7 @@ from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
-from hhypidrl.formation_eval import CONTROLLERS, controller_config, evaluate, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, paired_difference, residual_mismatch
 from hhypidrl.runs import write_json
 
 

@@ -19,7 +19,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
 from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
-from hhypidrl.evaluation import evaluate_leader, leader_episode_stats
+from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
 

@@ -19,7 +19,7 @@ from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
-from hhypidrl.formation_eval import controller_config, evaluate
+from hhypidrl.follower_eval import controller_config, evaluate
 
 
 

@@ -21,7 +21,7 @@ import torch
 from hhypidrl.agents.leader import make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
-from hhypidrl.formation_eval import controller_config, evaluate
+from hhypidrl.follower_eval import controller_config, evaluate
 
 KEYS = ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "avg_dist_err_ci95", "success_rate",
         "success_rate_ci95_low", "success_rate_ci95_high", "reached_rate", "collided_rate", "steps", "steps_ci95")

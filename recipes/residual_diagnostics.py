@@ -6,7 +6,7 @@
 Part 1 (always), shipped leader, deterministic, nominal: on the test episodes (``--episodes`` from
 ``--seed``) and on the trainers' validation episodes (100 from seed 12345), for triangle and line:
 FF + PD; the learned residual ``--followers`` (default: the shipped one);
-FF + PD plus the hand-written :class:`~hhypidrl.formation_eval.DampingResidual`
+FF + PD plus the hand-written :class:`~hhypidrl.follower_eval.DampingResidual`
 ``a = clip(-c e_dot, -1, 1)`` for each ``--damping c``, and ``a = clip(k e - c e_dot, -1, 1)`` for each
 ``--linear k:c``; FF + PD with other gains (``--gains kp:kd``); each with its paired difference to FF + PD on the
 same test episodes (mean and 95 % interval of the per-episode differences).
@@ -37,7 +37,7 @@ from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
-from hhypidrl.formation_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
+from hhypidrl.follower_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.training.base import committed_checkpoint, trainer_state

@@ -31,7 +31,7 @@ from hhypidrl.config import FormationConfig, FormationEnvConfig
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
-from hhypidrl.formation_eval import controller_config, evaluate, formation_label, residual_mismatch
+from hhypidrl.follower_eval import controller_config, evaluate, formation_label, residual_mismatch
 from hhypidrl.plotting.followers import follower_run_figures
 from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
 from hhypidrl.runs import LOGGERS, write_json

@@ -32,7 +32,7 @@ from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import (LEADER_PRESETS, ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig,
                              LeaderRewardConfig)
 from hhypidrl.config.base import parse_overrides
-from hhypidrl.evaluation import evaluate_leader
+from hhypidrl.leader_eval import evaluate_leader
 from hhypidrl.plotting.leader import leader_run_figures
 from hhypidrl.runs import LOGGERS, write_json
 from hhypidrl.training.leader import LeaderTrainer

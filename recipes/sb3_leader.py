@@ -8,7 +8,7 @@ The proof that the Gymnasium export is a real environment: an outside learner, f
 timesteps, so a rerun does the same work on any machine; the wall time is reported. During training
 the deterministic policy is scored every ``--eval-every`` timesteps on ``--eval-episodes`` validation
 episodes (seed 12345, as our trainer does) and the best model is kept (RL Zoo's EvalCallback rule:
-higher success, then fewer steps). The kept model is then evaluated by ``hhypidrl.evaluation`` on the
+higher success, then fewer steps). The kept model is then evaluated by ``hhypidrl.leader_eval`` on the
 200 test episodes of seed 0 that ``recipes/evaluate_leader.py`` uses for the shipped leader.
 
 The run folder holds config.json, logs/ (SB3's progress.csv, and TensorBoard events with
@@ -31,7 +31,7 @@ from stable_baselines3.common.logger import configure
 from tqdm.auto import tqdm
 
 from hhypidrl.config import LeaderEnvConfig
-from hhypidrl.evaluation import evaluate_leader, leader_episode_stats, leader_rollout, summarize_leader
+from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats, leader_rollout, summarize_leader
 from hhypidrl.gym import LEADER_NAV_ID
 from hhypidrl.gym.sb3 import SB3Policy
 from hhypidrl.plotting.leader import fig_test_trajectories

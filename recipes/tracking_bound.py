@@ -34,7 +34,7 @@ from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
-from hhypidrl.formation_eval import ZeroResidual, evaluate
+from hhypidrl.follower_eval import ZeroResidual, evaluate
 from hhypidrl.kinematics import yaw_rate
 from hhypidrl.oracle import plan_residual, tracking_bounds
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual

@@ -17,8 +17,8 @@ from hhypidrl.config import (ConfigError, ControlConfig, FollowerConfig, Formati
 from hhypidrl.config.base import with_overrides
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import AckermannNavEnv, make_formation_env
-from hhypidrl.evaluation import evaluate_leader
-from hhypidrl.formation_eval import evaluate
+from hhypidrl.leader_eval import evaluate_leader
+from hhypidrl.follower_eval import evaluate
 from hhypidrl.training.base import RunFolderBusy
 from hhypidrl.training.leader import LeaderTrainer
 

@@ -13,7 +13,7 @@ from hhypidrl.envs import AckermannNavEnv, FormationEnv, make_leader_env
 from hhypidrl.envs._reset_merge import RowMergeTransformedEnv
 from hhypidrl.feasibility import (curvature_interval, least_speed_factor, limit_features, limit_leader_action,
                                   slot_speeds, speed_factor, steering_interval, yaw_rate_interval)
-from hhypidrl.formation_eval import ZeroResidual
+from hhypidrl.follower_eval import ZeroResidual
 from hhypidrl.formations import named_offsets
 from hhypidrl.transforms import FeasibilityObservation, LeaderFeasibility, LeaderObservationNorm
 

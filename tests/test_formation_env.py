@@ -151,7 +151,7 @@ def test_damping_residual_cancels_part_of_the_derivative_gain():
     from tensordict import TensorDict
     from hhypidrl.control import hm_drl_command
     from hhypidrl.config import ControlConfig, FollowerConfig
-    from hhypidrl.formation_eval import DampingResidual
+    from hhypidrl.follower_eval import DampingResidual
     rate = torch.tensor([[[0.3, -0.2], [2.0, -5.0], [0.0, 0.1]]])
     td = DampingResidual(0.5)(TensorDict({"followers": TensorDict(error_rate=rate, batch_size=[1, 3])}, batch_size=[1]))
     action = td["followers", "action"]

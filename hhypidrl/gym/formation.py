@@ -23,7 +23,7 @@ from ..config import FormationConfig, FormationEnvConfig
 from ..config.disturbance import disturbance_preset
 from ..envs.factory import make_formation_env
 from ..envs.formation import FOLLOWER_REWARD_TERMS, GROUP
-from ..formation_eval import controller_config
+from ..follower_eval import controller_config
 from ._driver import TorchEnvDriver, draw_seed, to_numpy
 
 #: the residual tasks (the learned cases of paper Table 7, recipes/ablation.py): the parts of the

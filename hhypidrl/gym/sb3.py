@@ -1,4 +1,4 @@
-"""Stable-Baselines3 models as TensorDict policies, so our evaluator (:mod:`hhypidrl.evaluation`) scores them
+"""Stable-Baselines3 models as TensorDict policies, so our evaluator (:mod:`hhypidrl.leader_eval`) scores them
 on the same seeded episodes as our own agents. SB3 itself is only needed to build the model."""
 from __future__ import annotations
 

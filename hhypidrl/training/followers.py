@@ -21,7 +21,7 @@ from ..config import FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..envs.formation import FOLLOWER_REWARD_TERMS
-from ..formation_eval import controller_config, evaluate
+from ..follower_eval import controller_config, evaluate
 from ..formations import formation_offsets
 from ..metrics import episode_metrics
 from ..observations import follower_obs_dim

@@ -14,7 +14,7 @@ from ..agents.sac import SACAgent, make_sac_agent
 from ..config import LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
 from ..envs.leader import REWARD_TERMS
-from ..evaluation import leader_episode_stats, leader_rollout, summarize_leader
+from ..leader_eval import leader_episode_stats, leader_rollout, summarize_leader
 from ..observations import leader_obs_dim
 from .base import OffPolicyTrainer
 

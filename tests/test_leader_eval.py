@@ -6,7 +6,7 @@ from tensordict.nn import TensorDictModule
 
 from hhypidrl.config import LeaderConfig, WorldConfig
 from hhypidrl.envs import make_leader_env
-from hhypidrl.evaluation import evaluate_leader, first_episode_mask, leader_episode_stats, straight_line_steps
+from hhypidrl.leader_eval import evaluate_leader, first_episode_mask, leader_episode_stats, straight_line_steps
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.stats import mean_ci, proportion_ci, t_quantile
 
@@ -75,7 +75,7 @@ def test_early_stopping_rollout_matches_the_full_horizon():
 
 
 def test_paired_difference_uses_the_same_episodes():
-    from hhypidrl.formation_eval import paired_difference
+    from hhypidrl.follower_eval import paired_difference
     a = {"per_episode": {"avg_pos_err": [1.0, 2.0, 3.0, 4.0]}}
     b = {"per_episode": {"avg_pos_err": [0.5, 1.5, 2.5, 3.0]}}
     mean, half = paired_difference(a, b)

@@ -1,4 +1,4 @@
-"""Deterministic batched evaluation of a leader policy (paper Table 3 analogue)."""
+"""Leader-layer evaluation: deterministic batched episodes of a leader policy alone (paper Table 3 analogue)."""
 from __future__ import annotations
 
 import math

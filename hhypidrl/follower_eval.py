@@ -1,4 +1,4 @@
-"""Evaluation of formation controllers over B parallel episodes (SPEC §8 protocol)."""
+"""Follower-layer evaluation: formation controllers behind a frozen leader, B parallel episodes (SPEC §8)."""
 from __future__ import annotations
 
 import time
