@@ -4,6 +4,7 @@
     python recipes/evaluate_followers.py --controller pd --formation line --leader pursuit
     python recipes/evaluate_followers.py --controller ff+pd --formation line --kappa 0.9 --ff-source intent
     python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware --ff-source intent
+    python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -19,7 +20,8 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
-from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
+from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
+                             FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, paired_difference, residual_mismatch
 from hhypidrl.runs import write_json
@@ -78,6 +80,8 @@ def main(argv=None) -> dict:
                         "the one --leader-checkpoint was trained with)")
     p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
                    help="what yields when the leader's command is infeasible (with --kappa)")
+    p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal",
+                   help="disturbance preset of the test episodes (docs/disturbances.md)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--json", type=Path, default=None)
@@ -97,7 +101,8 @@ def main(argv=None) -> dict:
         control = policy.residual_control(control)              # its a_scaling, residual_hold and ff_source
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation),
-                                feasibility=feasibility_from_args(args))
+                                feasibility=feasibility_from_args(args),
+                                disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := residual_mismatch(policy.env_config, config)):
         raise SystemExit(f"error: {why}")
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation)
@@ -113,9 +118,9 @@ def main(argv=None) -> dict:
         summary["ff_pd"] = {k: v for k, v in ref.items() if k != "per_episode"}
         summary.pop("per_episode")
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
-                   leader=args.leader, seed=args.seed, config=config.to_dict())
-    print(f"{args.controller} / {args.formation} / leader={args.leader}: {summary['episodes']} episodes, "
-          f"seed {args.seed}")
+                   leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict())
+    print(f"{args.controller} / {args.formation} / leader={args.leader} / {args.disturbance}: "
+          f"{summary['episodes']} episodes, seed {args.seed}")
     print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")
     print(f"  AvgDistErr {summary['avg_dist_err']:.3f} +- {summary['avg_dist_err_ci95']:.3f} m")
     print(f"  success    {100 * summary['success_rate']:.1f} % [{100 * summary['success_rate_ci95_low']:.1f}, "

@@ -3,6 +3,7 @@
     python recipes/sac_followers_per.py                          # quick preset, triangle, 220 544 frames: ~10 min
     python recipes/sac_followers_per.py --preset paper           # Table 5 values, 10 000 episodes
     python recipes/sac_followers_per.py --formation line --run-dir runs/f_line
+    python recipes/sac_followers_per.py --disturbance disturbed    # train and test under docs/disturbances.md's mix
     python recipes/sac_followers_per.py --run-dir runs/x --resume
     python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
 
@@ -27,7 +28,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
-from hhypidrl.config import FormationConfig, FormationEnvConfig
+from hhypidrl.config import DISTURBANCE_PRESETS, FormationConfig, FormationEnvConfig, disturbance_preset
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
@@ -45,6 +46,8 @@ def parse_args(argv=None):
     p.add_argument("--leader", choices=("shipped", "formation-aware"), default=None,
                    help="the frozen leader: the paper's (default) or the one shipped for --formation, trained with "
                         "its feasibility limit, which the env then applies (a resumed run keeps its leader)")
+    p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
+                   help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -85,14 +88,15 @@ def main(argv=None) -> dict:
         if args.leader is None:
             leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
-                              feasibility=leader_feasibility(leader_kind, formation=formation))
+                              feasibility=leader_feasibility(leader_kind, formation=formation),
+                              disturbance=disturbance_preset(args.disturbance or "nominal"))
     env_cfg = with_overrides(base, parse_overrides(args.env_set))
     leader = make_leader_policy(leader_kind, device=args.device, formation=formation)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
             given["train"] = train_cfg.to_dict()
-        if args.formation is not None or args.env_set:
+        if args.formation is not None or args.env_set or args.disturbance is not None:
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,

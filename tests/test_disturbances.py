@@ -3,6 +3,7 @@ import math
 
 import pytest
 import torch
+from torchrl.envs.utils import check_env_specs
 
 from hhypidrl import disturbances as dist
 from hhypidrl.agents.scripted import PursuitLeader
@@ -167,3 +168,40 @@ def test_leader_noise_has_the_documented_std():
     dv = sensed[..., 3] - ro["next", "leader_speed"][..., 0]
     for err, std in ((sensed[..., :2] - pose[..., :2], 0.02), (wrap_angle(sensed[..., 2] - pose[..., 2]), 0.01), (dv, 0.05)):
         assert abs(float(err.std()) - std) < 0.1 * std and abs(float(err.mean())) < 0.1 * std
+
+
+def test_intent_broadcast_arrives_late_by_the_leader_delay():
+    """With the intent feed-forward the leader's commanded step shares the message's link: at step ``t`` the
+    followers move with the slot velocity of the command issued at ``t - k``, rotated by the heading sensed then
+    (closed form: ``v e_x + (sin(w dt) J r + (cos(w dt) - 1) r) / dt``); before ``k`` steps nothing has arrived."""
+    from hhypidrl.config import ControlConfig, FollowerConfig
+    from hhypidrl.formations import named_offsets
+    k, dt, wheelbase = 2, 0.1, 0.5
+    cfg = FormationEnvConfig(control=ControlConfig(use_pd=False, use_rl=False, ff_source="intent"),
+                             follower=FollowerConfig(max_speed=100.0), disturbance=DisturbanceConfig(leader_delay=k))
+    env = FormationEnv(cfg, batch_size=[3], seed=5, leader_policy=PursuitLeader())
+    assert "leader_intent_history" in env.observation_spec.keys()
+    check_env_specs(env)
+    ro = _rollout(env, steps=25)
+    v_cmd = ro["next", "leader_speed"][..., 0].double()
+    w_cmd = v_cmd * torch.tan(ro["next", "leader_steer"][..., 0].double()) / wheelbase
+    theta = ro["leader_pose"][..., 2].double()
+    r = torch.tensor(named_offsets("triangle"), dtype=torch.float64)
+    vel = ro["next", "followers", "velocity"].double()
+    assert vel[:, :k].abs().max() < 1e-6
+    for t in range(k, 25):
+        v, w, th = v_cmd[:, t - k, None, None], w_cmd[:, t - k, None, None], theta[:, t - k, None]
+        jr = torch.stack((-r[:, 1], r[:, 0]), -1)
+        local = torch.stack((v[..., 0].expand(3, 3), torch.zeros(3, 3, dtype=torch.float64)), -1)
+        local = local + (torch.sin(w * dt) * jr + (torch.cos(w * dt) - 1.0) * r) / dt
+        c, s = torch.cos(th), torch.sin(th)
+        world = torch.stack((c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1]), -1)
+        assert torch.allclose(vel[:, t], world, atol=1e-4), t
+
+
+def test_intent_without_sensing_or_backward_ff_adds_no_link_state():
+    from hhypidrl.config import ControlConfig
+    intent = FormationEnvConfig(control=ControlConfig(ff_source="intent"))
+    assert "leader_intent_history" not in FormationEnv(intent, batch_size=[2]).observation_spec.keys()
+    delayed = FormationEnvConfig(disturbance=DisturbanceConfig(leader_delay=1))
+    assert "leader_intent_history" not in FormationEnv(delayed, batch_size=[2]).observation_spec.keys()

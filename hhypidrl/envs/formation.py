@@ -30,8 +30,10 @@ With follower actuation disturbances on (``config.disturbance``, docs/disturbanc
 then computed from it, while ``desired_position``, ``position_error`` and rewards stay true).
 With ``config.feasibility.enabled`` the leader's action is limited (:class:`hhypidrl.transforms.LeaderFeasibility`)
 so that every slot of ``feasibility.formation`` stays at most ``kappa v_f,max`` fast; with
-``control.ff_source = "intent"`` the followers' feed-forward uses the leader's commanded step (its true
-``v_{t+1}``, ``omega_{t+1}``, as if broadcast; leader sensing disturbances do not touch it).
+``control.ff_source = "intent"`` the followers' feed-forward uses the leader's commanded step (its
+``v_{t+1}``, ``omega_{t+1}``, broadcast). The broadcast shares the leader message's link: with leader sensing
+disturbances on it arrives ``leader_delay`` steps late (no noise: it is a digital command), kept in
+``leader_intent_history [B, K+1, 2]`` (``(v, omega)`` commanded, newest first; zeros at reset, the leader at rest).
 """
 from __future__ import annotations
 
@@ -98,6 +100,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.leader_limit, self.leader_limit_features = self._make_feasibility()
         d = self.config.disturbance
         self._actuation, self._sensing = d.actuation_enabled, d.sensing_enabled
+        self._intent_link = self._sensing and self.config.control.ff_source == "intent"
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
         self.rng = torch.Generator()
         self._make_specs()
@@ -146,6 +149,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._sensing:
             extra["leader_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 4)
             extra["leader_sensed"] = flt(*bs, len(dist.SENSED_FIELDS))
+        if self._intent_link:
+            extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2)
         self.full_observation_spec = Composite(
             leader_pose=flt(*bs, 3), leader_speed=flt(*bs, 1), leader_steer=flt(*bs, 1), leader_target=flt(*bs, 2),
             leader_omega=flt(*bs, 1), leader_alpha=flt(*bs, 1), leader_accel=flt(*bs, 1),
@@ -226,6 +231,8 @@ class FormationEnv(RowResetMerge, EnvBase):
             root["leader_history"] = msg.unsqueeze(1).expand(k, d.leader_delay + 1, 4).clone()
             root["leader_sensed"] = dist.sensed_leader_state(self._sense(dist.delayed(root["leader_history"])), None,
                                                              self.config.world.dt)
+        if self._intent_link:
+            root["leader_intent_history"] = torch.zeros(k, d.leader_delay + 1, 2, device=dev)
         return root, group
 
     def _sense(self, message: torch.Tensor) -> torch.Tensor:
@@ -294,15 +301,23 @@ class FormationEnv(RowResetMerge, EnvBase):
         x, y, th, v1, phi1 = self.leader_move(pose, v, phi, self.leader_action(tensordict.get("leader_observation"),
                                                                                phi))
         # followers: command from the state at t (as sensed, with leader sensing disturbances) and, with the
-        # intent feed-forward, the leader's commanded step
+        # intent feed-forward, the leader's commanded step (as received over the link: late by the delay)
+        d_root, d_group = {}, {}
         s = tensordict.get("leader_sensed") if self._sensing else None
         lead_c = (pose[:, 2], v, omega, alpha) if s is None else (s[:, 2], s[:, 3], s[:, 4], s[:, 5])
+        intent = (None, None)
+        if cfg.control.ff_source == "intent":
+            commanded = torch.stack((v1, yaw_rate(v1, phi1, lead.wheelbase)), -1)
+            if self._intent_link:
+                d_root["leader_intent_history"] = dist.push_history(tensordict.get("leader_intent_history"),
+                                                                    commanded)
+                commanded = dist.delayed(d_root["leader_intent_history"])
+            intent = (commanded[:, 0], commanded[:, 1])
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
-                             leader_v_next=v1, omega_next=yaw_rate(v1, phi1, lead.wheelbase))
+                             leader_v_next=intent[0], omega_next=intent[1])
         vel = cmd["v_world"]
-        d_root, d_group = {}, {}
         if self._actuation:
             vel, d_group = self._actuate(vel, tensordict)
             d_root["drift"] = tensordict.get("drift")
