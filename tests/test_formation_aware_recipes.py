@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from hhypidrl.agents.leader import load_leader_env_config, load_leader_policy
-from hhypidrl.config import ConfigError
+from hhypidrl.config import ConfigError, disturbance_preset
 
 
 def _recipe(name):
@@ -61,3 +61,13 @@ def test_evaluate_followers_kappa_and_hierarchy_table(tmp_path):
     assert {r["ff_source"] for r in res["rows"]} == {"backward", "intent"}
     md = (tmp_path / "hierarchy.md").read_text()
     assert "κ = 0.9, speed gives way" in md and "κ = 0.7" in md
+
+
+def test_evaluate_followers_disturbance_preset_reaches_the_env_and_the_intent_is_late():
+    out = evaluate_followers.main(["--formation", "triangle", "--leader", "pursuit", "--ff-source", "intent",
+                                   "--disturbance", "disturbed", "--episodes", "4", "--no-figures"])
+    assert out["disturbance"] == "disturbed"
+    assert out["config"]["disturbance"] == disturbance_preset("disturbed").to_dict()
+    nominal = evaluate_followers.main(["--formation", "triangle", "--leader", "pursuit", "--ff-source", "intent",
+                                       "--episodes", "4", "--no-figures"])
+    assert out["avg_pos_err"] > nominal["avg_pos_err"] + 0.1     # the 1-step delay alone costs ~v dt = 0.3 m
