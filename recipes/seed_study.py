@@ -1,0 +1,119 @@
+"""HM-DRL over training seeds against FF + PD, paired on the same test episodes (issue 12, part 6).
+
+    python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \
+        --leader formation-aware --disturbance disturbed --episodes 200 --seed 0 --out docs/results/x
+
+Each checkpoint (one per training seed) is tested on the same ``--episodes`` episodes from ``--seed`` with its own
+residual settings (``a_scaling``, ``residual_hold``, ``ff_source``), beside FF + PD with the same feed-forward on
+the same episodes. Writes ``seeds.json`` (every checkpoint's summary and paired differences, and the mean with a
+95 % Student-t interval over the checkpoints) and ``seeds.md`` (a table) into ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from hhypidrl import cli
+from hhypidrl.agents.followers import load_follower_policy
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.config import DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig, disturbance_preset
+from hhypidrl.envs import make_formation_env
+from hhypidrl.follower_eval import controller_config, evaluate, paired_difference, residual_mismatch
+from hhypidrl.runs import write_json
+from hhypidrl.stats import mean_ci
+
+METRICS = ("avg_pos_err", "avg_dist_err", "success_rate")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--followers", type=Path, nargs="+", required=True, help="one best.pt per training seed")
+    p.add_argument("--formation", default="triangle")
+    p.add_argument("--leader", choices=LEADER_KINDS, default="formation-aware")
+    p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--threads", type=cli.threads_type, default=1)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", type=Path, required=True)
+    return p.parse_args(argv)
+
+
+def over_seeds(rows: list[dict]) -> dict:
+    """Mean and 95 % t-interval over checkpoints of each metric and each paired difference."""
+    agg = {}
+    for key in METRICS:
+        agg[key] = mean_ci([r["hm-drl"][key] for r in rows], dist="t")
+        agg[f"ff_pd_{key}"] = mean_ci([r["ff+pd"][key] for r in rows], dist="t")
+    for key in ("avg_pos_err", "avg_dist_err"):
+        agg[f"paired_{key}"] = mean_ci([r["paired"][key][0] for r in rows], dist="t")
+    return agg
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    for path in args.followers:
+        if not path.exists():
+            raise SystemExit(f"error: --followers: {path} does not exist")
+    leader = make_leader_policy(args.leader, device=args.device, formation=args.formation)
+    base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
+                              feasibility=leader_feasibility(args.leader, formation=args.formation),
+                              disturbance=disturbance_preset(args.disturbance))
+    t0, rows = time.perf_counter(), []
+    for path in args.followers:
+        policy = load_follower_policy(path, device=args.device)
+        cfg = base.replace(control=policy.residual_control(ControlConfig()))
+        if why := residual_mismatch(policy.env_config, cfg):
+            raise SystemExit(f"error: {path}: {why}")
+        ref_cfg = cfg.replace(control=controller_config("ff+pd", cfg.control))
+        res = {}
+        for name, c, pol in (("hm-drl", cfg, policy), ("ff+pd", ref_cfg, None)):
+            res[name], _ = evaluate(lambda b, c=c: make_formation_env(c, num_envs=b, device=args.device,
+                                                                      leader_policy=leader),
+                                    args.episodes, policy=pol, seed=args.seed, keep_episodes=True)
+        paired = {k: list(paired_difference(res["hm-drl"], res["ff+pd"], k)) for k in ("avg_pos_err", "avg_dist_err")}
+        for r in res.values():
+            r.pop("per_episode")
+        trained = policy.env_config or {}
+        rows.append({"checkpoint": str(path), "ff_source": cfg.control.ff_source,
+                     "residual_hold": cfg.control.residual_hold, "trained_disturbance": trained.get("disturbance"),
+                     **res, "paired": paired})
+    summary = {"formation": args.formation, "leader": args.leader, "disturbance": args.disturbance,
+               "episodes": args.episodes, "seed": args.seed,
+               "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,
+               "wall_s": time.perf_counter() - t0}
+    write_json(summary, args.out / "seeds.json")
+    (args.out / "seeds.md").write_text(table(summary))
+    print(table(summary))
+    return summary
+
+
+def table(s: dict) -> str:
+    head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {s['leader']}, {s['disturbance']}, {s['episodes']} test "
+            f"episodes from seed {s['seed']}\n\n"
+            "| checkpoint | AvgPosErr [m] | AvgDistErr [m] | success | FF + PD AvgPosErr / AvgDistErr [m] | "
+            "paired HM-DRL − FF + PD, AvgPosErr / AvgDistErr [m] |\n|---|---|---|---|---|---|\n")
+    lines = []
+    for r in s["rows"]:
+        h, b, p = r["hm-drl"], r["ff+pd"], r["paired"]
+        lines.append(f"| {r['checkpoint']} | {h['avg_pos_err']:.4f} | {h['avg_dist_err']:.4f} | "
+                     f"{100 * h['success_rate']:.1f} % | {b['avg_pos_err']:.4f} / {b['avg_dist_err']:.4f} | "
+                     f"{p['avg_pos_err'][0]:+.4f} ± {p['avg_pos_err'][1]:.4f} / "
+                     f"{p['avg_dist_err'][0]:+.4f} ± {p['avg_dist_err'][1]:.4f} |")
+    out = head + "\n".join(lines) + "\n"
+    if (a := s["over_seeds"]) is not None:
+        f = lambda k, d=4: f"{a[k][0]:.{d}f} ± {a[k][1]:.{d}f}"  # noqa: E731
+        out += (f"\nOver the {len(s['rows'])} checkpoints (mean ± 95 % t-interval): AvgPosErr {f('avg_pos_err')} m, "
+                f"AvgDistErr {f('avg_dist_err')} m, success {f('success_rate', 3)}; FF + PD {f('ff_pd_avg_pos_err')} / "
+                f"{f('ff_pd_avg_dist_err')} m; HM-DRL − FF + PD {a['paired_avg_pos_err'][0]:+.4f} ± "
+                f"{a['paired_avg_pos_err'][1]:.4f} m (AvgPosErr), {a['paired_avg_dist_err'][0]:+.4f} ± "
+                f"{a['paired_avg_dist_err'][1]:.4f} m (AvgDistErr).\n")
+    return out
+
+
+if __name__ == "__main__":
+    cli.run(main)

@@ -1,0 +1,37 @@
+"""recipes/seed_study.py: HM-DRL over training seeds, paired with FF + PD on the same episodes."""
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ASSETS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets"
+
+
+def _recipe(name):
+    path = Path(__file__).resolve().parents[1] / "recipes" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exact(tmp_path):
+    ckpt = ASSETS / "followers_line_fa.pt"
+    out = _recipe("seed_study").main(["--followers", str(ckpt), str(ckpt), "--formation", "line",
+                                      "--disturbance", "disturbed", "--episodes", "6", "--out", str(tmp_path)])
+    ref = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "line", "--controller",
+                                              "hm-drl", "--disturbance", "disturbed", "--episodes", "6",
+                                              "--paired", "--no-figures"])
+    row = out["rows"][0]
+    assert row["ff_source"] == "intent" and row["residual_hold"] == 3
+    assert row["hm-drl"]["avg_pos_err"] == pytest.approx(ref["avg_pos_err"], rel=1e-6)
+    assert row["ff+pd"]["avg_pos_err"] == pytest.approx(ref["ff_pd"]["avg_pos_err"], rel=1e-6)
+    assert row["paired"]["avg_pos_err"][0] == pytest.approx(ref["paired_vs_ff_pd"]["avg_pos_err"][0], abs=1e-7)
+    mean, half = out["over_seeds"]["avg_pos_err"]
+    assert mean == pytest.approx(row["hm-drl"]["avg_pos_err"]) and half == pytest.approx(0.0, abs=1e-12)
+    assert (tmp_path / "seeds.json").exists() and "Over the 2 checkpoints" in (tmp_path / "seeds.md").read_text()
+
+
+def test_missing_checkpoint_is_one_clear_line(tmp_path):
+    with pytest.raises(SystemExit, match="--followers: .*nope.pt does not exist"):
+        _recipe("seed_study").main(["--followers", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o")])
