@@ -129,7 +129,7 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     ``env_factory(num_envs)`` builds an env; chunk ``k`` is seeded ``seed + k``. Returns the
     summary (means with 95 % intervals, see :func:`hhypidrl.metrics.summarize`) and the first
     chunk's trajectory. ``keep_episodes`` adds ``summary["per_episode"]``: each episode's
-    ``avg_pos_err``, ``avg_dist_err`` and ``success`` as lists, for paired comparisons of
+    ``avg_pos_err``, ``avg_dist_err``, ``success``, ``steps`` and ``reached`` as lists, for paired comparisons of
     controllers on the same seeded episodes.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -149,7 +149,8 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     summary = summarize(merged)
     summary["rollout_wall_s"] = wall
     if keep_episodes:
-        summary["per_episode"] = {k: merged[k].tolist() for k in ("avg_pos_err", "avg_dist_err", "success")}
+        summary["per_episode"] = {k: merged[k].tolist() for k in ("avg_pos_err", "avg_dist_err", "success", "steps",
+                                                                  "reached")}
     return summary, traj
 
 

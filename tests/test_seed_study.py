@@ -1,4 +1,4 @@
-"""recipes/seed_study.py: HM-DRL over training seeds, paired with FF + PD on the same episodes."""
+"""recipes/seed_study.py and recipes/compare_hierarchies.py: controllers paired on the same test episodes."""
 import importlib.util
 from pathlib import Path
 
@@ -35,3 +35,24 @@ def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exac
 def test_missing_checkpoint_is_one_clear_line(tmp_path):
     with pytest.raises(SystemExit, match="--followers: .*nope.pt does not exist"):
         _recipe("seed_study").main(["--followers", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o")])
+
+
+def test_compare_hierarchies_pairs_the_same_episodes(tmp_path):
+    out = _recipe("compare_hierarchies").main(["--formations", "line", "--conditions", "nominal", "--episodes", "5",
+                                               "--out", str(tmp_path)])
+    cell = out["cells"][0]
+    fa, paper = cell["formation-aware"], cell["paper"]
+    assert fa["ff_source"] == "intent" and paper["ff_source"] == "backward"
+    assert paper["residual"].endswith("followers_triangle.pt") and fa["residual"].endswith("followers_line_fa.pt")
+    d = cell["paired"]["hm-drl: formation-aware - paper"]["avg_pos_err"][0]
+    assert d == pytest.approx(fa["hm-drl"]["avg_pos_err"] - paper["hm-drl"]["avg_pos_err"], abs=1e-6)
+    d = cell["paired"]["formation-aware: hm-drl - ff+pd"]["avg_pos_err"][0]
+    assert d == pytest.approx(fa["hm-drl"]["avg_pos_err"] - fa["ff+pd"]["avg_pos_err"], abs=1e-6)
+    assert "line, nominal" in (tmp_path / "hierarchies.md").read_text()
+
+
+@pytest.mark.parametrize("arg, message", [("line", "expected FORMATION:PATH"), ("line:/nope.pt", "does not exist")])
+def test_compare_hierarchies_bad_residual_argument(arg, message, capsys):
+    with pytest.raises(SystemExit):
+        _recipe("compare_hierarchies").main(["--disturbed-residual", arg])
+    assert message in capsys.readouterr().err
