@@ -1,20 +1,15 @@
 """Smoke test of recipes/ablation.py: a two-run study on local Ray, trained and tested end to end, then
 rerun from its folder without redoing anything."""
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from _recipes import load_recipe
 
 pytest.importorskip("ray")
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ablation.py"
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("ablation_recipe", RECIPE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("ablation")
 
 
 def test_ablation_smoke_study_runs_and_resumes(tmp_path):

@@ -1,12 +1,12 @@
 """Bad inputs, on the command line and through the Python API: each ends in one clear line that names the
 field, flag or file, before anything is trained or written (no tracebacks, no hangs, nothing silent)."""
-import importlib.util
 import math
 import shutil
 from pathlib import Path
 
 import pytest
 import torch
+from _recipes import RECIPES, load_recipe as _recipe
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
@@ -17,21 +17,13 @@ from hhypidrl.config import (ConfigError, ControlConfig, FollowerConfig, Formati
 from hhypidrl.config.base import with_overrides
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import AckermannNavEnv, make_formation_env
-from hhypidrl.leader_eval import evaluate_leader
 from hhypidrl.follower_eval import evaluate
+from hhypidrl.leader_eval import evaluate_leader
 from hhypidrl.training.base import RunFolderBusy
 from hhypidrl.training.leader import LeaderTrainer
 
-RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 TINY = ["max_frames=64", "eval_every_frames=64", "eval_episodes=2", "init_random_frames=32", "num_envs=4",
         "frames_per_batch=32", "hidden=16", "buffer_size=1000", "batch_size=16"]
-
-
-def _recipe(name):
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")

@@ -1,20 +1,11 @@
 """Smoke runs of the issue-12 recipe options: formation-aware leader training, evaluation with the limit."""
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from _recipes import load_recipe as _recipe
 
 from hhypidrl.agents.leader import load_leader_env_config, load_leader_policy
 from hhypidrl.config import ConfigError, disturbance_preset
-
-
-def _recipe(name):
-    path = Path(__file__).resolve().parents[1] / "recipes" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 evaluate_followers, evaluate_leader = _recipe("evaluate_followers"), _recipe("evaluate_leader")

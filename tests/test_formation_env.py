@@ -120,15 +120,11 @@ def test_default_leader_loads_lazily_or_fails_clearly():
 
 
 def test_evaluate_recipe_and_figures(tmp_path):
-    import importlib.util
     import json
-    from pathlib import Path
 
+    from _recipes import load_recipe
     from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
-    path = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_followers.py"
-    spec = importlib.util.spec_from_file_location("evaluate_followers", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_recipe("evaluate_followers")
     out = mod.main(["--leader", "pursuit", "--episodes", "4", "--json", str(tmp_path / "s.json"), "--no-figures"])
     saved = json.loads((tmp_path / "s.json").read_text())
     assert {"avg_pos_err", "avg_dist_err", "success_rate", "episodes"} <= set(saved) and saved["episodes"] == 4

@@ -1,18 +1,10 @@
 """recipes/seed_study.py and recipes/compare_hierarchies.py: controllers paired on the same test episodes."""
-import importlib.util
 from pathlib import Path
 
 import pytest
+from _recipes import load_recipe as _recipe
 
 ASSETS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets"
-
-
-def _recipe(name):
-    path = Path(__file__).resolve().parents[1] / "recipes" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exact(tmp_path):
