@@ -20,7 +20,8 @@ from .kinematics import yaw_rate
 class PreviewResidual(TensorDictModuleBase):
     """A residual that cheats: it runs the env's leader policy and kinematics to know the desired positions
     after this step, ``d_{t+1}``, and asks for ``(d_{t+1} - p_t) / dt`` (deadbeat), i.e. the residual
-    ``clip((v* - v_ff+pd) / a_scaling, -1, 1)`` in ``O_L``. Nominal conditions only (true leader state)."""
+    ``clip((v* - v_ff+pd) / a_scaling, -1, 1)`` in ``O_L``, on the env's own feed-forward (``control.ff_source``).
+    Nominal conditions only (true leader state)."""
 
     def __init__(self, env):
         super().__init__()

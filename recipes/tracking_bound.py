@@ -1,6 +1,8 @@
 """The lowest AvgPosErr any follower controller could reach on the test episodes (issue 4).
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
+    python recipes/tracking_bound.py --leader formation-aware --ff-source intent \
+        --out docs/results/tracking_bound_formation_aware_intent
 
 Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic,
 nominal: ``--episodes`` from ``--seed``, the episodes of every Table 6 figure) with collisions switched off, so
@@ -8,7 +10,11 @@ that every episode has the length the leader gives it (reached, left the region,
 meets the success criterion does not collide). Keeps each follower's start and desired path (the leader's, the same
 for every controller) and computes, per episode and follower, certified bounds on the least error sum a
 follower limited to ``v_f,max`` could reach knowing the whole path in advance
-(:func:`hhypidrl.oracle.tracking_bounds`), and the error of greedy pursuit at full speed.
+(:func:`hhypidrl.oracle.tracking_bounds`, through :mod:`hhypidrl.tracking_floor`), and the error of greedy pursuit
+at full speed.
+
+``--ff-source`` (``backward``, the paper's, or ``intent``) is the feed-forward of the FF + PD in every part, so
+the oracle residuals of parts 2 and 3 sit on it too; the floor of part 1 does not depend on it.
 
 Part 2: FF + PD plus :class:`PreviewResidual`, the residual that knows the leader's next move and
 cancels the error in one step as far as its authority ``a_scaling`` allows (``--authority``), tested like
@@ -32,32 +38,23 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
-from hhypidrl.config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import ZeroResidual, evaluate
-from hhypidrl.kinematics import yaw_rate
-from hhypidrl.oracle import plan_residual, tracking_bounds
+from hhypidrl.follower_eval import evaluate
+from hhypidrl.oracle import plan_residual
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
-from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
+from hhypidrl.tracking_floor import error_sum_bounds, floor_config, floor_episodes, per_episode_mean
 
 PAPER = {"triangle": 0.191}
-
-
-def test_config(formation: str, feasibility: FeasibilityConfig | None = None, **control) -> FormationEnvConfig:
-    """The test episodes' env; ``feasibility``: the limit the leader runs under (that of a formation-aware leader)."""
-    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True,
-                             feasibility=feasibility or FeasibilityConfig())
-    return cfg.replace(control=cfg.control.replace(**control))
 
 
 def preview_rows(formation: str, args, leader) -> list[dict]:
     """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
     rows = []
     for scale in args.authority:
-        env = make_formation_env(test_config(formation, args.feasibility, a_scaling=scale), num_envs=args.episodes,
-                                 leader_policy=leader)
+        env = make_formation_env(floor_config(formation, args.feasibility, a_scaling=scale, ff_source=args.ff_source),
+                                 num_envs=args.episodes, leader_policy=leader)
         s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
                         chunk=args.episodes)
         rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
@@ -67,36 +64,9 @@ def preview_rows(formation: str, args, leader) -> list[dict]:
     return rows
 
 
-def episodes(formation: str, n: int, seed: int, leader, feasibility: FeasibilityConfig | None = None) -> dict:
-    """FF + PD on ``n`` test episodes, collisions off: starts ``[E, N, 2]``, desired paths ``[E, T, N, 2]``,
-    step mask ``[E, T]`` and the per-step formation-mean position error ``[E, T]``."""
-    cfg = test_config(formation, feasibility, use_rl=False)
-    cfg = cfg.replace(follower=cfg.follower.replace(collide_follower=0.0, collide_leader=0.0))
-    env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
-    env.set_seed(seed)
-    with torch.no_grad():
-        first = env.reset()
-        ro = rollout_first_episodes(env, ZeroResidual(env.full_action_spec["followers", "action"].shape),
-                                    cfg.world.max_steps, tensordict=first)
-    nxt = ro.get("next")
-    done = nxt.get("done")[..., 0]
-    valid = ~((done.long().cumsum(-1) - done.long()) > 0)
-    leader_path = {"theta": ro.get("leader_pose")[..., 2], "v": ro.get("leader_speed")[..., 0],
-                   "omega": ro.get("leader_omega")[..., 0], "alpha": ro.get("leader_alpha")[..., 0],
-                   "desired": nxt.get(("followers", "desired_position")), "theta_next": nxt.get("leader_pose")[..., 2],
-                   "v_next": nxt.get("leader_speed")[..., 0],
-                   "omega_next": yaw_rate(nxt.get("leader_speed")[..., 0], nxt.get("leader_steer")[..., 0],
-                                          cfg.leader.wheelbase)}
-    return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
-            "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
-            "step": cfg.follower.max_speed * cfg.world.dt, "leader_path": {k: v.double() for k, v in leader_path.items()},
-            "start": {k: first.get(("followers", k)).double() for k in ("position", "error", "error_rate")},
-            "offsets": env.base_env.offsets.double()}
-
-
 def planned_row(formation: str, ep: dict, args, leader) -> dict:
     """Part 3: plan the open-loop residual at ``a_scaling = 1`` on these episodes, replay it in the env."""
-    cfg = test_config(formation, args.feasibility)
+    cfg = floor_config(formation, args.feasibility, ff_source=args.ff_source)
     t0 = time.perf_counter()
     actions, simulated = plan_residual(ep["start"], ep["leader_path"], ep["valid"], ep["offsets"], cfg.world.dt,
                                        cfg.control, cfg.follower, iters=args.plan_iters)
@@ -114,19 +84,16 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
 def bound(formation: str, args) -> dict:
     leader = make_leader_policy(args.leader, formation=formation)
     args.feasibility = leader_feasibility(args.leader, formation=formation)
-    ep = episodes(formation, args.episodes, args.seed, leader, args.feasibility)
-    e, t, n, _ = ep["desired"].shape
+    ep = floor_episodes(floor_config(formation, args.feasibility, ff_source=args.ff_source), args.episodes, args.seed,
+                        leader)
     t0 = time.perf_counter()
-    flat = lambda x: x.transpose(1, 2).reshape(e * n, t, 2)  # noqa: E731  [E, T, N, 2] -> [E N, T, 2]
-    b = tracking_bounds(ep["p0"].reshape(e * n, 2), flat(ep["desired"]),
-                        ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t), ep["step"], iters=args.iters)
+    b = error_sum_bounds(ep, iters=args.iters)
     wall = time.perf_counter() - t0
-    steps = ep["valid"].sum(-1).double()
-    per_episode = {k: v.reshape(e, n).sum(-1) / (n * steps) for k, v in b.items()}
-    per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / steps
-    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(), "episodes": e,
-           "seed": args.seed, "iters": args.iters, "solve_wall_s": wall,
-           "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
+    per_episode = {k: per_episode_mean(v, ep["valid"]) for k, v in b.items()}
+    per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
+    row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(),
+           "ff_source": args.ff_source, "episodes": args.episodes, "seed": args.seed, "iters": args.iters,
+           "solve_wall_s": wall, "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
         row[k], row[k + "_ci95"] = mean_ci(v)
     row["gap_max"] = float((b["upper"] - b["lower"]).max())
@@ -141,7 +108,7 @@ def bound(formation: str, args) -> dict:
 
 def markdown(rows: list[dict], command: str) -> str:
     lines = [f"Command: `{command}`; test episodes, leader {rows[0]['leader'] if rows else ''}, deterministic, "
-             "nominal. AvgPosErr [m].",
+             f"nominal; FF + PD with the {rows[0]['ff_source'] if rows else ''} feed-forward. AvgPosErr [m].",
              "",
              "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
              "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout, collisions off) | paper HM-DRL "
@@ -181,6 +148,9 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
                    help="the leader of the test episodes; formation-aware: the one shipped for each formation, "
                         "under the limit it was trained with")
+    p.add_argument("--ff-source", choices=("backward", "intent"), default="backward",
+                   help="the feed-forward of the FF + PD and of the oracle residuals on top of it: the paper's "
+                        "backward differences or the leader's commanded step (intent)")
     p.add_argument("--iters", type=cli.int_in(1, 10**7), default=4000, help="primal-dual iterations")
     p.add_argument("--authority", type=cli.float_in(0.0, 1e6), nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")

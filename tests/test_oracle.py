@@ -77,13 +77,14 @@ def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
     assert (tmp_path / "bound.md").read_text().count("| triangle |") == 3
 
 
-def test_simulated_followers_match_the_env():
-    """simulate_hybrid_followers with a zero residual reproduces the env's FF + PD rollout."""
+@pytest.mark.parametrize("ff_source", ["backward", "intent"])
+def test_simulated_followers_match_the_env(ff_source):
+    """simulate_hybrid_followers with a zero residual reproduces the env's FF + PD rollout, on either feed-forward."""
     from hhypidrl.agents.leader import load_leader_policy
     from hhypidrl.oracle import simulate_hybrid_followers
-    mod = _recipe()
-    ep = mod.episodes("line", 3, 5, load_leader_policy())
-    cfg = mod.test_config("line")
+    from hhypidrl.tracking_floor import floor_config, floor_episodes
+    cfg = floor_config("line", ff_source=ff_source)
+    ep = floor_episodes(cfg, 3, 5, load_leader_policy())
     p = simulate_hybrid_followers(torch.zeros_like(ep["leader_path"]["desired"]), ep["start"], ep["leader_path"],
                                   ep["offsets"], cfg.world.dt, cfg.control, cfg.follower)
     err = ((p - ep["leader_path"]["desired"]).norm(dim=-1).mean(-1) * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
@@ -91,17 +92,38 @@ def test_simulated_followers_match_the_env():
     assert torch.allclose(err.float(), ffpd, atol=1e-5)
 
 
-@pytest.mark.parametrize("kappa", [None, 0.6])
-def test_preview_residual_predicts_the_leader_exactly(kappa):
+def test_intent_ff_pd_row_is_what_evaluate_followers_measures(tmp_path):
+    """``--ff-source intent``: the recipe's FF + PD (collisions off) is ``evaluate_followers.py --ff-source intent``
+    on the same episodes (collisions on; none happen behind the formation-aware leader), and differs from backward."""
+    path = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_followers.py"
+    spec = importlib.util.spec_from_file_location("evaluate_followers_recipe", path)
+    ef = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ef)
+    common = ["--leader", "formation-aware", "--episodes", "4", "--seed", "3"]
+    rows = {ff: _recipe().main(common + ["--formations", "triangle", "--iters", "5", "--authority", "1",
+                                         "--plan-iters", "0", "--ff-source", ff]) for ff in ("backward", "intent")}
+    ref = ef.main(common + ["--formation", "triangle", "--controller", "ff+pd", "--ff-source", "intent",
+                            "--no-figures"])
+    assert ref["collided_rate"] == 0.0 and rows["intent"][0]["ff_source"] == "intent"
+    assert rows["intent"][0]["ff_pd"] == pytest.approx(ref["avg_pos_err"], abs=1e-6)
+    assert abs(rows["backward"][0]["ff_pd"] - ref["avg_pos_err"]) > 0.01
+    # the floor is the leader's, whatever the feed-forward
+    assert rows["intent"][0]["lower"] == rows["backward"][0]["lower"]
+
+
+@pytest.mark.parametrize("kappa, ff_source", [(None, "backward"), (0.6, "backward"), (0.6, "intent")])
+def test_preview_residual_predicts_the_leader_exactly(kappa, ff_source):
     # with unlimited authority and speed, the deadbeat preview residual lands every follower on its slot,
-    # also when the leader's action is limited for the formation (the residual runs the same limited step)
+    # also when the leader's action is limited for the formation (the residual runs the same limited step) and
+    # on the intent feed-forward (it subtracts the env's own feed-forward)
     from hhypidrl.agents.leader import load_leader_policy
     from hhypidrl.config import FeasibilityConfig, FormationConfig
     from hhypidrl.envs import make_formation_env
     from hhypidrl.oracle_residuals import PreviewResidual
     feas = None if kappa is None else FeasibilityConfig(enabled=True, kappa=kappa,
                                                         formation=FormationConfig(name="triangle"))
-    cfg = _recipe().test_config("triangle", feas, a_scaling=1e4)
+    from hhypidrl.tracking_floor import floor_config
+    cfg = floor_config("triangle", feas, a_scaling=1e4, ff_source=ff_source)
     cfg = cfg.replace(follower=cfg.follower.replace(max_speed=1e4))
     env = make_formation_env(cfg, num_envs=3, leader_policy=load_leader_policy())
     env.set_seed(0)

@@ -1,0 +1,75 @@
+"""The certified floor on test episodes: the lowest AvgPosErr any follower controller limited to ``v_f,max`` could
+reach behind a leader (issue 4; ``recipes/tracking_bound.py``, ``recipes/kappa_pareto.py``).
+
+:func:`floor_episodes` rolls FF + PD out with collisions off, so that every episode has the length its leader gives
+it (a controller that meets the success criterion does not collide), and keeps each follower's start and desired
+path, which depend only on the leader. :func:`error_sum_bounds` solves :func:`hhypidrl.oracle.tracking_bounds` on
+them, :func:`per_episode_mean` turns the error sums into each episode's AvgPosErr.
+"""
+from __future__ import annotations
+
+import torch
+
+from .config import FeasibilityConfig, FormationConfig, FormationEnvConfig
+from .envs import make_formation_env
+from .follower_eval import ZeroResidual
+from .kinematics import yaw_rate
+from .oracle import tracking_bounds
+from .rollouts import rollout_first_episodes
+
+
+def floor_config(formation: str, feasibility: FeasibilityConfig | None = None, **control) -> FormationEnvConfig:
+    """The test episodes' env (deterministic leader, nominal) for a named ``formation``; ``feasibility``: the limit
+    the leader runs under; ``control``: :class:`~hhypidrl.config.ControlConfig` fields (``ff_source``, ...)."""
+    cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True,
+                             feasibility=feasibility or FeasibilityConfig())
+    return cfg.replace(control=cfg.control.replace(**control))
+
+
+def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dict:
+    """FF + PD of ``config`` (its feed-forward; residual and collisions switched off) on ``n`` episodes from ``seed``.
+
+    Returns the follower starts ``p0 [E, N, 2]``, desired paths ``desired [E, T, N, 2]`` (after each step), the step
+    mask ``valid [E, T]``, the per-step formation-mean position error ``pos_err [E, T]``, the leader's ``reached
+    [E]`` and ``steps [E]``, the per-step limit ``step`` [m], and what :func:`hhypidrl.oracle.plan_residual` needs:
+    ``leader_path``, ``start`` and ``offsets`` (float64).
+    """
+    cfg = config.replace(control=config.control.replace(use_rl=False),
+                         follower=config.follower.replace(collide_follower=0.0, collide_leader=0.0))
+    env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
+    env.set_seed(seed)
+    with torch.no_grad():
+        first = env.reset()
+        ro = rollout_first_episodes(env, ZeroResidual(env.full_action_spec["followers", "action"].shape),
+                                    cfg.world.max_steps, tensordict=first)
+    nxt = ro.get("next")
+    done = nxt.get("done")[..., 0]
+    valid = ~((done.long().cumsum(-1) - done.long()) > 0)
+    leader_path = {"theta": ro.get("leader_pose")[..., 2], "v": ro.get("leader_speed")[..., 0],
+                   "omega": ro.get("leader_omega")[..., 0], "alpha": ro.get("leader_alpha")[..., 0],
+                   "desired": nxt.get(("followers", "desired_position")), "theta_next": nxt.get("leader_pose")[..., 2],
+                   "v_next": nxt.get("leader_speed")[..., 0],
+                   "omega_next": yaw_rate(nxt.get("leader_speed")[..., 0], nxt.get("leader_steer")[..., 0],
+                                          cfg.leader.wheelbase)}
+    return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
+            "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
+            "reached": (nxt.get("reached")[..., 0] & valid).any(-1), "steps": valid.sum(-1),
+            "step": cfg.follower.max_speed * cfg.world.dt, "leader_path": {k: v.double() for k, v in leader_path.items()},
+            "start": {k: first.get(("followers", k)).double() for k in ("position", "error", "error_rate")},
+            "offsets": env.base_env.offsets.double()}
+
+
+def error_sum_bounds(ep: dict, iters: int = 4000) -> dict[str, torch.Tensor]:
+    """:func:`hhypidrl.oracle.tracking_bounds` for every episode and follower of :func:`floor_episodes`' ``ep``:
+    ``lower``, ``upper``, ``greedy`` bounds on the least error sum, each ``[E, N]`` (float64)."""
+    e, t, n, _ = ep["desired"].shape
+    flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)            # [E, T, N, 2] -> [E N, T, 2]
+    b = tracking_bounds(ep["p0"].reshape(e * n, 2), flat, ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t),
+                        ep["step"], iters=iters)
+    return {k: v.reshape(e, n) for k, v in b.items()}
+
+
+def per_episode_mean(error_sums: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Each episode's AvgPosErr ``[E]`` from the followers' error sums ``[E, N]`` and the step mask ``valid [E, T]``:
+    ``sum_i S_i / (N T_k)``."""
+    return error_sums.sum(-1) / (error_sums.shape[-1] * valid.sum(-1).to(error_sums.dtype))
