@@ -27,19 +27,23 @@ def floor_config(formation: str, feasibility: FeasibilityConfig | None = None, *
 
 
 def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dict:
-    """FF + PD of ``config`` (its feed-forward; residual and collisions switched off) on ``n`` episodes from ``seed``.
+    """FF + PD of ``config`` (its feed-forward; residual and collisions switched off) on ``n`` episodes from ``seed``
+    (the worlds ``config``'s env draws, its spawn included).
 
     Returns the follower starts ``p0 [E, N, 2]``, desired paths ``desired [E, T, N, 2]`` (after each step), the step
     mask ``valid [E, T]``, the per-step formation-mean position error ``pos_err [E, T]``, the leader's ``reached
     [E]`` and ``steps [E]``, the per-step limit ``step`` [m], and what :func:`hhypidrl.oracle.plan_residual` needs:
     ``leader_path``, ``start`` and ``offsets`` (float64).
     """
-    cfg = config.replace(control=config.control.replace(use_rl=False),
-                         follower=config.follower.replace(collide_follower=0.0, collide_leader=0.0))
+    spawn_cfg = config.replace(control=config.control.replace(use_rl=False))
+    cfg = spawn_cfg.replace(follower=config.follower.replace(collide_follower=0.0, collide_leader=0.0))
+    spawn_env = make_formation_env(spawn_cfg, num_envs=n, leader_policy=leader)
     env = make_formation_env(cfg, num_envs=n, leader_policy=leader)
-    env.set_seed(seed)
+    spawn_env.set_seed(seed)
     with torch.no_grad():
-        first = env.reset()
+        # the spawn redraws followers that start in collision, so the worlds come from the env with collisions on:
+        # the episodes every controller is tested on
+        first = spawn_env.reset()
         ro = rollout_first_episodes(env, ZeroResidual(env.full_action_spec["followers", "action"].shape),
                                     cfg.world.max_steps, tensordict=first)
     nxt = ro.get("next")

@@ -143,3 +143,22 @@ def test_open_loop_residual_replays_its_sequence_by_step_count():
     out = OpenLoopResidual(actions)(td)["followers", "action"]
     # world 0 at step 0, world 1 past the end: its last action
     assert torch.equal(out, torch.stack((actions[0, 0], actions[1, 2])).float())
+
+
+def test_floor_episodes_are_the_worlds_the_controllers_get():
+    """The spawn redraws followers that start in collision: with collisions switched off for the floor's rollout it
+    would keep them (world 120 of these 200), so the floor starts from the reset of the env with collisions on."""
+    from hhypidrl.agents.scripted import PursuitLeader
+    from hhypidrl.envs import make_formation_env
+    from hhypidrl.tracking_floor import floor_config, floor_episodes
+    cfg = floor_config("line")
+    ep = floor_episodes(cfg, 200, 0, PursuitLeader())
+    tested = make_formation_env(cfg, num_envs=200, leader_policy=PursuitLeader())
+    tested.set_seed(0)
+    p0 = tested.reset()["followers", "position"]
+    assert torch.equal(ep["p0"], p0)
+    off = cfg.replace(follower=cfg.follower.replace(collide_follower=0.0, collide_leader=0.0))
+    untested = make_formation_env(off, num_envs=200, leader_policy=PursuitLeader())
+    untested.set_seed(0)
+    moved = (untested.reset()["followers", "position"] != p0).any(-1).any(-1)
+    assert moved.sum() >= 1
