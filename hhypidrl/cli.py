@@ -13,17 +13,20 @@ from .config import ConfigError
 SEED_MAX = 2 ** 32 - 1
 
 
-def _number_in(cast, what: str, lo, hi) -> Callable[[str], float]:
-    """An argparse ``type``: a ``cast`` value in ``[lo, hi]`` (argparse names the flag in its error)."""
+def _number_in(cast, what: str, lo, hi, lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a ``cast`` value in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``; argparse names the
+    flag in its error)."""
+    span = f"{'(' if lo_open else '['}{lo}, {hi}]"
+
     def parse(text: str):
         try:
             value = cast(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {what} in [{lo}, {hi}], got {text!r}") from None
-        if not lo <= value <= hi:                      # also refuses nan and inf for floats
+            raise argparse.ArgumentTypeError(f"must be {what} in {span}, got {text!r}") from None
+        if not (lo < value if lo_open else lo <= value) or not value <= hi:   # also refuses nan and inf for floats
             shown = value if cast is int else text
             raise argparse.ArgumentTypeError(f"must be {'in' if cast is int else 'a finite number in'} "
-                                             f"[{lo}, {hi}], got {shown}")
+                                             f"{span}, got {shown}")
         return value
     parse.__name__ = "integer" if cast is int else "number"
     return parse
@@ -34,9 +37,9 @@ def int_in(lo: int, hi: int) -> Callable[[str], int]:
     return _number_in(int, "an integer", lo, hi)
 
 
-def float_in(lo: float, hi: float) -> Callable[[str], float]:
-    """An argparse ``type``: a finite number in ``[lo, hi]``."""
-    return _number_in(float, "a number", lo, hi)
+def float_in(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in ``[lo, hi]``, or ``(lo, hi]`` with ``lo_open``."""
+    return _number_in(float, "a number", lo, hi, lo_open)
 
 
 seed_type = int_in(0, SEED_MAX)
