@@ -58,7 +58,8 @@ def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dic
     return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
             "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
             "reached": (nxt.get("reached")[..., 0] & valid).any(-1), "steps": valid.sum(-1),
-            "step": cfg.follower.max_speed * cfg.world.dt, "leader_path": {k: v.double() for k, v in leader_path.items()},
+            "step": cfg.follower.max_speed * cfg.world.dt,
+            "leader_path": {k: v.double() for k, v in leader_path.items()},
             "start": {k: first.get(("followers", k)).double() for k in ("position", "error", "error_rate")},
             "offsets": env.base_env.offsets.double()}
 

@@ -101,8 +101,8 @@ def leader_specs(formation: str, args) -> list[dict]:
         feas = leader_feasibility("shipped", path)
         specs.append({"family": "formation-aware", "leader": label, "checkpoint": path, "kappa": feas.kappa,
                       "feasibility": feas})
-    specs.append({"family": "shipped pair", "leader": "paper leader, no limit", "checkpoint": SHIPPED_LEADER, "kappa": None,
-                  "feasibility": FeasibilityConfig()})
+    specs.append({"family": "shipped pair", "leader": "paper leader, no limit", "checkpoint": SHIPPED_LEADER,
+                  "kappa": None, "feasibility": FeasibilityConfig()})
     return specs
 
 
@@ -131,7 +131,8 @@ def leader_and_floor(config: FormationEnvConfig, leader, episodes: int, seed: in
         b = error_sum_bounds(ep, iters=iters)
         lower, upper = per_episode_mean(b["lower"], ep["valid"]), per_episode_mean(b["upper"], ep["valid"])
         (m, h), (u, _) = mean_ci(lower), mean_ci(upper)
-        out["floor"] = {"lower": m, "lower_ci95": h, "upper": u, "iters": iters, "solve_wall_s": time.perf_counter() - t0}
+        out["floor"] = {"lower": m, "lower_ci95": h, "upper": u, "iters": iters,
+                        "solve_wall_s": time.perf_counter() - t0}
     return out
 
 
@@ -183,8 +184,8 @@ def markdown(result: dict) -> str:
         lines.append(f"| {p['formation']} | {p['leader']} | {kappa} | {100 * p['leader_success_rate']:.1f} | {steps} | "
                      f"{ffpd} | {_cell(p['hm_drl'])} | {floor} | {p['wall_s']:.0f} |")
     for r in result["references"]:
-        lines.append(f"| {r['formation']} | paper (Tables 3, 6) | — | 100 | {r['leader_mean_steps']:g} | — | {_cell(r)} | — "
-                     "| — |")
+        lines.append(f"| {r['formation']} | paper (Tables 3, 6) | — | 100 | {r['leader_mean_steps']:g} | — | "
+                     f"{_cell(r)} | — | — |")
     if result["references"]:
         lines += ["", "Paper: " + "; ".join(r["source"] for r in result["references"]) + "."]
     return "\n".join(lines) + "\n"

@@ -54,7 +54,8 @@ def test_writes_every_point_with_its_numbers(run):
         assert p["floor"]["iters"] == 300
     # the paper leader runs under the triangle's limit at each κ; the formation-aware ones under their stored limit
     assert [p["feasibility"]["enabled"] for p in points] == [True] * 4 + [False]
-    assert points[0]["feasibility"]["formation"]["name"] == "triangle" and points[0]["feasibility"]["gives_way"] == "speed"
+    assert points[0]["feasibility"]["formation"]["name"] == "triangle"
+    assert points[0]["feasibility"]["gives_way"] == "speed"
     assert [p["ff_pd"]["ff_source"] for p in points] == ["intent"] * 4 + ["backward"]
     # the fa residual with the fields it was trained with; the shipped pair with the paper leader's residual
     assert points[2]["hm_drl"]["ff_source"] == "intent" and points[2]["hm_drl"]["residual_hold"] == 3
