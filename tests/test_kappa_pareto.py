@@ -1,10 +1,10 @@
 """recipes/kappa_pareto.py: the leader's time against the formation's error over κ (issue 12)."""
-import importlib.util
 import json
 import shutil
 from pathlib import Path
 
 import pytest
+from _recipes import load_recipe as _recipe
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import shipped_followers_path
@@ -13,15 +13,8 @@ from hhypidrl.config import ControlConfig, FeasibilityConfig, FormationConfig, F
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 EPISODES = 3
 
-
-def _recipe(name):
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")

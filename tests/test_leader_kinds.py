@@ -1,10 +1,10 @@
 """``--leader formation-aware``: each recipe picks the leader shipped for its formation and runs it under the
 limit it was trained with; a formation without a shipped leader is one clear error. No training here: the
 assets are small policy files written into a temporary assets folder."""
-import importlib.util
 from pathlib import Path
 
 import pytest
+from _recipes import load_recipe as _recipe
 
 from hhypidrl.agents import leader as leader_mod
 from hhypidrl.agents.leader import (LEADER_KINDS, leader_feasibility, leader_policy_state, load_leader_env_config,
@@ -13,14 +13,6 @@ from hhypidrl.agents.sac import make_actor
 from hhypidrl.checkpoints import CheckpointError, save_checkpoint
 from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig
 from hhypidrl.observations import leader_obs_dim
-
-
-def _recipe(name):
-    path = Path(__file__).resolve().parents[1] / "recipes" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 KAPPA = {"triangle": 0.8, "line": 0.7}          # distinct per formation, and not the default 0.9
@@ -133,10 +125,7 @@ def test_formation_aware_hm_drl_picks_its_residual_and_feed_forward(formation, t
     """``--leader formation-aware --controller hm-drl`` uses the residual shipped for that formation and leader,
     with the feed-forward and hold it was trained on."""
     from hhypidrl.agents.followers import shipped_followers_path
-    path = Path(__file__).resolve().parent.parent / "recipes" / "evaluate_followers.py"
-    spec = importlib.util.spec_from_file_location("evaluate_followers_recipe", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _recipe("evaluate_followers")
     assert shipped_followers_path(formation, "formation-aware").name == f"followers_{formation}_fa.pt"
     out = mod.main(["--leader", "formation-aware", "--formation", formation, "--controller", "hm-drl",
                     "--episodes", "2", "--no-figures", "--paired", "--json", str(tmp_path / "e.json")])

@@ -1,9 +1,9 @@
 """Certified tracking bounds (hhypidrl.oracle) against problems with a known optimum."""
-import importlib.util
 import math
 from pathlib import Path
 
 import pytest
+from _recipes import load_recipe
 import torch
 
 from hhypidrl.oracle import dual_bound, greedy_pursuit, tracking_bounds
@@ -58,11 +58,7 @@ def test_bad_input_is_named():
 
 
 def _recipe():
-    path = Path(__file__).resolve().parents[1] / "recipes" / "tracking_bound.py"
-    spec = importlib.util.spec_from_file_location("tracking_bound_recipe", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_recipe("tracking_bound")
 
 
 def test_recipe_bounds_sit_below_ff_pd_on_real_episodes(tmp_path):
@@ -95,10 +91,7 @@ def test_simulated_followers_match_the_env(ff_source):
 def test_intent_ff_pd_row_is_what_evaluate_followers_measures(tmp_path):
     """``--ff-source intent``: the recipe's FF + PD (collisions off) is ``evaluate_followers.py --ff-source intent``
     on the same episodes (collisions on; none happen behind the formation-aware leader), and differs from backward."""
-    path = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_followers.py"
-    spec = importlib.util.spec_from_file_location("evaluate_followers_recipe", path)
-    ef = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ef)
+    ef = load_recipe("evaluate_followers")
     common = ["--leader", "formation-aware", "--episodes", "4", "--seed", "3"]
     rows = {ff: _recipe().main(common + ["--formations", "triangle", "--iters", "5", "--authority", "1",
                                          "--plan-iters", "0", "--ff-source", ff]) for ff in ("backward", "intent")}
