@@ -2,7 +2,6 @@
 field, flag or file, before anything is trained or written (no tracebacks, no hangs, nothing silent)."""
 import math
 import shutil
-from pathlib import Path
 
 import pytest
 import torch

@@ -1,6 +1,5 @@
 """Certified tracking bounds (hhypidrl.oracle) against problems with a known optimum."""
 import math
-from pathlib import Path
 
 import pytest
 from _recipes import load_recipe
