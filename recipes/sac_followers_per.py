@@ -109,7 +109,7 @@ def main(argv=None) -> dict:
           f"{result['best_score']}")
     cli.warn_if_wall_capped(result, trainer.cfg.max_minutes, run_dir)
     policy = load_follower_policy(run_dir / "best.pt", device=args.device)
-    report = {"train_wall_s": result["wall_s"], "updates": result["updates"], "frames": result["frames"],
+    report = {"train_wall_s": result["wall_s"], "train_cpu_s": result["cpu_s"], "updates": result["updates"], "frames": result["frames"],
               "stopped_by": result["stopped_by"]}
     fig_dir = run_dir / "figures"
     trained = trainer.env_cfg.formation

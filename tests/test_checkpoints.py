@@ -211,3 +211,21 @@ def test_buffer_state_keeps_only_the_filled_part_and_samples_the_same(capacity, 
     assert torch.equal(rb.storage[: len(rb)]["a"], copy.storage[: len(copy)]["a"])   # same cursor after restore
     with pytest.raises(ValueError, match="capacity"):
         restore_buffer(make_per_buffer(capacity + 1, 8), state)
+
+
+def test_training_cpu_time_is_logged_kept_and_carried_over_a_resume(tmp_path, monkeypatch):
+    """``eval/cpu_s`` (process CPU seconds of training) grows with every evaluation, is saved in the checkpoint and
+    continues from it on resume (as ``eval/wall_s`` does)."""
+    from hhypidrl.runs import read_scalar
+    run = tmp_path / "run"
+    monkeypatch.setattr(LeaderTrainer, "_at", _kill_at("commit", {}))
+    with pytest.raises(Killed):
+        LeaderTrainer(run, TINY, seed=0, progress=False).run()
+    monkeypatch.undo()
+    resumed = LeaderTrainer(run, resume=True, progress=False)
+    kept = resumed.cpu
+    assert kept > 0.0
+    out = resumed.run()
+    _, cpu = read_scalar(run, "eval/cpu_s")
+    assert len(cpu) == len(resumed.evals) and all(b >= a for a, b in zip(cpu, cpu[1:]))
+    assert kept <= cpu[-1] <= out["cpu_s"]

@@ -146,6 +146,7 @@ class OffPolicyTrainer(ABC):
         self.build_learner()
         self.frames = self.episodes = self.updates = self.generation = self.target_streak = 0
         self.wall = 0.0
+        self.cpu = 0.0                  # process CPU seconds of training: less load-sensitive than wall time
         self.best_score: tuple | None = None
         self.stopped_by: str | None = None
         self.evals: list[dict] = []
@@ -275,7 +276,8 @@ class OffPolicyTrainer(ABC):
         gen_dir.mkdir(parents=True)
         files = {"state": f"ckpt/{g:06d}/state.pt"}
         state = {"learner": self.learner_state(), "frames": self.frames, "episodes": self.episodes,
-                 "updates": self.updates, "wall": self.wall, "best_score": self.best_score, "evals": self.evals,
+                 "updates": self.updates, "wall": self.wall, "cpu": self.cpu, "best_score": self.best_score,
+                 "evals": self.evals,
                  "target_streak": self.target_streak, "stopped_by": self.stopped_by,
                  "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state()}
         save_checkpoint(state, self.run_dir / files["state"], "trainer")
@@ -329,6 +331,7 @@ class OffPolicyTrainer(ABC):
         self.load_learner_state(state["learner"])
         self.frames, self.episodes, self.updates = state["frames"], state["episodes"], state["updates"]
         self.wall, self.best_score, self.evals = state["wall"], state["best_score"], state["evals"]
+        self.cpu = state.get("cpu", 0.0)                 # checkpoints from before it was kept
         self.target_streak, self.stopped_by = state["target_streak"], state["stopped_by"]
         self.generation = record["generation"]
         torch.set_rng_state(state["torch_rng"])
@@ -356,6 +359,7 @@ class OffPolicyTrainer(ABC):
             if isinstance(v, (int, float)):
                 self.logger.log_scalar(f"eval/{k}", v, step=self.frames)
         self.logger.log_scalar("eval/wall_s", self.wall, step=self.frames)
+        self.logger.log_scalar("eval/cpu_s", self.cpu, step=self.frames)
         self.logger.log_scalar("eval/updates", self.updates, step=self.frames)
         self.evals.append({"frames": self.frames, "episodes": self.episodes, "updates": self.updates,
                            "wall": self.wall, "summary": summary, **extra})
@@ -397,7 +401,7 @@ class OffPolicyTrainer(ABC):
 
     def _result(self, summary: dict) -> dict:
         return {"frames": self.frames, "episodes": self.episodes, "updates": self.updates, "wall_s": self.wall,
-                "last_eval": summary, "best_score": self.best_score, "stopped_by": self.stopped_by}
+                "cpu_s": self.cpu, "last_eval": summary, "best_score": self.best_score, "stopped_by": self.stopped_by}
 
     def run(self) -> dict:
         """Train until the budget is spent; returns counters, the last evaluation and ``stopped_by``."""
@@ -422,7 +426,7 @@ class OffPolicyTrainer(ABC):
         last_eval = self.frames if self.evals else -c.eval_every_frames
         bar = tqdm(total=c.max_frames or None, initial=self.frames, unit="frame", disable=not self.progress,
                    dynamic_ncols=True, desc=self.desc)
-        t_start = time.perf_counter() - self.wall
+        t_start, c_start = time.perf_counter() - self.wall, time.process_time() - self.cpu
         summary: dict = {}
         losses: dict = {}
         terms: dict = {}
@@ -445,7 +449,7 @@ class OffPolicyTrainer(ABC):
                             f"non-finite {', '.join(bad)} at update {self.updates} ({self.frames} frames); "
                             f"{self.run_dir} keeps its last good checkpoint (generation {self.generation}): lower "
                             "the learning rates or check the config")
-                self.wall = time.perf_counter() - t_start
+                self.wall, self.cpu = time.perf_counter() - t_start, time.process_time() - c_start
                 bar.update(batch.numel())
                 budget_left = self._budget_left()
                 if self.frames - last_eval >= c.eval_every_frames or not budget_left:
@@ -456,7 +460,7 @@ class OffPolicyTrainer(ABC):
                     for k, v in terms.items():
                         self.logger.log_scalar(f"train/reward_{k}", float(v) / term_batches, step=self.frames)
                     terms, term_batches = {}, 0
-                    self.wall = time.perf_counter() - t_start
+                    self.wall, self.cpu = time.perf_counter() - t_start, time.process_time() - c_start
                     budget_left = self._budget_left()
                     self._save()
                     bar.set_postfix(self.postfix(summary))
