@@ -99,3 +99,34 @@ def test_formation_step_profile_reports_every_part(tmp_path):
     parts = {"base_step_ms", "env_step_ms", "base_reset_ms", "torchrl_where_merge_ms", "row_merge_ms",
              "maybe_reset_ms", "step_and_maybe_reset_ms"}
     assert parts <= set(rep) and all(rep[k] > 0 for k in parts)
+
+
+def _fake_follower_run(root: Path, learner: str, seed: int, errs: list, test_err: float) -> Path:
+    frames = [10 * (k + 1) for k in range(len(errs))]
+    _fake_run(root, {"eval/avg_pos_err": list(zip(frames, errs)), "eval/ff_pd_avg_pos_err": [(f, 0.4) for f in frames],
+                     "eval/wall_s": [(f, f / 2) for f in frames], "eval/updates": [(f, f) for f in frames]})
+    (root / "config.json").write_text(json.dumps({"seed": seed, "train": {"learner": learner},
+                                                  "env": {"formation": {"name": "triangle"}}}))
+    test = {"hm-drl": {"avg_pos_err": test_err, "avg_dist_err": test_err / 2, "success_rate": 1.0},
+            "ff+pd": {"avg_pos_err": 0.4}}
+    (root / "final_eval.json").write_text(json.dumps({"train_wall_s": 100.0 + seed, "updates": 7, "triangle": test}))
+    return root
+
+
+def test_learner_curves_welch_and_per_evaluation_comparison(tmp_path):
+    import learner_curves
+    # hand-computed Welch interval: a = (1, 2, 3), b = (2, 4, 6): means 2 and 4, variances 1 and 4, se^2 = 5/3,
+    # df = (5/3)^2 / ((1/3)^2/2 + (4/3)^2/2) = 2.94 -> 2, t(0.975, 2) = 4.3027
+    d, h = learner_curves.welch([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+    assert d == pytest.approx(-2.0) and h == pytest.approx(4.302653 * (5 / 3) ** 0.5, rel=1e-5)
+    team = [_fake_follower_run(tmp_path / f"t{s}", "team", s, [0.5, 0.3 + 0.01 * s, 0.35], 0.30 + 0.01 * s)
+            for s in range(3)]
+    lst = [_fake_follower_run(tmp_path / f"l{s}", "list", s, [0.5, 0.9 + 0.01 * s, 0.35], 0.31 + 0.01 * s)
+           for s in range(3)]
+    out = learner_curves.main(["--team", *map(str, team), "--list", *map(str, lst), "--plot", str(tmp_path / "p.png")])
+    per = out["comparison"]["per_eval"]
+    assert [e["holds_zero"] for e in per] == [True, False, True]     # identical, far apart, identical
+    assert out["comparison"]["share_of_evals_holding_zero"] == pytest.approx(2 / 3)
+    assert out["comparison"]["test_avg_pos_err"]["team_minus_list"][0] == pytest.approx(-0.01)
+    assert [r["sustained"]["frames"] for r in out["team"]] == [20, 20, 20]
+    assert (tmp_path / "p.png").stat().st_size > 0
