@@ -205,3 +205,17 @@ def test_intent_without_sensing_or_backward_ff_adds_no_link_state():
     assert "leader_intent_history" not in FormationEnv(intent, batch_size=[2]).observation_spec.keys()
     delayed = FormationEnvConfig(disturbance=DisturbanceConfig(leader_delay=1))
     assert "leader_intent_history" not in FormationEnv(delayed, batch_size=[2]).observation_spec.keys()
+
+
+def test_disturbance_parts_recipe_splits_the_preset(tmp_path):
+    from _recipes import load_recipe
+    rec = load_recipe("disturbance_parts")
+    p = rec.parts(disturbance_preset("disturbed"))
+    assert list(p)[0] == "nominal" and p["all"] == disturbance_preset("disturbed")
+    assert len(p) == 1 + 8 + 2 and p["all but leader_delay"].leader_delay == 0
+    assert p["leader_delay = 1"] == DisturbanceConfig(leader_delay=1)
+    out = rec.main(["--formations", "line", "--controllers", "ff+pd", "--leader", "pursuit", "--episodes", "3",
+                    "--out", str(tmp_path)])
+    rows = {r["part"]: r for r in out["rows"]}
+    assert set(rows) == set(p) and rows["all"]["avg_pos_err"] > rows["nominal"]["avg_pos_err"]
+    assert "| leader_delay = 1 |" in (tmp_path / "parts.md").read_text()
