@@ -10,9 +10,10 @@ episodes (same starts, targets and follower spawns: seeded resets):
   feed-forward, and HM-DRL with the shipped residual (``assets/followers_triangle.pt``, deployed on the line too);
 - **formation-aware hierarchy**: the leader shipped for the formation (trained under its feasibility limit, the env
   applies it), FF + PD with the leader-intent feed-forward, and HM-DRL with the residual shipped for that leader
-  (``assets/followers_<formation>_fa.pt``; in the ``disturbed`` condition the one given by
-  ``--disturbed-residual FORMATION:PATH``, if any, e.g. one trained with ``sac_followers_per.py --disturbance
-  disturbed``).
+  (``assets/followers_<formation>_fa.pt``; in the ``disturbed`` condition the one trained under it,
+  ``assets/followers_<formation>_fa_disturbed.pt``, or the one given by ``--disturbed-residual FORMATION:PATH``,
+  e.g. another seed of ``sac_followers_per.py --disturbance disturbed``). The paper hierarchy keeps its nominal
+  residual in both conditions (no disturbed one is shipped for it; docs/results/ablation.md trained some).
 
 Paired per-episode differences with 95 % intervals: formation-aware − paper for each controller (AvgPosErr,
 AvgDistErr, and the leader's mission time in steps over the episodes both leaders finished), and HM-DRL − FF + PD
@@ -105,7 +106,8 @@ def main(argv=None) -> dict:
             cell = {"formation": formation, "condition": condition,
                     "paper": run_cell(formation, condition, "paper", shipped_followers_path("triangle"), args),
                     "formation-aware": run_cell(formation, condition, "formation-aware",
-                                                fa_residual or shipped_followers_path(formation, "formation-aware"),
+                                                fa_residual or shipped_followers_path(formation, "formation-aware",
+                                                                                      condition),
                                                 args)}
             paired = {}
             for c in CONTROLLERS:

@@ -27,13 +27,17 @@ from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, pai
 from hhypidrl.runs import write_json
 
 
-def load_residual_policy(path: Path | None, formation: str, leader: str, device):
+def load_residual_policy(path: Path | None, formation: str, leader: str, device, disturbance: str = "nominal"):
     """The trained follower residual: ``path``, else the one shipped for ``formation`` behind ``leader`` (the
-    paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own)."""
+    paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own, the one
+    trained under ``disturbance`` where one is shipped)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     if path is None:
-        path = shipped_followers_path(formation, "formation-aware") if leader == "formation-aware" else \
-            shipped_followers_path("triangle")
+        path = shipped_followers_path("triangle")
+        if leader == "formation-aware":
+            path = shipped_followers_path(formation, "formation-aware", disturbance)
+            if not path.exists():
+                path = shipped_followers_path(formation, "formation-aware")
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
                          "Train the residual with recipes/sac_followers_per.py or pass --followers PATH.")
@@ -97,7 +101,7 @@ def main(argv=None) -> dict:
         ff_source=args.ff_source))
     policy = None
     if args.controller == "hm-drl":
-        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device)
+        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance)
         control = policy.residual_control(control)              # its a_scaling, residual_hold and ff_source
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation),

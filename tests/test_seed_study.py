@@ -48,3 +48,21 @@ def test_compare_hierarchies_bad_residual_argument(arg, message, capsys):
     with pytest.raises(SystemExit):
         _recipe("compare_hierarchies").main(["--disturbed-residual", arg])
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("formation", ["triangle", "line"])
+def test_disturbed_residual_is_shipped_and_picked_under_the_disturbed_preset(formation):
+    from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
+    from hhypidrl.config import disturbance_preset
+    path = shipped_followers_path(formation, "formation-aware", "disturbed")
+    assert path.name == f"followers_{formation}_fa_disturbed.pt"
+    trained = load_follower_policy(path).env_config
+    assert trained["disturbance"] == disturbance_preset("disturbed").to_dict()
+    assert trained["control"]["ff_source"] == "intent" and trained["feasibility"]["enabled"]
+    args = ["--leader", "formation-aware", "--formation", formation, "--controller", "hm-drl", "--episodes", "4",
+            "--no-figures"]
+    picked = _recipe("evaluate_followers").main(args + ["--disturbance", "disturbed"])
+    direct = _recipe("evaluate_followers").main(args + ["--disturbance", "disturbed", "--followers", str(path)])
+    nominal_residual = _recipe("evaluate_followers").main(
+        args + ["--disturbance", "disturbed", "--followers", str(shipped_followers_path(formation, "formation-aware"))])
+    assert picked["avg_pos_err"] == direct["avg_pos_err"] != nominal_residual["avg_pos_err"]

@@ -191,10 +191,13 @@ def scale_last_layer(actor: nn.Module, scale: float) -> None:
 SHIPPED_FOLLOWERS = Path(__file__).resolve().parent.parent / "assets"
 
 
-def shipped_followers_path(formation: str = "triangle", leader: str = "shipped") -> Path:
+def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal") -> Path:
     """Where the follower residual shipped for ``formation`` behind ``leader`` lives: the paper leader's
-    ``assets/followers_<formation>.pt``, the formation-aware leader's ``assets/followers_<formation>_fa.pt``."""
-    return SHIPPED_FOLLOWERS / f"followers_{formation}{'_fa' if leader == 'formation-aware' else ''}.pt"
+    ``assets/followers_<formation>.pt``, the formation-aware leader's ``assets/followers_<formation>_fa.pt``; one
+    trained under a disturbance preset other than ``nominal`` has the preset's name appended
+    (``followers_<formation>_fa_disturbed.pt``)."""
+    suffix = ("_fa" if leader == "formation-aware" else "") + ("" if disturbance == "nominal" else f"_{disturbance}")
+    return SHIPPED_FOLLOWERS / f"followers_{formation}{suffix}.pt"
 
 
 def follower_policy_state(team, *, hidden: int, env_config, meta: dict | None = None) -> dict:
