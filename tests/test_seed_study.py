@@ -12,8 +12,8 @@ def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exac
     out = _recipe("seed_study").main(["--followers", str(ckpt), str(ckpt), "--formation", "line",
                                       "--disturbance", "disturbed", "--episodes", "6", "--out", str(tmp_path)])
     ref = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "line", "--controller",
-                                              "hm-drl", "--disturbance", "disturbed", "--episodes", "6",
-                                              "--paired", "--no-figures"])
+                                              "hm-drl", "--followers", str(ckpt), "--disturbance", "disturbed",
+                                              "--episodes", "6", "--paired", "--no-figures"])
     row = out["rows"][0]
     assert row["ff_source"] == "intent" and row["residual_hold"] == 3
     assert row["hm-drl"]["avg_pos_err"] == pytest.approx(ref["avg_pos_err"], rel=1e-6)
