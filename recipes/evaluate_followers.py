@@ -3,7 +3,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation triangle --episodes 200 --seed 0 --json out/ffpd.json
     python recipes/evaluate_followers.py --controller pd --formation line --leader pursuit
     python recipes/evaluate_followers.py --controller ff+pd --formation line --kappa 0.9 --ff-source intent
-    python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware --ff-source intent
+    python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware   # intent FF
     python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
@@ -77,8 +77,9 @@ def main(argv=None) -> dict:
     p.add_argument("--max-speed", type=cli.float_in(1e-6, 1e6), default=FollowerConfig().max_speed,
                    help="follower speed limit [m/s]")
     p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
-    p.add_argument("--ff-source", choices=("backward", "intent"), default="backward",
-                   help="feed-forward from the leader's backward differences (paper) or its commanded step (intent)")
+    p.add_argument("--ff-source", choices=("backward", "intent"), default=None,
+                   help="feed-forward from the leader's backward differences (paper) or its commanded step (intent); "
+                        "default: intent behind --leader formation-aware (that hierarchy's), else backward")
     p.add_argument("--kappa", type=float, default=None,
                    help="limit the leader so that every slot stays <= kappa * --max-speed (default: no limit, or "
                         "the one --leader-checkpoint was trained with)")
@@ -98,7 +99,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
-        ff_source=args.ff_source))
+        ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward")))
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance)

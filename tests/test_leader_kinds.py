@@ -133,3 +133,17 @@ def test_formation_aware_hm_drl_picks_its_residual_and_feed_forward(formation, t
     assert control["ff_source"] == "intent" and control["residual_hold"] == 3 and control["use_rl"]
     assert out["config"]["feasibility"]["enabled"] and out["config"]["feasibility"]["formation"]["name"] == formation
     assert set(out["paired_vs_ff_pd"]) == {"avg_pos_err", "avg_dist_err"}
+
+
+def test_formation_aware_ff_pd_defaults_to_the_intent_feed_forward():
+    """The issue's interface command, ``--leader formation-aware --controller ff+pd`` without ``--ff-source``, runs
+    that hierarchy's feed-forward (intent); ``--ff-source backward`` still gives the paper's, and the paper leader
+    keeps the paper's by default."""
+    ef = _recipe("evaluate_followers")
+    base = ["--formation", "line", "--controller", "ff+pd", "--episodes", "3", "--no-figures"]
+    fa = ef.main(base + ["--leader", "formation-aware"])
+    assert fa["config"]["control"]["ff_source"] == "intent"
+    assert ef.main(base + ["--leader", "formation-aware", "--ff-source", "intent"])["avg_pos_err"] == fa["avg_pos_err"]
+    assert ef.main(base + ["--leader", "formation-aware", "--ff-source", "backward"])["config"]["control"][
+        "ff_source"] == "backward"
+    assert ef.main(base + ["--leader", "pursuit"])["config"]["control"]["ff_source"] == "backward"
