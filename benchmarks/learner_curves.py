@@ -14,31 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import matplotlib
 import torch
 
 from hhypidrl.runs import read_scalar
-from hhypidrl.stats import mean_ci, t_quantile
+from hhypidrl.stats import mean_ci, welch_difference
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from time_to_success import followers_time_to_success  # noqa: E402
-
-
-def welch(a: list[float], b: list[float]) -> tuple[float, float]:
-    """Difference of means ``mean(a) - mean(b)`` and the half-width of its 95 % Welch interval
-    (Welch–Satterthwaite degrees of freedom, rounded down)."""
-    x, y = torch.tensor(a, dtype=torch.float64), torch.tensor(b, dtype=torch.float64)
-    va, vb = x.var(unbiased=True) / x.numel(), y.var(unbiased=True) / y.numel()
-    se = math.sqrt(float(va + vb))
-    if se == 0.0:
-        return float(x.mean() - y.mean()), 0.0
-    df = float((va + vb) ** 2 / (va ** 2 / (x.numel() - 1) + vb ** 2 / (y.numel() - 1)))
-    return float(x.mean() - y.mean()), t_quantile(0.975, max(1, int(df))) * se
 
 
 def run_record(run: Path) -> dict:
@@ -65,12 +52,12 @@ def compare(team: list[dict], lst: list[dict]) -> dict:
         raise SystemExit("error: the runs do not share their evaluation frames (same preset and budget needed)")
     per_eval = []
     for i, f in enumerate(frames):
-        d, h = welch([r["val_avg_pos_err"][i] for r in team], [r["val_avg_pos_err"][i] for r in lst])
+        d, h = welch_difference([r["val_avg_pos_err"][i] for r in team], [r["val_avg_pos_err"][i] for r in lst])
         per_eval.append({"frames": f, "team_minus_list": d, "ci95": h, "holds_zero": abs(d) <= h})
     out = {"per_eval": per_eval, "share_of_evals_holding_zero": sum(e["holds_zero"] for e in per_eval) / len(frames)}
     for key in ("test_avg_pos_err", "test_avg_dist_err", "train_wall_s"):
         out[key] = {"team": mean_ci([r[key] for r in team], dist="t"), "list": mean_ci([r[key] for r in lst], dist="t"),
-                    "team_minus_list": welch([r[key] for r in team], [r[key] for r in lst])}
+                    "team_minus_list": welch_difference([r[key] for r in team], [r[key] for r in lst])}
     sus = {k: [r["sustained"]["wall_s"] for r in runs] for k, runs in (("team", team), ("list", lst))}
     out["sustained_wall_s"] = sus
     return out

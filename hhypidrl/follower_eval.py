@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from .config import ControlConfig, FormationConfig, FormationEnvConfig
+from .envs import make_formation_env
 from .formations import formation_offsets
 from .rollouts import rollout_first_episodes
 from .metrics import episode_metrics, formation_mean_errors, summarize
@@ -152,6 +153,24 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
         summary["per_episode"] = {k: merged[k].tolist() for k in ("avg_pos_err", "avg_dist_err", "success", "steps",
                                                                   "reached")}
     return summary, traj
+
+
+def evaluate_with_ff_pd(config: FormationEnvConfig, episodes: int, *, leader, policy=None, seed: int = 0,
+                        device="cpu") -> tuple[dict, dict, dict, dict]:
+    """``config``'s controller and FF + PD with the same feed-forward (``controller_config("ff+pd",
+    config.control)``) behind ``leader`` on the same ``episodes`` from ``seed``.
+
+    Returns ``(summary, ff_pd_summary, paired, trajectory)``: both summaries keep ``per_episode`` (for further pairs),
+    ``paired[key]`` is :func:`paired_difference` (controller − FF + PD) for AvgPosErr and AvgDistErr, ``trajectory``
+    the controller's first episode."""
+    def factory(cfg):
+        return lambda b: make_formation_env(cfg, num_envs=b, device=device, leader_policy=leader)
+
+    summary, traj = evaluate(factory(config), episodes, policy=policy, seed=seed, keep_episodes=True)
+    ref_cfg = config.replace(control=controller_config("ff+pd", config.control))
+    ref, _ = evaluate(factory(ref_cfg), episodes, seed=seed, keep_episodes=True)
+    paired = {k: paired_difference(summary, ref, k) for k in ("avg_pos_err", "avg_dist_err")}
+    return summary, ref, paired, traj
 
 
 def paired_difference(a: dict, b: dict, key: str = "avg_pos_err") -> tuple[float, float]:

@@ -54,6 +54,20 @@ def mean_ci(values, dist: str = "normal") -> tuple[float, float]:
     return float(x.mean()), float(q * x.std(unbiased=True) / math.sqrt(x.numel()))
 
 
+def welch_difference(a, b) -> tuple[float, float]:
+    """Difference of means ``mean(a) - mean(b)`` of two independent samples and the half-width of its 95 % Welch
+    interval (Welch–Satterthwaite degrees of freedom, rounded down: conservative), e.g. two learners over seeds."""
+    x, y = torch.as_tensor(a, dtype=torch.float64).flatten(), torch.as_tensor(b, dtype=torch.float64).flatten()
+    if x.numel() < 2 or y.numel() < 2:
+        raise ValueError("welch_difference needs at least two values in each sample")
+    va, vb = x.var(unbiased=True) / x.numel(), y.var(unbiased=True) / y.numel()
+    se = math.sqrt(float(va + vb))
+    if se == 0.0:
+        return float(x.mean() - y.mean()), 0.0
+    df = float((va + vb) ** 2 / (va ** 2 / (x.numel() - 1) + vb ** 2 / (y.numel() - 1)))
+    return float(x.mean() - y.mean()), t_quantile(0.975, max(1, int(df))) * se
+
+
 def proportion_ci(successes: int, n: int) -> tuple[float, float, float]:
     """Rate and its Wilson 95 % interval ``(rate, low, high)``: sensible also at 0 % and 100 %."""
     if n <= 0:

@@ -31,8 +31,7 @@ from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
 from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig, disturbance_preset
-from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import controller_config, evaluate, paired_difference
+from hhypidrl.follower_eval import evaluate_with_ff_pd, paired_difference
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 
@@ -81,17 +80,15 @@ def run_cell(formation: str, condition: str, hierarchy: str, residual: Path, arg
                               feasibility=leader_feasibility(kind, formation=formation),
                               disturbance=disturbance_preset(condition))
     hm = base.replace(control=policy.residual_control(ControlConfig(ff_source=ff_source)))
-    cells = {}
-    for name, cfg, pol in (("ff+pd", hm.replace(control=controller_config("ff+pd", hm.control)), None),
-                           ("hm-drl", hm, policy)):
-        cells[name], _ = evaluate(lambda b, c=cfg: make_formation_env(c, num_envs=b, device=args.device,
-                                                                      leader_policy=leader),
-                                  args.episodes, policy=pol, seed=args.seed, keep_episodes=True)
+    summary, ref, paired, _ = evaluate_with_ff_pd(hm, args.episodes, leader=leader, policy=policy, seed=args.seed,
+                                                  device=args.device)
+    cells = {"ff+pd": ref, "hm-drl": summary}
     for r in cells.values():
         ep = r["per_episode"]
         reached = [n for n, ok in zip(ep["steps"], ep["reached"]) if ok]
         r["leader_steps_reached"] = sum(reached) / len(reached) if reached else float("nan")
     cells["residual"], cells["ff_source"] = str(residual), hm.control.ff_source
+    cells["hm-drl - ff+pd"] = {k: list(v) for k, v in paired.items()}
     return cells
 
 
@@ -117,9 +114,7 @@ def main(argv=None) -> dict:
                     "avg_dist_err": list(paired_difference(a, b, "avg_dist_err")),
                     "steps_both_reached": list(paired_steps(a, b))}
             for h in HIERARCHIES:
-                a, b = cell[h]["hm-drl"], cell[h]["ff+pd"]
-                paired[f"{h}: hm-drl - ff+pd"] = {k: list(paired_difference(a, b, k))
-                                                  for k in ("avg_pos_err", "avg_dist_err")}
+                paired[f"{h}: hm-drl - ff+pd"] = cell[h].pop("hm-drl - ff+pd")
             cell["paired"] = paired
             for h in HIERARCHIES:
                 for c in CONTROLLERS:

@@ -23,7 +23,7 @@ from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, residual_mismatch
 from hhypidrl.runs import write_json
 
 
@@ -112,16 +112,16 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {why}")
     leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation)
     t0 = time.perf_counter()
-    summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device, leader_policy=leader),
-                             args.episodes, policy=policy, seed=args.seed, keep_episodes=args.paired)
     if args.paired:
-        base = config.replace(control=controller_config("ff+pd", config.control))
-        ref, _ = evaluate(lambda b: make_formation_env(base, num_envs=b, device=args.device, leader_policy=leader),
-                          args.episodes, seed=args.seed, keep_episodes=True)
-        summary["paired_vs_ff_pd"] = {k: list(paired_difference(summary, ref, k))
-                                      for k in ("avg_pos_err", "avg_dist_err")}
+        summary, ref, paired, traj = evaluate_with_ff_pd(config, args.episodes, leader=leader, policy=policy,
+                                                         seed=args.seed, device=args.device)
+        summary["paired_vs_ff_pd"] = {k: list(v) for k, v in paired.items()}
         summary["ff_pd"] = {k: v for k, v in ref.items() if k != "per_episode"}
         summary.pop("per_episode")
+    else:
+        summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device,
+                                                              leader_policy=leader),
+                                 args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict())
     print(f"{args.controller} / {args.formation} / leader={args.leader} / {args.disturbance}: "

@@ -20,8 +20,7 @@ from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig, disturbance_preset
-from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import controller_config, evaluate, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import evaluate_with_ff_pd, residual_mismatch
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 
@@ -69,13 +68,10 @@ def main(argv=None) -> dict:
         cfg = base.replace(control=policy.residual_control(ControlConfig()))
         if why := residual_mismatch(policy.env_config, cfg):
             raise SystemExit(f"error: {path}: {why}")
-        ref_cfg = cfg.replace(control=controller_config("ff+pd", cfg.control))
-        res = {}
-        for name, c, pol in (("hm-drl", cfg, policy), ("ff+pd", ref_cfg, None)):
-            res[name], _ = evaluate(lambda b, c=c: make_formation_env(c, num_envs=b, device=args.device,
-                                                                      leader_policy=leader),
-                                    args.episodes, policy=pol, seed=args.seed, keep_episodes=True)
-        paired = {k: list(paired_difference(res["hm-drl"], res["ff+pd"], k)) for k in ("avg_pos_err", "avg_dist_err")}
+        hm, ref, paired, _ = evaluate_with_ff_pd(cfg, args.episodes, leader=leader, policy=policy, seed=args.seed,
+                                                 device=args.device)
+        res = {"hm-drl": hm, "ff+pd": ref}
+        paired = {k: list(v) for k, v in paired.items()}
         for r in res.values():
             r.pop("per_episode")
         trained = policy.env_config or {}

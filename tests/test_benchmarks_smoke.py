@@ -113,12 +113,8 @@ def _fake_follower_run(root: Path, learner: str, seed: int, errs: list, test_err
     return root
 
 
-def test_learner_curves_welch_and_per_evaluation_comparison(tmp_path):
+def test_learner_curves_per_evaluation_comparison(tmp_path):
     import learner_curves
-    # hand-computed Welch interval: a = (1, 2, 3), b = (2, 4, 6): means 2 and 4, variances 1 and 4, se^2 = 5/3,
-    # df = (5/3)^2 / ((1/3)^2/2 + (4/3)^2/2) = 2.94 -> 2, t(0.975, 2) = 4.3027
-    d, h = learner_curves.welch([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
-    assert d == pytest.approx(-2.0) and h == pytest.approx(4.302653 * (5 / 3) ** 0.5, rel=1e-5)
     team = [_fake_follower_run(tmp_path / f"t{s}", "team", s, [0.5, 0.3 + 0.01 * s, 0.35], 0.30 + 0.01 * s)
             for s in range(3)]
     lst = [_fake_follower_run(tmp_path / f"l{s}", "list", s, [0.5, 0.9 + 0.01 * s, 0.35], 0.31 + 0.01 * s)

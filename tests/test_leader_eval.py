@@ -84,3 +84,14 @@ def test_paired_difference_uses_the_same_episodes():
     assert half == pytest.approx(1.959963984540054 * float(diffs.std()) / 2.0)
     with pytest.raises(ValueError, match="same episodes"):
         paired_difference(a, {"per_episode": {"avg_pos_err": [1.0]}})
+
+
+def test_welch_difference_hand_computed():
+    """a = (1, 2, 3), b = (2, 4, 6): means 2 and 4, variances 1 and 4, se^2 = 1/3 + 4/3 = 5/3,
+    df = (5/3)^2 / ((1/3)^2 / 2 + (4/3)^2 / 2) = 2.94 -> 2, t(0.975, 2) = 4.302653."""
+    from hhypidrl.stats import welch_difference
+    d, h = welch_difference([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+    assert d == pytest.approx(-2.0) and h == pytest.approx(4.302653 * (5 / 3) ** 0.5, rel=1e-5)
+    assert welch_difference([1.0, 1.0], [1.0, 1.0]) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="at least two"):
+        welch_difference([1.0], [1.0, 2.0])

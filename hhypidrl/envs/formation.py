@@ -100,7 +100,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.leader_limit, self.leader_limit_features = self._make_feasibility()
         d = self.config.disturbance
         self._actuation, self._sensing = d.actuation_enabled, d.sensing_enabled
-        self._intent_link = self._sensing and self.config.control.ff_source == "intent"
+        self._intent = self.config.control.ff_source == "intent"
+        self._intent_link = self._sensing and self._intent
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
         self.rng = torch.Generator()
         self._make_specs()
@@ -306,7 +307,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         s = tensordict.get("leader_sensed") if self._sensing else None
         lead_c = (pose[:, 2], v, omega, alpha) if s is None else (s[:, 2], s[:, 3], s[:, 4], s[:, 5])
         intent = (None, None)
-        if cfg.control.ff_source == "intent":
+        if self._intent:
             commanded = torch.stack((v1, yaw_rate(v1, phi1, lead.wheelbase)), -1)
             if self._intent_link:
                 d_root["leader_intent_history"] = dist.push_history(tensordict.get("leader_intent_history"),

@@ -427,6 +427,9 @@ class OffPolicyTrainer(ABC):
         bar = tqdm(total=c.max_frames or None, initial=self.frames, unit="frame", disable=not self.progress,
                    dynamic_ncols=True, desc=self.desc)
         t_start, c_start = time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+        def clock() -> tuple[float, float]:
+            return time.perf_counter() - t_start, time.process_time() - c_start
         summary: dict = {}
         losses: dict = {}
         terms: dict = {}
@@ -449,7 +452,7 @@ class OffPolicyTrainer(ABC):
                             f"non-finite {', '.join(bad)} at update {self.updates} ({self.frames} frames); "
                             f"{self.run_dir} keeps its last good checkpoint (generation {self.generation}): lower "
                             "the learning rates or check the config")
-                self.wall, self.cpu = time.perf_counter() - t_start, time.process_time() - c_start
+                self.wall, self.cpu = clock()
                 bar.update(batch.numel())
                 budget_left = self._budget_left()
                 if self.frames - last_eval >= c.eval_every_frames or not budget_left:
@@ -460,7 +463,7 @@ class OffPolicyTrainer(ABC):
                     for k, v in terms.items():
                         self.logger.log_scalar(f"train/reward_{k}", float(v) / term_batches, step=self.frames)
                     terms, term_batches = {}, 0
-                    self.wall, self.cpu = time.perf_counter() - t_start, time.process_time() - c_start
+                    self.wall, self.cpu = clock()
                     budget_left = self._budget_left()
                     self._save()
                     bar.set_postfix(self.postfix(summary))
