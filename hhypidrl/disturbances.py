@@ -3,7 +3,8 @@
 Follower actuation, per step: the saturated command ``v_cmd`` is scaled by the follower's gain
 factor, passed through a first-order lag, and the world-frame drift and Gaussian noise are added:
 ``v_motor' = v_motor + a (g v_cmd - v_motor)``, ``a = 1 - exp(-dt / tau)`` (exact for a command held
-over the step), ``v = v_motor' + w + n``, then ``P' = P + v dt`` (paper eq. 2).
+over the step), with a finite acceleration (``FollowerConfig.max_accel``) the motor's change limited to
+``a_f dt``, ``v = v_motor' + w + n``, then ``P' = P + v dt`` (paper eq. 2).
 
 Leader sensing: the followers see the leader message ``(x, y, theta, v)`` of ``k`` steps ago plus
 Gaussian noise, and form ``omega, alpha, dv/dt`` from consecutive sensed messages by the backward
@@ -17,6 +18,7 @@ import torch
 
 from .control import leader_angular_acceleration, leader_angular_velocity
 from .geometry import wrap_angle
+from .kinematics import limit_velocity_change
 
 SENSED_FIELDS = ("x", "y", "theta", "v", "omega", "alpha", "accel")
 
@@ -43,14 +45,19 @@ def sample_drift(k: int, speed: float, generator: torch.Generator) -> torch.Tens
 
 
 def actuate(v_cmd: torch.Tensor, v_motor: torch.Tensor, gain: torch.Tensor, drift: torch.Tensor,
-            noise: torch.Tensor | None, lag_a: float) -> tuple[torch.Tensor, torch.Tensor]:
+            noise: torch.Tensor | None, lag_a: float,
+            max_change: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Actual follower velocities from commands.
 
     ``v_cmd``, ``v_motor [B, N, 2]`` (world frame), ``gain [B, N, 1]``, ``drift [B, 2]``, ``noise``
-    ``[B, N, 2]`` or ``None``. Returns ``(v [B, N, 2], v_motor' [B, N, 2])``: the velocity the
-    robot moves with over the step and the new lag state.
+    ``[B, N, 2]`` or ``None``. ``max_change = a_f dt`` (``FollowerConfig.max_accel``; ``None``: off) limits the
+    motor's own velocity change per step after the lag (the actuator cannot accelerate faster, whatever the lag
+    asks); drift and noise act on the body, outside the actuator. Returns ``(v [B, N, 2], v_motor' [B, N, 2])``:
+    the velocity the robot moves with over the step and the new motor state.
     """
     motor = first_order_lag(v_motor, gain * v_cmd, lag_a)
+    if max_change is not None:
+        motor = limit_velocity_change(v_motor, motor, max_change)
     v = motor + drift.unsqueeze(-2)
     return (v if noise is None else v + noise), motor
 

@@ -54,6 +54,14 @@ def saturate_speed(vel: torch.Tensor, max_speed: float) -> torch.Tensor:
     return vel * torch.clamp(max_speed / speed.clamp_min(1e-12), max=1.0)
 
 
+def limit_velocity_change(v_prev: torch.Tensor, v_target: torch.Tensor, max_change: float) -> torch.Tensor:
+    """The actuator's acceleration limit (SPEC §13): ``v_prev + clip(v_target - v_prev, |.| <= max_change)`` for
+    velocities ``[..., 2]``, ``max_change = a_f dt`` [m/s]. Both inside a speed ball keeps the result inside it."""
+    dv = v_target - v_prev
+    n = dv.norm(dim=-1, keepdim=True)
+    return v_prev + dv * torch.clamp(max_change / n.clamp_min(1e-12), max=1.0)
+
+
 def omni_step(pos: torch.Tensor, vel: torch.Tensor, dt: float) -> torch.Tensor:
     """Paper eq. 2: ``P_{t+dt} = P_t + V_t dt`` for positions/velocities ``[..., 2]``."""
     return pos + vel * dt

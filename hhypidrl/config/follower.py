@@ -27,6 +27,14 @@ class FollowerConfig(Config):
     collide_follower: float = param(0.48, lo=0.0, doc="follower-follower collision below this centre distance [m]")
     collide_leader: float = param(0.643, lo=0.0, doc="follower-leader collision below this centre distance [m]")
     spawn_radius: float = param(1.0, lo=0.0, doc="spawn: slot plus a uniform point in a disc of this radius [m]")
+    max_accel: float = param(0.0, lo=0.0, hi=1000.0,
+                             doc="follower acceleration limit a_f [m/s^2] in the actuator (SPEC §13, issue 19): "
+                                 "v <- v + clip(v_cmd - v, |.| <= a_f dt); 0 = off, the paper's instant velocity")
+
+    @property
+    def accel_limited(self) -> bool:
+        """Whether the actuator limits the followers' acceleration (``max_accel > 0``)."""
+        return self.max_accel > 0
 
 
 @dataclass(frozen=True)

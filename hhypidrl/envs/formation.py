@@ -51,7 +51,7 @@ from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, 
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
                           pairwise_distances, sample_follower_positions)
 from ..geometry import world_to_local
-from ..kinematics import ackermann_step, omni_step, yaw_rate
+from ..kinematics import ackermann_step, limit_velocity_change, omni_step, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
@@ -103,6 +103,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         self._intent = self.config.control.ff_source == "intent"
         self._intent_link = self._sensing and self._intent
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
+        fol = self.config.follower
+        self._max_dv = fol.max_accel * self.config.world.dt if fol.accel_limited else None
         self.rng = torch.Generator()
         self._make_specs()
         self.set_seed(0 if seed is None else seed)
@@ -322,6 +324,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._actuation:
             vel, d_group = self._actuate(vel, tensordict)
             d_root["drift"] = tensordict.get("drift")
+        elif self._max_dv is not None:
+            vel = limit_velocity_change(f.get("velocity"), vel, self._max_dv)
         p = omni_step(f.get("position"), vel, dt)
         pose1 = torch.stack((x, y, th), -1)
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
@@ -365,7 +369,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         d, f = self.config.disturbance, tensordict.get(GROUP)
         noise = self._randn(*v_cmd.shape, std=d.velocity_noise) if d.velocity_noise else None
         vel, motor = dist.actuate(v_cmd, f.get("motor_velocity"), f.get("gain"), tensordict.get("drift"), noise,
-                                  self._lag_a)
+                                  self._lag_a, self._max_dv)
         return vel, {"gain": f.get("gain"), "motor_velocity": motor}
 
     def _sense_step(self, tensordict: TensorDictBase, pose1: torch.Tensor, v1: torch.Tensor) -> dict:
