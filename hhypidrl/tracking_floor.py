@@ -1,15 +1,20 @@
 """The certified floor on test episodes: the lowest AvgPosErr any follower controller limited to ``v_f,max`` could
-reach behind a leader (issue 4; ``recipes/tracking_bound.py``, ``recipes/kappa_pareto.py``).
+reach behind a leader (issue 4; ``recipes/tracking_bound.py``, ``recipes/kappa_pareto.py``), also under a follower
+acceleration limit (``FollowerConfig.max_accel``, SPEC §13, issue 19).
 
 :func:`floor_episodes` rolls FF + PD out with collisions off, so that every episode has the length its leader gives
 it (a controller that meets the success criterion does not collide), and keeps each follower's start and desired
 path, which depend only on the leader. :func:`error_sum_bounds` solves :func:`hhypidrl.oracle.tracking_bounds` on
-them, :func:`per_episode_mean` turns the error sums into each episode's AvgPosErr.
+them, and under an acceleration limit also :func:`hhypidrl.accel_floor.accel_tracking_bounds`;
+:func:`per_episode_mean` turns the error sums into each episode's AvgPosErr.
 """
 from __future__ import annotations
 
+import time
+
 import torch
 
+from .accel_floor import accel_tracking_bounds
 from .config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from .envs import make_formation_env
 from .follower_eval import ZeroResidual
@@ -18,22 +23,25 @@ from .oracle import tracking_bounds
 from .rollouts import rollout_first_episodes
 
 
-def floor_config(formation: str, feasibility: FeasibilityConfig | None = None, **control) -> FormationEnvConfig:
+def floor_config(formation: str, feasibility: FeasibilityConfig | None = None, max_accel: float = 0.0,
+                 **control) -> FormationEnvConfig:
     """The test episodes' env (deterministic leader, nominal) for a named ``formation``; ``feasibility``: the limit
-    the leader runs under; ``control``: :class:`~hhypidrl.config.ControlConfig` fields (``ff_source``, ...)."""
+    the leader runs under; ``max_accel``: the followers' acceleration limit ``FollowerConfig.max_accel`` (0: off);
+    ``control``: :class:`~hhypidrl.config.ControlConfig` fields (``ff_source``, ...)."""
     cfg = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=True,
                              feasibility=feasibility or FeasibilityConfig())
-    return cfg.replace(control=cfg.control.replace(**control))
+    return cfg.replace(follower=cfg.follower.replace(max_accel=max_accel), control=cfg.control.replace(**control))
 
 
 def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dict:
     """FF + PD of ``config`` (its feed-forward; residual and collisions switched off) on ``n`` episodes from ``seed``
-    (the worlds ``config``'s env draws, its spawn included).
+    (the worlds ``config``'s env draws, its spawn included), under ``config.follower.max_accel`` if set.
 
-    Returns the follower starts ``p0 [E, N, 2]``, desired paths ``desired [E, T, N, 2]`` (after each step), the step
-    mask ``valid [E, T]``, the per-step formation-mean position error ``pos_err [E, T]``, the leader's ``reached
-    [E]`` and ``steps [E]``, the per-step limit ``step`` [m], and what :func:`hhypidrl.oracle.plan_residual` needs:
-    ``leader_path``, ``start`` and ``offsets`` (float64).
+    Returns the follower starts ``p0 [E, N, 2]`` and start velocities ``v0 [E, N, 2]`` (zero: at rest), desired
+    paths ``desired [E, T, N, 2]`` (after each step), the step mask ``valid [E, T]``, the per-step formation-mean
+    position error ``pos_err [E, T]``, the leader's ``reached [E]`` and ``steps [E]``, the per-step limit ``step``
+    [m], the follower's ``max_speed`` [m/s], ``max_accel`` [m/s^2] (0: off) and the step ``dt`` [s], and what
+    :func:`hhypidrl.oracle.plan_residual` needs: ``leader_path``, ``start`` and ``offsets`` (float64).
     """
     spawn_cfg = config.replace(control=config.control.replace(use_rl=False))
     cfg = spawn_cfg.replace(follower=config.follower.replace(collide_follower=0.0, collide_leader=0.0))
@@ -55,22 +63,35 @@ def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dic
                    "v_next": nxt.get("leader_speed")[..., 0],
                    "omega_next": yaw_rate(nxt.get("leader_speed")[..., 0], nxt.get("leader_steer")[..., 0],
                                           cfg.leader.wheelbase)}
-    return {"p0": first.get(("followers", "position")), "desired": nxt.get(("followers", "desired_position")),
+    return {"p0": first.get(("followers", "position")), "v0": first.get(("followers", "velocity")),
+            "desired": nxt.get(("followers", "desired_position")),
             "valid": valid, "pos_err": nxt.get(("followers", "position_error"))[..., 0].mean(-1),
             "reached": (nxt.get("reached")[..., 0] & valid).any(-1), "steps": valid.sum(-1),
-            "step": cfg.follower.max_speed * cfg.world.dt,
+            "step": cfg.follower.max_speed * cfg.world.dt, "max_speed": cfg.follower.max_speed,
+            "max_accel": cfg.follower.max_accel, "dt": cfg.world.dt,
             "leader_path": {k: v.double() for k, v in leader_path.items()},
             "start": {k: first.get(("followers", k)).double() for k in ("position", "error", "error_rate")},
             "offsets": env.base_env.offsets.double()}
 
 
-def error_sum_bounds(ep: dict, iters: int = 4000) -> dict[str, torch.Tensor]:
+def error_sum_bounds(ep: dict, iters: int = 4000, timings: dict | None = None) -> dict[str, torch.Tensor]:
     """:func:`hhypidrl.oracle.tracking_bounds` for every episode and follower of :func:`floor_episodes`' ``ep``:
-    ``lower``, ``upper``, ``greedy`` bounds on the least error sum, each ``[E, N]`` (float64)."""
+    ``lower``, ``upper``, ``greedy`` bounds on the least error sum of a speed-limited follower, each ``[E, N]``
+    (float64). With ``ep["max_accel"] > 0`` also ``accel_lower``, ``accel_upper``: the bounds of
+    :func:`hhypidrl.accel_floor.accel_tracking_bounds` under the acceleration limit as well, from the followers'
+    start velocities. ``timings``, if given, gets the wall seconds of each: ``speed_s``, ``accel_s``."""
     e, t, n, _ = ep["desired"].shape
     flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)            # [E, T, N, 2] -> [E N, T, 2]
-    b = tracking_bounds(ep["p0"].reshape(e * n, 2), flat, ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t),
-                        ep["step"], iters=iters)
+    valid = ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t)
+    t0 = time.perf_counter()
+    b = tracking_bounds(ep["p0"].reshape(e * n, 2), flat, valid, ep["step"], iters=iters)
+    t1 = time.perf_counter()
+    if ep.get("max_accel", 0.0) > 0:
+        a = accel_tracking_bounds(ep["p0"].reshape(e * n, 2), ep["v0"].reshape(e * n, 2), flat, valid,
+                                  ep["max_speed"], ep["max_accel"], ep["dt"])
+        b.update(accel_lower=a["lower"], accel_upper=a["upper"])
+    if timings is not None:
+        timings.update(speed_s=t1 - t0, accel_s=time.perf_counter() - t1)
     return {k: v.reshape(e, n) for k, v in b.items()}
 
 

@@ -25,6 +25,12 @@ Part 3 (``--plan-iters``, 0 to skip): a residual that knows the leader's *whole*
 authority: one open-loop action sequence per episode, optimised through the env's own follower dynamics
 (:func:`hhypidrl.oracle.plan_residual`), then replayed in the env (:class:`OpenLoopResidual`, collisions
 on) and measured like every controller. An achievable AvgPosErr for any residual with ``a_scaling = 1 m/s``.
+
+``--follower-accel A`` (SPEC §13, issue 19): the followers' actuator limits their acceleration to ``A`` m/s^2
+(``FollowerConfig.max_accel``) in every rollout (the FF + PD and its episodes, the preview residual's), and part 1
+adds the floor under that limit as well (:func:`hhypidrl.accel_floor.accel_tracking_bounds`: a second-order cone
+program per follower, from rest) beside the speed-only one on the same episodes. Part 3 is skipped under the limit:
+its simulation of the followers (:func:`hhypidrl.oracle.simulate_hybrid_followers`) has no acceleration limit.
 Prints and writes ``bound.json`` and ``bound.md``.
 """
 from __future__ import annotations
@@ -47,14 +53,16 @@ from hhypidrl.stats import mean_ci
 from hhypidrl.tracking_floor import error_sum_bounds, floor_config, floor_episodes, per_episode_mean
 
 PAPER = {"triangle": 0.191}
+NO_PLAN_UNDER_ACCEL = ("part 3 (planned residual) skipped under --follower-accel: its follower simulation "
+                       "(hhypidrl.oracle.simulate_hybrid_followers) has no acceleration limit")
 
 
 def preview_rows(formation: str, args, leader) -> list[dict]:
     """FF + PD + :class:`PreviewResidual` at each ``--authority``, on the test episodes (collisions on)."""
     rows = []
     for scale in args.authority:
-        env = make_formation_env(floor_config(formation, args.feasibility, a_scaling=scale, ff_source=args.ff_source),
-                                 num_envs=args.episodes, leader_policy=leader)
+        env = make_formation_env(floor_config(formation, args.feasibility, args.max_accel, a_scaling=scale,
+                                              ff_source=args.ff_source), num_envs=args.episodes, leader_policy=leader)
         s, _ = evaluate(lambda b: env, args.episodes, policy=PreviewResidual(env), seed=args.seed,
                         chunk=args.episodes)
         rows.append({"a_scaling": scale, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
@@ -84,11 +92,11 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
 def bound(formation: str, args) -> dict:
     leader = make_leader_policy(args.leader, formation=formation)
     args.feasibility = leader_feasibility(args.leader, formation=formation)
-    ep = floor_episodes(floor_config(formation, args.feasibility, ff_source=args.ff_source), args.episodes, args.seed,
-                        leader)
-    t0 = time.perf_counter()
-    b = error_sum_bounds(ep, iters=args.iters)
-    wall = time.perf_counter() - t0
+    ep = floor_episodes(floor_config(formation, args.feasibility, args.max_accel, ff_source=args.ff_source),
+                        args.episodes, args.seed, leader)
+    timings = {}
+    b = error_sum_bounds(ep, iters=args.iters, timings=timings)
+    wall = timings["speed_s"]
     per_episode = {k: per_episode_mean(v, ep["valid"]) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
     row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(),
@@ -99,16 +107,30 @@ def bound(formation: str, args) -> dict:
     row["gap_max"] = float((b["upper"] - b["lower"]).max())
     row["share_of_episodes_lower_above_paper"] = (float((per_episode["lower"] > PAPER[formation]).double().mean())
                                                   if formation in PAPER else None)
+    row["follower_accel"] = args.follower_accel
     print(f"{formation:8s} AvgPosErr: lower bound {row['lower']:.4f}, upper {row['upper']:.4f}, greedy "
           f"{row['greedy']:.3f}, FF + PD {row['ff_pd']:.3f} ({wall:.1f} s)", flush=True)
+    if args.follower_accel is not None:
+        row["accel_solve_wall_s"] = timings["accel_s"]
+        row["accel_gap_max"] = float((b["accel_upper"] - b["accel_lower"]).max())
+        print(f"{formation:8s} under a_f = {args.follower_accel:g} m/s^2: lower bound {row['accel_lower']:.4f}, upper "
+              f"{row['accel_upper']:.4f} (SOCP, {row['accel_solve_wall_s']:.1f} s)", flush=True)
     row["preview"] = preview_rows(formation, args, leader)
-    row["planned"] = planned_row(formation, ep, args, leader) if args.plan_iters > 0 else None
+    row["planned"] = None
+    if args.plan_iters > 0 and args.follower_accel is not None:
+        row["planned_skipped"] = NO_PLAN_UNDER_ACCEL
+        print(f"{formation:8s} {NO_PLAN_UNDER_ACCEL}", flush=True)
+    elif args.plan_iters > 0:
+        row["planned"] = planned_row(formation, ep, args, leader)
     return row
 
 
 def markdown(rows: list[dict], command: str) -> str:
+    accel = rows[0].get("follower_accel") if rows else None
+    limit = (f" Followers limited to a_f = {accel:g} m/s² (FollowerConfig.max_accel) in every rollout: FF + PD, its "
+             "episodes and the preview residual." if accel is not None else "")
     lines = [f"Command: `{command}`; test episodes, leader {rows[0]['leader'] if rows else ''}, deterministic, "
-             f"nominal; FF + PD with the {rows[0]['ff_source'] if rows else ''} feed-forward. AvgPosErr [m].",
+             f"nominal; FF + PD with the {rows[0]['ff_source'] if rows else ''} feed-forward. AvgPosErr [m].{limit}",
              "",
              "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
              "(upper bound) | greedy pursuit at v_f,max | FF + PD (same rollout, collisions off) | paper HM-DRL "
@@ -119,8 +141,22 @@ def markdown(rows: list[dict], command: str) -> str:
         lines.append(f"| {r['formation']} | {r['episodes']} ({r['seed']}) | {r['lower']:.4f} | {r['upper']:.4f} | "
                      f"{r['greedy']:.3f} | {r['ff_pd']:.3f} ± {r['ff_pd_ci95']:.3f} | {paper} | "
                      f"{r['iters']} iterations, {r['solve_wall_s']:.0f} s |")
+    if accel is not None:
+        lines += ["", f"Under the acceleration limit a_f = {accel:g} m/s² as well (followers from rest; "
+                  "hhypidrl.accel_floor: one SOCP per follower, Clarabel; lower bound by weak duality from its "
+                  "multipliers, upper bound an exactly feasible path), on the same episodes:", "",
+                  "| formation | lowest possible under a_f: certified lower bound | reached by a path (upper bound) "
+                  "| speed-only floor (lower bound, above) | FF + PD under a_f | largest gap per follower [m] "
+                  "| solve |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['formation']} | {r['accel_lower']:.4f} | {r['accel_upper']:.4f} | {r['lower']:.4f} | "
+                         f"{r['ff_pd']:.3f} ± {r['ff_pd_ci95']:.3f} | {r['accel_gap_max']:.1e} | "
+                         f"{r['accel_solve_wall_s']:.0f} s |")
     lines += ["", "FF + PD + preview residual (knows the leader's next move; deadbeat within its authority), "
-              "tested like every controller:", "",
+              "tested like every controller" + (" (under the acceleration limit, which clips its deadbeat request: "
+                                                "a controller, no longer a one-step oracle):" if accel is not None
+                                                else ":"), "",
               "| formation | a_scaling [m/s] | AvgPosErr [m] | AvgDistErr [m] | success [%] |", "|---|---|---|---|---|"]
     for r in rows:
         for q in r["preview"]:
@@ -137,6 +173,8 @@ def markdown(rows: list[dict], command: str) -> str:
             lines.append(f"| {r['formation']} | {q['avg_pos_err']:.3f} ± {q['avg_pos_err_ci95']:.3f} | "
                          f"{q['simulated_avg_pos_err']:.3f} | {q['avg_dist_err']:.3f} | {100 * q['success_rate']:.1f} | "
                          f"{q['iters']} Adam steps, {q['plan_wall_s']:.0f} s |")
+    skipped = {r["planned_skipped"] for r in rows if r.get("planned_skipped")}
+    lines += ["", *sorted(skipped)] if skipped else []
     return "\n".join(lines) + "\n"
 
 
@@ -155,11 +193,15 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--authority", type=cli.float_in(0.0, 1e6), nargs="*", default=[1.0, 2.0, 100.0],
                    help="a_scaling [m/s] of the preview-residual rows (1 = the paper's)")
     p.add_argument("--plan-iters", type=cli.int_in(0, 10**7), default=150, help="Adam steps of the planned residual (0: skip part 3)")
+    p.add_argument("--follower-accel", type=cli.float_in(0.0, 1000.0, lo_open=True), default=None, metavar="A",
+                   help="follower acceleration limit a_f [m/s^2] in every rollout, and the floor under it beside the "
+                        "speed-only one (default: off, the paper's instant velocity; part 3 is skipped under it)")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
+    args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]
     if args.out is not None:
