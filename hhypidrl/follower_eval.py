@@ -12,7 +12,7 @@ from .config import ControlConfig, FormationConfig, FormationEnvConfig
 from .envs import make_formation_env
 from .formations import formation_offsets
 from .rollouts import rollout_first_episodes
-from .metrics import episode_metrics, formation_mean_errors, summarize
+from .metrics import episode_metrics, formation_mean_errors, smoothness_samples, smoothness_summary, summarize
 from .stats import mean_ci
 
 CONTROLLERS = {
@@ -90,7 +90,8 @@ def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, se
     """One episode in each of the env's ``B`` worlds, deterministic policies.
 
     Returns per-episode metrics (``[B]`` tensors, see :func:`hhypidrl.metrics.episode_metrics`),
-    plus ``reached``, ``collided`` and ``trajectory`` (the first world's leader pose ``[T+1, 3]``,
+    plus ``reached``, ``collided``, the followers' acceleration and jerk samples (``accel_samples``,
+    ``jerk_samples``: :func:`hhypidrl.metrics.smoothness_samples`) and ``trajectory`` (the first world's leader pose ``[T+1, 3]``,
     follower and desired positions ``[T+1, N, 2]``, target ``[2]``) and the wall time.
     """
     base = env.base_env if hasattr(env, "base_env") else env
@@ -112,6 +113,8 @@ def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, se
     collided = (nxt.get("collision")[..., 0] & valid).any(-1)
     cfg = base.config
     out = episode_metrics(m_pos, m_sp, valid, reached, collided, cfg.success_window, cfg.success_threshold)
+    velocity = torch.cat((first.get(("followers", "velocity")).unsqueeze(1), nxt.get(("followers", "velocity"))), 1)
+    out["accel_samples"], out["jerk_samples"] = smoothness_samples(velocity, valid, cfg.world.dt)
     out.update(reached=reached, collided=collided, wall_s=wall)
     t_k = int(out["steps"][0])
     out["trajectory"] = {
@@ -129,7 +132,8 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
 
     ``env_factory(num_envs)`` builds an env; chunk ``k`` is seeded ``seed + k``. Returns the
     summary (means with 95 % intervals, see :func:`hhypidrl.metrics.summarize`) and the first
-    chunk's trajectory. ``keep_episodes`` adds ``summary["per_episode"]``: each episode's
+    chunk's trajectory; the summary includes the followers' realised acceleration and jerk (mean, p95, max:
+    :data:`hhypidrl.metrics.SMOOTHNESS_KEYS`), pooled over followers, steps and episodes. ``keep_episodes`` adds ``summary["per_episode"]``: each episode's
     ``avg_pos_err``, ``avg_dist_err``, ``success``, ``steps`` and ``reached`` as lists, for paired comparisons of
     controllers on the same seeded episodes.
     """
@@ -144,10 +148,12 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
         res = run_episodes(env_factory(b), policy, seed=seed + k)
         traj = traj or res["trajectory"]
         wall += res["wall_s"]
-        parts.append({key: res[key] for key in ("avg_pos_err", "avg_dist_err", "success", "steps", "reached", "collided")})
+        parts.append({key: res[key] for key in ("avg_pos_err", "avg_dist_err", "success", "steps", "reached", "collided",
+                                                "accel_samples", "jerk_samples")})
         done_eps, k = done_eps + b, k + 1
     merged = {key: torch.cat([p[key] for p in parts]) for key in parts[0]}
     summary = summarize(merged)
+    summary.update(smoothness_summary(merged["accel_samples"], merged["jerk_samples"]))
     summary["rollout_wall_s"] = wall
     if keep_episodes:
         summary["per_episode"] = {k: merged[k].tolist() for k in ("avg_pos_err", "avg_dist_err", "success", "steps",

@@ -64,6 +64,36 @@ def episode_metrics(mean_pos_err: torch.Tensor, mean_spacing_err: torch.Tensor, 
     return {"avg_pos_err": avg_pos, "avg_dist_err": avg_dist, "success": success, "steps": steps}
 
 
+SMOOTHNESS_KEYS = ("accel_mean", "accel_p95", "accel_max", "jerk_mean", "jerk_p95", "jerk_max")
+
+
+def smoothness_samples(velocity: torch.Tensor, valid: torch.Tensor, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The followers' realised acceleration and jerk magnitudes, one sample per follower and step (issue 19).
+
+    ``velocity [E, T+1, N, 2]``: each follower's velocity at reset (index 0, at rest) and after each step;
+    ``valid [E, T]`` marks the steps of each episode (a prefix). Acceleration of step ``t``:
+    ``|v_t - v_{t-1}| / dt`` (every valid step, the first from rest included); jerk: ``|a_t - a_{t-1}| / dt`` with
+    ``a_t = (v_t - v_{t-1}) / dt`` (valid steps from the second on). Returns two 1-d tensors [m/s^2], [m/s^3].
+    """
+    acc = (velocity[:, 1:] - velocity[:, :-1]) / dt                            # [E, T, N, 2]
+    jerk = (acc[:, 1:] - acc[:, :-1]) / dt                                     # [E, T-1, N, 2]
+    n = velocity.shape[2]
+    acc_mask = valid.unsqueeze(-1).expand(-1, -1, n)
+    jerk_mask = (valid[:, 1:] & valid[:, :-1]).unsqueeze(-1).expand(-1, -1, n)
+    return acc.norm(dim=-1)[acc_mask], jerk.norm(dim=-1)[jerk_mask]
+
+
+def smoothness_summary(accel: torch.Tensor, jerk: torch.Tensor) -> dict[str, float]:
+    """Mean, 95th percentile and maximum of pooled :func:`smoothness_samples` (``SMOOTHNESS_KEYS``)."""
+    out = {}
+    for name, x in (("accel", accel.double()), ("jerk", jerk.double())):
+        empty = x.numel() == 0
+        out[f"{name}_mean"] = 0.0 if empty else float(x.mean())
+        out[f"{name}_p95"] = 0.0 if empty else float(torch.quantile(x, 0.95))
+        out[f"{name}_max"] = 0.0 if empty else float(x.max())
+    return out
+
+
 def summarize(per_episode: dict[str, torch.Tensor]) -> dict[str, float]:
     """Means with 95 % intervals over episodes (paper eq. 35: mean over followers, steps, episodes)."""
     e = int(per_episode["success"].numel())

@@ -9,7 +9,6 @@ from .config import LeaderConfig, WorldConfig
 from .geometry import wrap_angle
 
 LEADER_OBS_NAMES = ("x", "y", "theta", "v", "dx", "dy", "D", "psi")
-LEADER_LIMIT_FEATURES = 3  # [phi, phi_lo, phi_hi] / phi_max with FeasibilityConfig.observe (hhypidrl.feasibility)
 
 
 def leader_raw_observation(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, v: torch.Tensor,
@@ -35,9 +34,10 @@ def normalize_leader_observation(obs: torch.Tensor, world: WorldConfig, robot: L
     return obs / leader_obs_scale(world, robot).to(obs)
 
 
-def leader_obs_dim(feasibility_observe: bool = False) -> int:
-    """Length of the leader observation: the paper's 8 values, plus the 3 limit features if observed."""
-    return len(LEADER_OBS_NAMES) + (LEADER_LIMIT_FEATURES if feasibility_observe else 0)
+def leader_obs_dim(feasibility=None) -> int:
+    """Length of the leader observation: the paper's 8 values, plus what a ``FeasibilityConfig`` appends
+    (:attr:`~hhypidrl.config.FeasibilityConfig.n_features`: 3 limit features, 7 with the acceleration limit)."""
+    return len(LEADER_OBS_NAMES) + (0 if feasibility is None else feasibility.n_features)
 
 
 def follower_obs_dim(n_followers: int) -> int:

@@ -6,11 +6,15 @@
     python recipes/sac_leader.py --run-dir runs/x --resume
     python recipes/sac_leader.py --formation triangle --kappa 0.9   # formation-aware leader (issue 12)
     python recipes/sac_leader.py --formation '{"offsets": [[-2, 0], [-4, 1]]}' --observe-limit
+    python recipes/sac_leader.py --formation triangle --follower-accel 3 --observe-limit   # issue 19
 
 ``--formation`` puts the formation-feasibility limit in the loop (``FeasibilityConfig``, applied by the
 leader env's ``LeaderFeasibility`` transform in training, evaluation and the final test): every slot of the
 formation stays at most ``kappa v_f,max`` fast; ``--observe-limit`` also shows the policy its steering angle
-and the feasible steering interval (``observation [B, 11]``).
+and the feasible steering interval (``observation [B, 11]``). ``--follower-accel A`` adds the acceleration limit
+(:mod:`hhypidrl.accel_feasibility`): no slot asks more than ``kappa_accel A`` of its follower, and with
+``--observe-limit`` the policy also sees the room the limit leaves its next steering angle and speed
+(``observation [B, 15]``).
 
 The quick preset's budget is frames (160 000 at most) and stops early once validation success is
 >= 99 % on 3 consecutive evaluations, so a seed gives the same leader on a busy machine as on a quiet
@@ -60,6 +64,11 @@ def parse_args(argv=None):
                    help="v_f,max [m/s] (with --formation)")
     p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
                    help="what yields when the policy's command is infeasible (with --formation)")
+    p.add_argument("--follower-accel", type=cli.float_in(0.0, 1000.0, lo_open=True), default=None, metavar="A_F",
+                   help="the followers' acceleration limit a_f [m/s^2] the leader must respect too (with --formation; "
+                        "SPEC §13): no slot's velocity changes by more than --kappa-accel a_f dt per step")
+    p.add_argument("--kappa-accel", type=cli.float_in(0.0, 1.0, lo_open=True), default=None,
+                   help=f"margin of the acceleration limit (with --follower-accel; default {FeasibilityConfig().kappa_accel})")
     p.add_argument("--observe-limit", action="store_true",
                    help="append [phi, phi_lo, phi_hi] / phi_max to the leader observation (with --formation)")
     p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
@@ -71,13 +80,19 @@ def parse_args(argv=None):
 
 def feasibility_from_args(args) -> FeasibilityConfig:
     """The limit the flags ask for (off without ``--formation``)."""
+    if args.kappa_accel is not None and args.follower_accel is None:
+        raise ConfigError("--kappa-accel needs --follower-accel")
     if args.formation is None:
-        if args.observe_limit:
-            raise ConfigError("--observe-limit needs --formation")
+        for flag, given in (("--observe-limit", args.observe_limit), ("--follower-accel", args.follower_accel)):
+            if given:
+                raise ConfigError(f"{flag} needs --formation")
         return FeasibilityConfig()
+    accel = {} if args.follower_accel is None else {"follower_max_accel": args.follower_accel}
+    if args.kappa_accel is not None:
+        accel["kappa_accel"] = args.kappa_accel
     return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.follower_max_speed,
                              formation=FormationConfig.from_arg(args.formation), gives_way=args.gives_way,
-                             observe=args.observe_limit)
+                             observe=args.observe_limit, **accel)
 
 
 def main(argv=None) -> dict:
@@ -88,6 +103,8 @@ def main(argv=None) -> dict:
     if feasibility.enabled:
         f = feasibility.formation
         tag = f"_{'custom' if f.offsets else f.name}_k{feasibility.kappa:g}"
+        if feasibility.accel_enabled:
+            tag += f"_a{feasibility.follower_max_accel:g}"
     run_dir = args.run_dir or Path("runs") / f"leader_{preset}_{reward}{tag}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = LEADER_PRESETS[preset].replace(**overrides)

@@ -20,7 +20,7 @@ KAPPA = {"triangle": 0.8, "line": 0.7}          # distinct per formation, and no
 
 def _write_leader(path: Path, formation: str, kappa: float, observe: bool = True) -> None:
     feas = FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=formation), observe=observe)
-    actor = make_actor(leader_obs_dim(observe), 2, 16)
+    actor = make_actor(leader_obs_dim(feas), 2, 16)
     state = leader_policy_state(actor, hidden=16, env_config=LeaderEnvConfig(feasibility=feas),
                                 meta={"formation": formation})
     save_checkpoint(state, path, "leader")

@@ -36,8 +36,8 @@ def load_leader_policy(path: str | Path | None = None, device=None) -> Probabili
     deterministically (``tanh(loc)``) unless an exploration type is set around the call.
     """
     state = _policy_state(path, hint="train one with recipes/sac_leader.py")
-    observe = LeaderEnvConfig.from_dict(state["env_config"]).feasibility.observe
-    actor = make_actor(leader_obs_dim(observe), LEADER_ACT_DIM, state["hidden"], device=device)
+    feasibility = LeaderEnvConfig.from_dict(state["env_config"]).feasibility
+    actor = make_actor(leader_obs_dim(feasibility), LEADER_ACT_DIM, state["hidden"], device=device)
     actor.load_state_dict(state["actor"])
     return actor.eval()
 

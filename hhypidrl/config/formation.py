@@ -65,7 +65,17 @@ class FeasibilityConfig(Config):
                                "commanded speed and limit the steering target (the speed comes down only where "
                                "no reachable steering angle is feasible)")
     observe: bool = param(False, doc="append [phi, phi_lo, phi_hi] / phi_max to the leader observation: the "
-                                     "steering angle and the feasible steering interval at the current speed")
+                                     "steering angle and the feasible steering interval at the current speed (with "
+                                     "follower_max_accel also the room of hhypidrl.accel_feasibility.accel_limit_features)")
+    follower_max_accel: float = param(0.0, lo=0.0, hi=1000.0,
+                                      doc="follower acceleration limit a_f [m/s^2] the leader must respect too (SPEC "
+                                          "§13, issue 19): no slot's velocity changes by more than kappa_accel a_f dt "
+                                          "per step; 0 = off (speed limit only)")
+    kappa_accel: float = param(0.9, lo=0.0, hi=1.0, lo_open=True,
+                               doc="margin kappa_a of the acceleration limit: slot velocity changes <= kappa_a a_f dt")
+    accel_hold_share: float = param(0.5, lo=0.0, hi=1.0, lo_open=True,
+                                    doc="share eta of the acceleration budget a steady hold of the next state may use "
+                                        "(a turn's centripetal part), so that any change keeps (1 - eta) of it")
 
     def validate(self) -> None:
         if not isinstance(self.formation, FormationConfig):
@@ -74,7 +84,25 @@ class FeasibilityConfig(Config):
         if self.observe and not self.enabled:
             raise ConfigError("FeasibilityConfig.observe = True needs enabled = True (the features describe the limit)")
 
+        if self.follower_max_accel > 0 and not self.enabled:
+            raise ConfigError("FeasibilityConfig.follower_max_accel > 0 needs enabled = True (it extends the limit)")
+
     @property
     def max_slot_speed(self) -> float:
         """``kappa v_f,max`` [m/s]: the speed no slot may exceed."""
         return self.kappa * self.follower_max_speed
+
+    @property
+    def accel_enabled(self) -> bool:
+        """Whether the limit includes the slots' acceleration (``follower_max_accel > 0``)."""
+        return self.follower_max_accel > 0
+
+    @property
+    def max_slot_accel(self) -> float:
+        """``kappa_accel a_f`` [m/s^2]: the acceleration no slot may ask of its follower."""
+        return self.kappa_accel * self.follower_max_accel
+
+    @property
+    def n_features(self) -> int:
+        """How many values the limit appends to the leader observation: 0, 3 (speed limit), 7 (and acceleration)."""
+        return 0 if not self.observe else 3 + (4 if self.accel_enabled else 0)

@@ -20,7 +20,7 @@ def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1,
     if cfg.feasibility.enabled:
         transforms.append(LeaderFeasibility(cfg.feasibility, cfg.robot, cfg.world))
         if cfg.feasibility.observe:
-            transforms.append(FeasibilityObservation(cfg.feasibility, cfg.robot))
+            transforms.append(FeasibilityObservation(cfg.feasibility, cfg.robot, cfg.world))
     return RowMergeTransformedEnv(base, Compose(*transforms))
 
 

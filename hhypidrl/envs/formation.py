@@ -119,7 +119,7 @@ class FormationEnv(RowResetMerge, EnvBase):
             return None, None
         offsets = formation_offsets(f.formation, cfg.follower).to(self.device)
         limit = LeaderFeasibility(f, cfg.leader, cfg.world, offsets=offsets).to(self.device)
-        features = FeasibilityObservation(f, cfg.leader, offsets=offsets).to(self.device) if f.observe else None
+        features = FeasibilityObservation(f, cfg.leader, cfg.world, offsets=offsets).to(self.device) if f.observe else None
         return limit, features
 
     def _make_peer_index(self, n: int) -> None:

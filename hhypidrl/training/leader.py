@@ -47,7 +47,7 @@ class LeaderTrainer(OffPolicyTrainer):
     train_cfg_cls, env_cfg_cls, desc = LeaderSACConfig, LeaderEnvConfig, "leader SAC"
 
     def build_learner(self) -> None:
-        self.agent = build_agent(self.cfg, self.device, leader_obs_dim(self.env_cfg.feasibility.observe))
+        self.agent = build_agent(self.cfg, self.device, leader_obs_dim(self.env_cfg.feasibility))
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(self.cfg.buffer_size, device=self.device),
                                              batch_size=self.cfg.batch_size)
 

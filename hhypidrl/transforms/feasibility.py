@@ -13,8 +13,8 @@ from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
 from ..config import FeasibilityConfig, LeaderConfig, WorldConfig
+from ..accel_feasibility import accel_limit_features, limit_leader_accel
 from ..feasibility import limit_features, limit_leader_action
-from ..observations import LEADER_LIMIT_FEATURES
 
 
 def _offsets(feasibility: FeasibilityConfig, offsets: torch.Tensor | None) -> torch.Tensor:
@@ -42,10 +42,16 @@ class LeaderFeasibility(Transform):
         self.register_buffer("offsets", _offsets(feasibility, offsets))
 
     def limit(self, action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-        """The limited action ``[B, 2]`` for ``action [B, 2]`` at speed and steering angle ``[B]``."""
-        f = self.feasibility
-        return limit_leader_action(action, v, phi, self.offsets.to(action), max_slot_speed=f.max_slot_speed,
-                                   robot=self.robot, dt=self.dt, gives_way=f.gives_way)
+        """The limited action ``[B, 2]`` for ``action [B, 2]`` at speed and steering angle ``[B]``: the speed limit,
+        then (``feasibility.accel_enabled``) the acceleration limit of :func:`limit_leader_accel`."""
+        f, offsets = self.feasibility, self.offsets.to(action)
+        action = limit_leader_action(action, v, phi, offsets, max_slot_speed=f.max_slot_speed,
+                                     robot=self.robot, dt=self.dt, gives_way=f.gives_way)
+        if f.accel_enabled:
+            action = limit_leader_accel(action, v, phi, offsets, max_change=f.max_slot_accel * self.dt,
+                                        robot=self.robot, dt=self.dt, hold_share=f.accel_hold_share,
+                                        max_slot_speed=f.max_slot_speed)
+        return action
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         v, phi = tensordict.get(self.speed_key)[..., 0], tensordict.get(self.steer_key)[..., 0]
@@ -57,18 +63,26 @@ class FeasibilityObservation(Transform):
     """Append :func:`limit_features` ``[phi, phi_lo, phi_hi] / phi_max`` to ``observation`` (``[B, 8]`` ->
     ``[B, 11]``): the steering angle, which the paper's observation lacks and which bounds the next
     angles, and the steering interval feasible at the current speed (a function of the speed alone, so it
-    only saves the policy learning it)."""
+    only saves the policy learning it). With the acceleration limit (``feasibility.accel_enabled``) also
+    :func:`accel_limit_features`, the room the limit leaves the next steering angle and speed (``[B, 15]``)."""
 
-    def __init__(self, feasibility: FeasibilityConfig, robot: LeaderConfig | None = None, *,
-                 offsets: torch.Tensor | None = None, observation_key="observation", speed_key="speed",
-                 steer_key="steer"):
+    def __init__(self, feasibility: FeasibilityConfig, robot: LeaderConfig | None = None,
+                 world: WorldConfig | None = None, *, offsets: torch.Tensor | None = None,
+                 observation_key="observation", speed_key="speed", steer_key="steer"):
         super().__init__(in_keys=[observation_key, speed_key, steer_key], out_keys=[observation_key])
         self.feasibility, self.robot = feasibility, robot or LeaderConfig()
+        self.dt = (world or WorldConfig()).dt
         self.register_buffer("offsets", _offsets(feasibility, offsets))
 
     def features(self, v: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-        """``[B, 3]`` for speed and steering angle ``[B]``."""
-        return limit_features(v, phi, self.offsets.to(v), self.feasibility.max_slot_speed, self.robot)
+        """``[B, feasibility.n_features]`` for speed and steering angle ``[B]``."""
+        f, offsets = self.feasibility, self.offsets.to(v)
+        out = limit_features(v, phi, offsets, f.max_slot_speed, self.robot)
+        if f.accel_enabled:
+            room = accel_limit_features(v, phi, offsets, max_change=f.max_slot_accel * self.dt, robot=self.robot,
+                                        dt=self.dt, hold_share=f.accel_hold_share, max_slot_speed=f.max_slot_speed)
+            out = torch.cat((out, room), -1)
+        return out
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         obs, v, phi = (next_tensordict.get(k) for k in self.in_keys)
@@ -80,6 +94,6 @@ class FeasibilityObservation(Transform):
 
     def transform_observation_spec(self, observation_spec):
         src = observation_spec[self.in_keys[0]]
-        observation_spec[self.out_keys[0]] = Unbounded(shape=(*src.shape[:-1], src.shape[-1] + LEADER_LIMIT_FEATURES),
+        observation_spec[self.out_keys[0]] = Unbounded(shape=(*src.shape[:-1], src.shape[-1] + self.feasibility.n_features),
                                                        dtype=src.dtype, device=src.device)
         return observation_spec

@@ -1,0 +1,188 @@
+"""Acceleration feasibility of the leader's motion (SPEC §13, issue 19) as pure batched tensor functions.
+
+A follower on its slot ``r = (X, Y)`` moves over the leader's step ``t -> t+1`` with the slot's displacement per
+``dt``. The leader's Euler step (:func:`hhypidrl.kinematics.ackermann_step`) moves it ``v' dt`` along its heading
+``theta`` and turns it by ``omega' dt`` (``v', phi'`` the step's new speed and steering angle, ``omega' = v' tan(phi')
+/ L_d``), so in the leader frame at ``t`` the slot's velocity over the step is
+
+    u' = v' e_x + (R(omega' dt) - I) r / dt,
+
+and over the previous step (speed ``v``, yaw rate ``omega = v tan(phi) / L_d``, the current state, heading
+``theta - omega dt``) it was ``u = R(-omega dt) (v e_x + (R(omega dt) - I) r / dt)``. A follower whose velocity may
+change by at most ``a_f dt`` per step can stay on its slot only while
+
+    |u' - u| = |v' e_x - v R(-omega dt) e_x + (R(omega' dt) + R(-omega dt) - 2 I) r / dt| <= kappa_a a_f dt
+
+for every slot: this is the exact one-step condition for the env's discrete model (SPEC §13 writes its continuous
+form, ``R(theta') (v' e_x + omega' J r) - R(theta) (v e_x + omega J r)``, equal to first order in ``dt``). It is a
+condition on the next ``(v', phi')`` given the current ``(v, phi)``, independent of the pose.
+
+Holding ``v, phi`` is not always feasible under that condition alone: a steady turn asks ``|u| omega`` of every slot
+(the change of holding, ``|u_hold - u|``), and a leader that turns up to the limit is trapped where every change of
+steering or speed adds to it (measured: a scripted pursuit stuck at full lock, 9.5 % success). So the limit also
+keeps the *next* state holdable with room to spare: ``|u_hold(v', phi')| <= eta kappa_a a_f dt``, ``eta`` the hold
+share (``FeasibilityConfig.accel_hold_share``, default 0.5). By induction, from rest, holding is then always
+feasible and leaves ``(1 - eta)`` of the budget for any change. :func:`limit_leader_accel` limits the leader's action
+to both: from an *anchor* (holding, or where holding is infeasible, e.g. after a change of config, the reachable
+command with the least violation on a grid: what yields then is the slot acceleration, as little as the grid finds)
+it bisects along the straight line to the command and keeps the last feasible point.
+Shapes: leader quantities ``[...]``, offsets ``[N, 2]``.
+"""
+from __future__ import annotations
+
+import torch
+
+from .config import LeaderConfig
+from .feasibility import slot_speeds
+
+MARGIN = 1e-4          # the limit aims at max_change (1 - MARGIN): the action's float round trip stays below it
+LINE_POINTS = 32       # the line search tries 32 points along the command, then 31 between the best and the next
+GRID = (5, 21)         # fallback anchors: speeds x steering angles over the reachable box
+
+
+def _turn(v: torch.Tensor, phi: torch.Tensor, wheelbase: float, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``cos, sin`` of the step's turn ``omega dt = v tan(phi) dt / L_d``, each ``[..., 1]`` (for the slot axis)."""
+    w = (v * torch.tan(phi) / wheelbase * dt).unsqueeze(-1)
+    return torch.cos(w), torch.sin(w)
+
+
+def _next_part(v1, phi1, r, wheelbase: float, dt: float) -> torch.Tensor:
+    """``v' e_x + R(omega' dt) r / dt`` ``[..., N, 2]``: the next step's slot velocity plus ``r / dt``."""
+    c1, s1 = _turn(v1, phi1, wheelbase, dt)
+    x, y = r[:, 0], r[:, 1]
+    return torch.stack((v1.unsqueeze(-1) + (c1 * x - s1 * y) / dt, (s1 * x + c1 * y) / dt), -1)
+
+
+def _prev_part(v, phi, r, wheelbase: float, dt: float) -> torch.Tensor:
+    """``v R(-omega dt) e_x + (2 I - R(-omega dt)) r / dt`` ``[..., N, 2]``: the last step's slot velocity plus
+    ``r / dt``, so that ``u' - u = _next_part - _prev_part``."""
+    c, s = _turn(v, phi, wheelbase, dt)
+    x, y = r[:, 0], r[:, 1]
+    vv = v.unsqueeze(-1)
+    return torch.stack((vv * c + (2 * x - (c * x + s * y)) / dt, -vv * s + (2 * y - (-s * x + c * y)) / dt), -1)
+
+
+def slot_velocity_change(v: torch.Tensor, phi: torch.Tensor, v_next: torch.Tensor, phi_next: torch.Tensor,
+                         offsets: torch.Tensor, *, wheelbase: float, dt: float) -> torch.Tensor:
+    """``u' - u`` ``[..., N, 2]`` in the leader frame at ``t``: how much every slot's velocity changes between the
+    leader's last step (state ``v, phi``) and its next one (``v_next, phi_next``), all ``[...]``."""
+    r = offsets.to(v)
+    return _next_part(v_next, phi_next, r, wheelbase, dt) - _prev_part(v, phi, r, wheelbase, dt)
+
+
+def max_slot_velocity_change(v, phi, v_next, phi_next, offsets, *, wheelbase: float, dt: float) -> torch.Tensor:
+    """``max_i |u'_i - u_i|`` ``[...]`` of :func:`slot_velocity_change` [m/s per step]."""
+    return slot_velocity_change(v, phi, v_next, phi_next, offsets, wheelbase=wheelbase, dt=dt).norm(dim=-1).amax(-1)
+
+
+class _Violation:
+    """How far candidate next states ``(v1, phi1)`` (``[..., K]``) are from feasible from the current ``v, phi``
+    (``[...]``) [m/s]: ``<= 0`` where the step's change, the hold after it and (if given) the speed are within their
+    limits. The current state's part is computed once."""
+
+    def __init__(self, v, phi, offsets, max_change: float, hold_share: float, max_slot_speed: float | None,
+                 robot: LeaderConfig, dt: float):
+        self.r, self.wb, self.dt = offsets.to(v), robot.wheelbase, dt
+        self.prev = _prev_part(v, phi, self.r, self.wb, dt).unsqueeze(-3)          # [..., 1, N, 2]
+        self.max_change, self.hold_share, self.max_slot_speed = max_change, hold_share, max_slot_speed
+
+    def __call__(self, v1: torch.Tensor, phi1: torch.Tensor) -> torch.Tensor:
+        nxt = _next_part(v1, phi1, self.r, self.wb, self.dt)
+        out = (nxt - self.prev).norm(dim=-1).amax(-1) - self.max_change
+        hold = (nxt - _prev_part(v1, phi1, self.r, self.wb, self.dt)).norm(dim=-1).amax(-1)
+        out = torch.maximum(out, hold - self.hold_share * self.max_change)
+        if self.max_slot_speed is not None:
+            speed = slot_speeds(v1, v1 * torch.tan(phi1) / self.wb, self.r).amax(-1) - self.max_slot_speed
+            out = torch.maximum(out, speed)
+        return out
+
+
+def _line_search(anchor, goal, violation: _Violation) -> tuple[torch.Tensor, torch.Tensor]:
+    """The point ``anchor + lam (goal - anchor)`` (pairs ``(v', phi')`` of ``[...]``) with the largest feasible
+    ``lam`` found on a grid of ``LINE_POINTS`` and a second grid after the best point (resolution ``1 / 32^2``);
+    ``lam = 0`` (the anchor) where none is feasible."""
+    k = LINE_POINTS
+    base = torch.linspace(0.0, 1.0, k + 1, dtype=anchor[0].dtype, device=anchor[0].device)[1:]
+    at = lambda lam: (anchor[0].unsqueeze(-1) + lam * (goal[0] - anchor[0]).unsqueeze(-1),  # noqa: E731
+                      anchor[1].unsqueeze(-1) + lam * (goal[1] - anchor[1]).unsqueeze(-1))
+    lam = torch.zeros_like(anchor[0])
+    for grid in (base, None):
+        if grid is None:
+            grid = (lam.unsqueeze(-1) + base[:-1] / k).clamp(max=1.0)
+        ok = violation(*at(grid.expand(*lam.shape, grid.shape[-1]))) <= 0
+        best = torch.where(ok, grid.expand_as(ok), torch.zeros_like(ok, dtype=grid.dtype)).amax(-1)
+        lam = torch.maximum(lam, best)
+    return anchor[0] + lam * (goal[0] - anchor[0]), anchor[1] + lam * (goal[1] - anchor[1])
+
+
+def _reachable(v, phi, robot: LeaderConfig, dt: float) -> tuple[torch.Tensor, ...]:
+    """The box of next ``(v', phi')`` one step can reach: ``(v_lo, v_hi, phi_lo, phi_hi)``."""
+    dv, dphi = robot.max_accel * dt, robot.max_steer_rate * dt
+    return ((v - dv).clamp(0.0, robot.max_speed), (v + dv).clamp(0.0, robot.max_speed),
+            (phi - dphi).clamp(-robot.max_steer, robot.max_steer), (phi + dphi).clamp(-robot.max_steer, robot.max_steer))
+
+
+def _anchor(v, phi, goal, violation: _Violation, robot: LeaderConfig, dt: float) -> tuple:
+    """Holding ``(v, phi)`` where feasible, else the grid point of the reachable box that is feasible and nearest
+    to ``goal`` or, where none is, has the least violation."""
+    v_lo, v_hi, p_lo, p_hi = _reachable(v, phi, robot, dt)
+    gv = torch.linspace(0.0, 1.0, GRID[0], dtype=v.dtype, device=v.device)
+    gp = torch.linspace(0.0, 1.0, GRID[1], dtype=v.dtype, device=v.device)
+    cv = (v_lo.unsqueeze(-1) + gv * (v_hi - v_lo).unsqueeze(-1)).unsqueeze(-1).expand(*v.shape, GRID[0], GRID[1])
+    cp = (p_lo.unsqueeze(-1) + gp * (p_hi - p_lo).unsqueeze(-1)).unsqueeze(-2).expand(*v.shape, GRID[0], GRID[1])
+    cv = torch.cat((v.unsqueeze(-1), cv.reshape(*v.shape, -1)), -1)              # holding first
+    cp = torch.cat((phi.unsqueeze(-1), cp.reshape(*v.shape, -1)), -1)
+    viol = violation(cv, cp)
+    dist = ((cv - goal[0].unsqueeze(-1)) / (robot.max_accel * dt)) ** 2 + \
+        ((cp - goal[1].unsqueeze(-1)) / (robot.max_steer_rate * dt)) ** 2
+    score = torch.where(viol <= 0, dist, 1e6 + viol)
+    score[..., 0] = torch.where(viol[..., 0] <= 0, -1.0, score[..., 0])           # hold wins where feasible
+    best = score.argmin(-1, keepdim=True)
+    return cv.gather(-1, best).squeeze(-1), cp.gather(-1, best).squeeze(-1)
+
+
+def command_targets(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, robot: LeaderConfig,
+                    dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the leader's step makes of ``action [..., 2]`` from ``v, phi``: the new ``(v', phi')``."""
+    a, steer = action.clamp(-1.0, 1.0).unbind(-1)
+    dphi = robot.max_steer_rate * dt
+    v1 = (v + a * robot.max_accel * dt).clamp(0.0, robot.max_speed)
+    phi1 = (phi + (steer * robot.max_steer - phi).clamp(-dphi, dphi)).clamp(-robot.max_steer, robot.max_steer)
+    return v1, phi1
+
+
+def limit_leader_accel(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *,
+                       max_change: float, robot: LeaderConfig, dt: float, hold_share: float = 0.5,
+                       max_slot_speed: float | None = None) -> torch.Tensor:
+    """The leader action ``[..., 2]`` limited so that no slot's velocity changes by more than ``max_change``
+    (``kappa_a a_f dt`` [m/s]) between the last step and this one, holding the next state changes none by more
+    than ``hold_share max_change``, and (if given) no slot is faster than ``max_slot_speed`` after it. ``action``
+    should already satisfy the speed limit (:func:`hhypidrl.feasibility.limit_leader_action`); rows whose command
+    is feasible are returned unchanged.
+
+    From the anchor (holding ``v, phi`` where feasible, see the module docstring) the command's ``(v', phi')`` is
+    approached along the straight line, and the farthest feasible point found is turned back into an action.
+    """
+    violation = _Violation(v, phi, offsets, max_change * (1.0 - MARGIN), hold_share, max_slot_speed, robot, dt)
+    goal = command_targets(action, v, phi, robot, dt)
+    changed = violation(goal[0].unsqueeze(-1), goal[1].unsqueeze(-1))[..., 0] > 0
+    anchor = _anchor(v, phi, goal, violation, robot, dt)
+    v1, phi1 = _line_search(anchor, goal, violation)
+    accel = ((v1 - v) / (robot.max_accel * dt)).clamp(-1.0, 1.0)
+    steer = (phi1 / robot.max_steer).clamp(-1.0, 1.0)
+    return torch.where(changed.unsqueeze(-1), torch.stack((accel, steer), -1), action)
+
+
+def accel_limit_features(v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *, max_change: float,
+                         robot: LeaderConfig, dt: float, hold_share: float = 0.5,
+                         max_slot_speed: float | None = None) -> torch.Tensor:
+    """``[dphi_lo, dphi_hi, dv_lo, dv_hi]`` ``[..., 4]``: how far the next steering angle may move (at the current
+    speed) and the next speed (at the current angle) within the acceleration limit, as fractions of one step's
+    steering rate and ``a_max dt`` (``0`` where holding is already infeasible). The policy sees the room it has."""
+    v4, phi4 = v.unsqueeze(-1).expand(*v.shape, 4), phi.unsqueeze(-1).expand(*v.shape, 4)
+    violation = _Violation(v4, phi4, offsets, max_change * (1.0 - MARGIN), hold_share, max_slot_speed, robot, dt)
+    v_lo, v_hi, p_lo, p_hi = _reachable(v, phi, robot, dt)
+    goal = (torch.stack((v, v, v_lo, v_hi), -1), torch.stack((p_lo, p_hi, phi, phi), -1))
+    v1, phi1 = _line_search((v4, phi4), goal, violation)
+    dphi, dv = robot.max_steer_rate * dt, robot.max_accel * dt
+    return torch.cat(((phi1[..., :2] - phi4[..., :2]) / dphi, (v1[..., 2:] - v4[..., 2:]) / dv), -1)
