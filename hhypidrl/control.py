@@ -116,6 +116,39 @@ def pd_velocity(e: torch.Tensor, e_rate: torch.Tensor, kp: float, kd: float) -> 
     return kp * e + kd * e_rate
 
 
+def sqrt_feedback(e: torch.Tensor, kp: float, accel: torch.Tensor | float, dt: float) -> torch.Tensor:
+    """The square-root controller (ArduPilot AP_Math/control.cpp ``sqrt_controller``) on the error ``e [..., 2]``:
+    speed ``K_p |e|`` toward the slot within ``|e| <= a / K_p^2`` and ``sqrt(2 a (|e| - a / (2 K_p^2)))`` beyond
+    (the same value and slope where they meet), never more than ``|e| / dt`` (no overshoot in one step). A point that
+    brakes at ``a`` [m/s^2] (``accel``: a float or ``[..., 1]``) from that speed stops on the slot."""
+    dist = e.norm(dim=-1, keepdim=True)
+    a = torch.as_tensor(accel, dtype=e.dtype, device=e.device).clamp_min(1e-9)
+    linear = a / kp ** 2
+    speed = torch.where(dist <= linear, kp * dist, torch.sqrt((2 * a * (dist - 0.5 * linear)).clamp_min(0.0)))
+    speed = torch.minimum(speed, dist / dt)
+    return e * (speed / dist.clamp_min(1e-12))
+
+
+def previous_slot_velocity(v: torch.Tensor, omega: torch.Tensor, offsets: torch.Tensor, dt: float) -> torch.Tensor:
+    """Each slot's velocity over the leader's last step ``[B, N, 2]`` in ``O_L`` at ``t``: the step from heading
+    ``theta - omega dt`` at speed ``v`` and yaw rate ``omega`` (the current ones, ``[B]``), i.e. the intent
+    feed-forward of that step, :func:`feedforward_intent`, turned by ``-omega dt``."""
+    u = feedforward_intent(v, omega, offsets, dt)
+    return rotate(u, -(omega * dt).unsqueeze(-1))
+
+
+def accel_limited_feedback(fb_want: torch.Tensor, fb_prev: torch.Tensor, ff: torch.Tensor, ff_prev: torch.Tensor,
+                           max_change: float) -> torch.Tensor:
+    """The feedback ``[B, N, 2]`` that moves from the one in force, ``fb_prev``, toward ``fb_want`` by at most the
+    velocity change the feed-forward leaves of ``max_change = a_f dt``: ``max(a_f dt - |ff - ff_prev|, 0)``. The
+    command ``ff + fb`` then changes by at most ``a_f dt`` wherever the feed-forward does, so the actuator's limit
+    never cuts into the feed-forward (all world frame)."""
+    left = (max_change - (ff - ff_prev).norm(dim=-1, keepdim=True)).clamp_min(0.0)
+    step = fb_want - fb_prev
+    n = step.norm(dim=-1, keepdim=True)
+    return fb_prev + step * torch.clamp(left / n.clamp_min(1e-12), max=1.0)
+
+
 def residual_velocity(action: torch.Tensor, a_scaling: float) -> torch.Tensor:
     """RL residual ``v_rl = a_scaling * a``, ``a [B, N, 2]`` in ``[-1, 1]^2`` (clipped here), in ``O_L``."""
     return a_scaling * action.clamp(-1.0, 1.0)
@@ -142,14 +175,17 @@ def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_thet
                    leader_v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
                    action: torch.Tensor, dt: float, control: ControlConfig, follower: FollowerConfig,
                    leader_v_next: torch.Tensor | None = None,
-                   omega_next: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                   omega_next: torch.Tensor | None = None,
+                   velocity: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The full HM-DRL law for one step from the state at ``t`` (SPEC §5).
 
     ``error``/``error_rate [B, N, 2]`` are ``e_t`` and its derivative estimate in ``O_L``, leader
     values ``[B]``, ``action [B, N, 2]``. With ``control.ff_source = "intent"`` the feed-forward is
     :func:`feedforward_intent` of ``leader_v_next, omega_next [B]`` (required then) instead of the paper's
-    four terms of ``v_t, omega_t, alpha_t``. Returns ``v_world`` (the saturated command), ``v_local``
-    (the unsaturated sum), and the parts ``v_ff``, ``v_pd``, ``v_rl``, all ``[B, N, 2]``.
+    four terms of ``v_t, omega_t, alpha_t``. With ``control.feedback = "sqrt"`` the PD is replaced by
+    :func:`sqrt_law` (it needs the followers' own ``velocity [B, N, 2]``, world frame). Returns ``v_world`` (the
+    saturated command), ``v_local`` (the unsaturated sum), and the parts ``v_ff``, ``v_pd`` (the feedback),
+    ``v_rl``, all ``[B, N, 2]``.
     """
     if control.ff_source == "intent":
         if leader_v_next is None or omega_next is None:
@@ -158,10 +194,40 @@ def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_thet
         v_ff = feedforward_intent(leader_v_next, omega_next, offsets, dt)
     else:
         v_ff = feedforward_velocity(leader_v, omega, alpha, offsets, dt, control)
-    v_pd = pd_velocity(error, error_rate, control.kp, control.kd)
     v_rl = residual_velocity(action, control.a_scaling)
+    if control.feedback == "sqrt":
+        if velocity is None:
+            raise ValueError("ControlConfig.feedback = 'sqrt' needs the followers' velocity")
+        return sqrt_law(error=error, v_ff=v_ff, v_rl=v_rl, velocity=velocity, leader_theta=leader_theta,
+                        leader_v=leader_v, omega=omega, offsets=offsets, dt=dt, control=control, follower=follower)
+    v_pd = pd_velocity(error, error_rate, control.kp, control.kd)
     v_world, v_local = command_velocity(v_ff, v_pd, v_rl, leader_theta, control, follower)
     return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_pd, "v_rl": v_rl}
+
+
+def sqrt_law(*, error, v_ff, v_rl, velocity, leader_theta, leader_v, omega, offsets, dt: float,
+             control: ControlConfig, follower: FollowerConfig) -> dict[str, torch.Tensor]:
+    """The follower law for a finite acceleration ``a_f`` (SPEC §13, ``control.feedback = "sqrt"``).
+
+    The feed-forward ``v_ff`` (this step's, ``O_L``) goes first; the feedback, :func:`sqrt_feedback` of the error
+    plus the residual, braking at ``a_fb = brake_share (a_f - |dv_ff| / dt)`` (the acceleration the feed-forward's
+    own change ``dv_ff`` leaves), changes from the feedback in force (the followers' velocity minus the last step's
+    feed-forward, :func:`previous_slot_velocity`) by at most what is left (:func:`accel_limited_feedback`). With the
+    intent feed-forward the last step's slot velocity is exact; with the paper's it is that step's slot velocity
+    too, an estimate of the command then. Parts switched off in ``control`` are left out as in
+    :func:`command_velocity`.
+    """
+    a_f = control.law_accel if control.law_accel > 0 else follower.max_accel
+    theta = leader_theta.unsqueeze(-1)
+    zero = torch.zeros_like(v_ff)
+    ff = rotate(v_ff if control.use_ff else zero, theta)
+    ff_prev = rotate(previous_slot_velocity(leader_v, omega, offsets, dt) if control.use_ff else zero, theta)
+    left = (a_f - (ff - ff_prev).norm(dim=-1, keepdim=True) / dt).clamp_min(0.0)
+    v_fb = sqrt_feedback(error, control.kp, control.brake_share * left, dt) if control.use_pd else zero
+    want = rotate(v_fb + (v_rl if control.use_rl else zero), theta)
+    fb = accel_limited_feedback(want, velocity - ff_prev, ff, ff_prev, a_f * dt)
+    v_world = saturate_follower_velocity(ff + fb, follower)
+    return {"v_world": v_world, "v_local": world_to_local(ff + fb, theta), "v_ff": v_ff, "v_pd": v_fb, "v_rl": v_rl}
 
 
 def pd_closed_loop_matrix(kp: float, kd: float, dt: float, derivative: str = "filtered",

@@ -125,3 +125,69 @@ def test_env_under_disturbances_limits_the_motor_and_passes_the_spec_check():
     motor0, motor1 = ro["followers", "motor_velocity"], ro["next", "followers", "motor_velocity"]
     assert float((motor1 - motor0).norm(dim=-1).max()) <= 2.0 * DT + 1e-5
     assert torch.allclose(ro["next", "followers", "velocity"], motor1 + ro["next", "drift"].unsqueeze(-2), atol=1e-5)
+
+
+# ------------------------------------------------------------------ the follower law for a finite acceleration
+def _close_offset(a_f, distance=1.0, steps=60, **control):
+    """A follower ``distance`` behind its slot at rest, the leader parked: positions after each step (x only)."""
+    from hhypidrl.control import hm_drl_command
+    ctl = ControlConfig(feedback="sqrt", use_rl=False, **control)
+    fol = FollowerConfig(max_accel=a_f)
+    offsets = torch.tensor([[-2.0, 0.0]])
+    p, v, z = torch.tensor([[[-2.0 + distance, 0.0]]]), torch.zeros(1, 1, 2), torch.zeros(1)
+    xs = []
+    for _ in range(steps):
+        e = offsets.unsqueeze(0) - p
+        out = hm_drl_command(error=e, error_rate=torch.zeros_like(e), leader_theta=z, leader_v=z, omega=z, alpha=z,
+                             offsets=offsets, action=torch.zeros(1, 1, 2), dt=DT, control=ctl, follower=fol, velocity=v)
+        v = limit_velocity_change(v, out["v_world"], a_f * DT)
+        p = p + v * DT
+        xs.append(float(p[0, 0, 0]) + 2.0)
+    return torch.tensor(xs)
+
+
+@pytest.mark.parametrize("a_f", [2.0, 3.0])
+def test_sqrt_law_closes_a_1m_offset_in_near_minimum_time_without_overshoot(a_f):
+    x = _close_offset(a_f)
+    inside = (x.abs() < 0.01)
+    settled = next(k for k in range(len(x)) if bool(inside[k:].all()))
+    t_opt = 2 * math.sqrt(1.0 / a_f)                    # bang-bang from rest to rest: accelerate half, brake half
+    assert (settled + 1) * DT <= 1.1 * t_opt
+    assert float(x.min()) > -0.01                        # no overshoot beyond 1 cm
+
+
+def test_sqrt_feedback_closed_form():
+    from hhypidrl.control import sqrt_feedback
+    kp, a, dt = 5.0, 3.0, 0.1
+    e = torch.tensor([[0.05, 0.0], [0.0, -0.5], [3.0, 4.0]])
+    out = sqrt_feedback(e, kp, a, dt)
+    linear = a / kp ** 2                                                       # 0.12 m
+    assert torch.allclose(out[0], kp * e[0])                                   # inside the linear region
+    assert float(out[1].norm()) == pytest.approx(math.sqrt(2 * a * (0.5 - linear / 2)), rel=1e-6)
+    assert float(out[2].norm()) == pytest.approx(math.sqrt(2 * a * (5.0 - linear / 2)), rel=1e-6)
+    assert torch.allclose(out[2] / out[2].norm(), e[2] / 5.0)                  # toward the slot
+    at_edge = sqrt_feedback(torch.tensor([[linear, 0.0]]), kp, a, dt)          # both forms agree where they meet
+    assert float(at_edge[0, 0]) == pytest.approx(kp * linear, rel=1e-6)
+    tiny = sqrt_feedback(torch.tensor([[1e-3, 0.0]]), 50.0, a, dt)             # never past the slot in one step
+    assert float(tiny[0, 0]) == pytest.approx(1e-3 / dt, rel=1e-6)
+
+
+def test_feedback_change_never_exceeds_what_the_feedforward_leaves():
+    from hhypidrl.control import accel_limited_feedback
+    g = torch.Generator().manual_seed(0)
+    ff, ff_prev, fb_prev, want = (torch.randn(64, 3, 2, generator=g) for _ in range(4))
+    max_change = 1.5
+    fb = accel_limited_feedback(want, fb_prev, ff, ff_prev, max_change)
+    total = ((ff + fb) - (ff_prev + fb_prev)).norm(dim=-1)
+    ff_change = (ff - ff_prev).norm(dim=-1)
+    assert bool((total <= torch.maximum(ff_change, torch.full_like(ff_change, max_change)) + 1e-5).all())
+    free = (want - fb_prev).norm(dim=-1) <= (max_change - ff_change)
+    assert torch.allclose(fb[free], want[free], atol=1e-6)                    # where the budget allows: as wanted
+
+
+def test_sqrt_law_needs_an_acceleration_to_plan_with():
+    with pytest.raises(ConfigError, match="feedback = 'sqrt'"):
+        FormationEnvConfig(control=ControlConfig(feedback="sqrt"))
+    FormationEnvConfig(control=ControlConfig(feedback="sqrt", law_accel=3.0))
+    with pytest.raises(ConfigError, match="ControlConfig.feedback"):
+        ControlConfig(feedback="square-root")

@@ -66,6 +66,16 @@ class ControlConfig(Config):
     a_scaling: float = param(1.0, lo=0.0, doc="residual scale a_scaling [m/s]")
     residual_hold: int = param(1, lo=1, hi=50, doc="steps each residual is held (action repeat; 1 = the paper's, "
                                                    "a new residual every step; FF + PD act every step)")
+    feedback: str = param("pd", choices=("pd", "sqrt"),
+                          doc="'pd': the paper's PD; 'sqrt': the square-root controller for a finite acceleration "
+                              "(SPEC §13, issue 19; hhypidrl.control.sqrt_feedback): the speed toward the slot is "
+                              "K_p |e| near it and sqrt(2 a_fb |e|) farther, so it can always brake in time, and the "
+                              "feedback's change per step is limited to the acceleration the feed-forward leaves")
+    law_accel: float = param(0.0, lo=0.0, hi=1000.0,
+                             doc="acceleration a_f [m/s^2] the 'sqrt' law plans with (0 = the follower's max_accel)")
+    brake_share: float = param(0.9, lo=0.0, hi=1.0, lo_open=True,
+                               doc="share of the acceleration left after the feed-forward that the 'sqrt' law's "
+                                   "braking curve assumes (a_fb = brake_share (a_f - |dv_ff| / dt))")
 
     def validate(self) -> None:
         if not (self.use_ff or self.use_pd or self.use_rl):
@@ -113,6 +123,9 @@ class FormationEnvConfig(Config):
 
     def validate(self) -> None:
         check_spawn(self.world, self.leader)
+        if self.control.feedback == "sqrt" and not (self.control.law_accel > 0 or self.follower.accel_limited):
+            raise ConfigError("ControlConfig.feedback = 'sqrt' needs an acceleration to plan with: set "
+                              "follower.max_accel > 0 or control.law_accel > 0")
 
     @property
     def omega_norm(self) -> float:
