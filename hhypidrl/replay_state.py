@@ -4,7 +4,9 @@ TorchRL's ``ReplayBuffer.dumps`` writes the whole storage, filled or not (an 800
 ~460 MB and 2 s for a few thousand transitions) and its priorities through a Python loop over every
 slot. Here only the ``len(rb)`` stored rows are kept, with the writer's cursor and, for prioritised
 buffers, the segment-tree values, the running maximum priority and the sampler's generator, so sampling after a restore
-is the same as before the save.
+is the same as before the save. The trainer writes :func:`buffer_state`'s output with
+``hhypidrl.checkpoints.save_checkpoint(..., "buffer")``: the rows (a TensorDict) become plain tensors there, so the
+file loads with ``weights_only=True`` and nothing in it is unpickled as code.
 """
 from __future__ import annotations
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from .checkpoints import CheckpointError
 from .runs import write_json
 
 RESULT = "result.json"
@@ -71,9 +72,19 @@ def _execute(task: Task, params: dict, run_dir: str, threads: int) -> dict:
 
 
 def read_result(run_dir: str | Path) -> dict | None:
-    """The run's ``result.json``, or ``None`` if it has not finished."""
+    """The run's ``result.json``, or ``None`` if it has not finished (JSON only: a study folder's files are never
+    unpickled; Ray's cloudpickle only carries the task from this process to its workers)."""
     path = Path(run_dir) / RESULT
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"{path}: not a readable run result ({err}); delete it to run that run again") from None
+    if not isinstance(result, dict):
+        raise CheckpointError(f"{path}: not a run result (a JSON {type(result).__name__}, not an object); delete it "
+                              "to run that run again")
+    return result
 
 
 def run_study(study_dir: str | Path, runs: Sequence[Run], task: Task, *, address: str | None = None,
@@ -128,10 +139,13 @@ def _run_remote(study_dir: Path, todo: Sequence[Run], task: Task, address, num_c
             name = pending.pop(ready[0])
             try:
                 results[name] = ray.get(ready[0])
-            except Exception:
-                failed[name] = traceback.format_exc()
+            except Exception as err:
+                text = traceback.format_exc()
                 (study_dir / name).mkdir(parents=True, exist_ok=True)
-                (study_dir / name / "error.txt").write_text(failed[name])
+                (study_dir / name / "error.txt").write_text(text)
+                cause = getattr(err, "cause", err)              # Ray wraps the task's exception
+                # a refused checkpoint is one line (the traceback stays in error.txt)
+                failed[name] = f"{type(cause).__name__}: {cause}" if isinstance(cause, CheckpointError) else text
                 continue
             if on_result is not None:
                 on_result(name, results[name])

@@ -28,6 +28,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import load_leader_policy
+from hhypidrl.checkpoints import CheckpointError
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig,
                              disturbance_preset)
 from hhypidrl.config.base import parse_overrides
@@ -113,7 +114,12 @@ def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -
             trainer.extend_budget(**{k: v for k, v in params["train"].items() if k in trainer.BUDGET_FIELDS})
         res = trainer.run()
         write_json({k: res[k] for k in ("frames", "episodes", "updates", "wall_s", "best_score")}, marker)
-    return load_follower_policy(train_dir / "best.pt"), json.loads(marker.read_text())
+    try:                                              # JSON only: nothing in a study folder is unpickled
+        trained = json.loads(marker.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"{marker}: not a readable training record ({err}); delete it to train the run "
+                              "again") from None
+    return load_follower_policy(train_dir / "best.pt"), trained
 
 
 def train_and_test(params: dict, run_dir: Path) -> dict:

@@ -14,6 +14,10 @@ higher success, then fewer steps). The kept model is then evaluated by ``hhypidr
 The run folder holds config.json, logs/ (SB3's progress.csv, and TensorBoard events with
 ``--logger tensorboard``), best_model.zip, final_model.zip, figures/ and final_eval.json; ``--json OUT``
 writes the keys of ``recipes/evaluate_leader.py --json`` plus ``train_wall_s``. Needs the ``[sb3]`` extra.
+
+The kept model is read back with ``hhypidrl.gym.sb3.load_sb3_parameters`` (its SHA-256 recorded when it was saved,
+then only its ``*.pth`` state dicts, ``weights_only=True``), never with SB3's ``SAC.load``, which unpickles the zip's
+``data`` entry (cloudpickle: opening a tampered file would run code in it).
 """
 from __future__ import annotations
 
@@ -30,10 +34,12 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from tqdm.auto import tqdm
 
+from hhypidrl import cli
+from hhypidrl.checkpoints import sha256_file
 from hhypidrl.config import LeaderEnvConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats, leader_rollout, summarize_leader
 from hhypidrl.gym import LEADER_NAV_ID
-from hhypidrl.gym.sb3 import SB3Policy
+from hhypidrl.gym.sb3 import SB3Policy, load_sb3_parameters
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
 
@@ -85,6 +91,7 @@ class ValidationCallback(BaseCallback):
         self.run_dir, self.every, self.episodes, self.seed, self.config = run_dir, every, episodes, seed, config
         self.bar = tqdm(total=total, unit="step", desc="SB3 SAC", disable=not progress, dynamic_ncols=True)
         self.best: tuple | None = None
+        self.best_sha256: str | None = None
         self.last = 0
         self.history: list[dict] = []
 
@@ -100,6 +107,7 @@ class ValidationCallback(BaseCallback):
         if self.best is None or score > self.best:
             self.best = score
             self.model.save(self.run_dir / "best_model.zip")
+            self.best_sha256 = sha256_file(self.run_dir / "best_model.zip")
         self.history.append({"timesteps": self.num_timesteps, "success_rate": s["success_rate"],
                              "avg_steps": s["avg_steps"], "loadavg_1min": os.getloadavg()[0]})
         self.bar.set_postfix(success=f"{s['success_rate']:.3f}", best=f"{self.best[0]:.3f}")
@@ -142,7 +150,8 @@ def main(argv=None) -> dict:
     load = {"start": list(load_start), "end": list(os.getloadavg()), "at_validations_1min_max": max(during),
             "at_validations_1min_mean": sum(during) / len(during), "cpus": os.cpu_count()}
     model.save(run_dir / "final_model.zip")
-    best = SAC.load(run_dir / "best_model.zip", device=args.device)
+    load_sb3_parameters(model, run_dir / "best_model.zip", sha256=callback.best_sha256)   # model now holds the best
+    best = model
     t1 = time.perf_counter()
     summary, rollout = evaluate_leader(SB3Policy(best), episodes=args.test_episodes, seed=0, config=config,
                                        device=args.device)
@@ -171,4 +180,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)                    # a refused checkpoint (or other bad input) is one "error:" line, exit code 2

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from hhypidrl.agents.per import make_per_buffer
-from hhypidrl.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from hhypidrl.checkpoints import CheckpointError, load_checkpoint, save_checkpoint, upgrade_file
 from hhypidrl.config import LeaderSACConfig
 from hhypidrl.replay_state import buffer_state, restore_buffer
 from hhypidrl.training.base import OffPolicyTrainer, RunFolderBusy, TrainingDiverged, committed_checkpoint
@@ -165,7 +165,7 @@ def test_non_finite_weights_are_never_checkpointed(tmp_path, monkeypatch):
 
 def test_checkpoint_kind_and_integrity(tmp_path):
     path = tmp_path / "p.pt"
-    save_checkpoint({"actor": {"w": torch.ones(3)}}, path, "leader")
+    save_checkpoint({"actor": {"w": torch.ones(3)}, "hidden": 4, "env_config": {}}, path, "leader")
     assert torch.equal(load_checkpoint(path, "leader")["actor"]["w"], torch.ones(3))
     with pytest.raises(CheckpointError, match=r"p.pt: is a leader policy checkpoint, expected a follower policy"):
         load_checkpoint(path, "followers")
@@ -174,17 +174,22 @@ def test_checkpoint_kind_and_integrity(tmp_path):
     for k in range(64):
         data[i + k] ^= 0xFF
     path.write_bytes(bytes(data))
-    with pytest.raises(CheckpointError, match="p.pt: (corrupt|not a readable)"):
+    with pytest.raises(CheckpointError, match="p.pt: corrupt checkpoint"):  # the hash is checked before reading
         load_checkpoint(path, "leader")
     for content in (b"", os.urandom(256)):
         path.write_bytes(content)
         with pytest.raises(CheckpointError, match="p.pt: not a readable checkpoint, expected a leader policy"):
             load_checkpoint(path, "leader")
     legacy = tmp_path / "old.pt"
-    torch.save({"actors": [], "hidden": 4}, legacy)
-    assert load_checkpoint(legacy, "followers")["hidden"] == 4          # files from before the format load
-    with pytest.raises(CheckpointError, match="old.pt: is a follower policy checkpoint, expected a leader policy"):
+    torch.save({"actors": [], "hidden": 4, "obs_dim": 2}, legacy)
+    # files from before the format are not opened: the error names their format and the command converting them
+    with pytest.raises(CheckpointError, match=r"old.pt: is a follower policy checkpoint in the old hhypidrl format 0 "
+                                              r".*upgrade .*old.pt$"):
+        load_checkpoint(legacy, "followers")
+    with pytest.raises(CheckpointError, match=r"old.pt: is a follower policy .*\(expected a leader policy\)"):
         load_checkpoint(legacy, "leader")
+    upgrade_file(legacy)
+    assert load_checkpoint(legacy, "followers")["hidden"] == 4
 
 
 @pytest.mark.parametrize("capacity, frames", [(1000, 150), (100, 250)], ids=["partial", "wrapped"])

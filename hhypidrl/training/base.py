@@ -34,7 +34,8 @@ import torch
 from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
-from ..checkpoints import CheckpointError, load_checkpoint, save_checkpoint, sha256_file
+from ..checkpoints import (MAGIC, UPGRADE, CheckpointError, load_checkpoint, save_checkpoint, sha256_file,
+                           verify_checkpoint)
 from ..config import ConfigError
 from ..replay_state import buffer_state, restore_buffer
 from ..runs import make_logger, truncate_logs, write_json
@@ -91,15 +92,34 @@ def committed_checkpoint(run_dir) -> dict:
                               "without --resume)")
     try:
         record = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CheckpointError(f"{path}: not a valid checkpoint record ({err})") from None
+    _check_record(record, path)
     for name, file in record["files"].items():
         full = run_dir / file
         if not full.is_file():
             raise CheckpointError(f"{full}: missing ({name} of checkpoint generation {record['generation']})")
         if sha256_file(full) != record["sha256"][name]:
             raise CheckpointError(f"{full}: corrupt (its SHA-256 differs from the one in {path})")
+        with open(full, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                raise CheckpointError(f"{run_dir}: written by an older hhypidrl (its {name} file {file} is in an old "
+                                      f"checkpoint format, which is not opened); convert the run folder once with: "
+                                      f"{UPGRADE} {run_dir}")
     return record
+
+
+def _check_record(record, path: Path) -> None:
+    """``checkpoint.json``'s shape: a generation, and relative file names under ``ckpt/`` with their hashes."""
+    ok = (isinstance(record, dict) and isinstance(record.get("generation"), int)
+          and isinstance(record.get("files"), dict) and isinstance(record.get("sha256"), dict)
+          and "state" in record["files"])
+    for name, file in (record["files"].items() if ok else ()):
+        parts = Path(file).parts if isinstance(file, str) else ()
+        ok = ok and len(parts) >= 2 and parts[0] == "ckpt" and ".." not in parts and not Path(file).is_absolute() \
+            and isinstance(record["sha256"].get(name), str)
+    if not ok:
+        raise CheckpointError(f"{path}: not a valid checkpoint record (it must name ckpt/ files and their SHA-256)")
 
 
 def trainer_state(run_dir) -> dict:
@@ -153,7 +173,11 @@ class OffPolicyTrainer(ABC):
         self._best_pending: dict | None = None
         self._best_file: str | None = None
         if resume:
-            self._load(record)
+            try:
+                self._load(record)
+            except BaseException:
+                self.lock.release()     # a refused checkpoint leaves the folder free for the next attempt
+                raise
         else:
             write_json({"train": self.cfg.to_dict(), "env": self.env_cfg.to_dict(), "seed": self.seed,
                         "device": str(device), "command": " ".join(sys.argv)}, self.run_dir / "config.json")
@@ -286,7 +310,8 @@ class OffPolicyTrainer(ABC):
         # a run stopped by the wall cap keeps its buffer: it has budget left and can be resumed
         if self.stopped_by not in ("max_frames", "max_episodes", "target") or self.cfg.keep_buffer:
             files["buffer"] = f"ckpt/{g:06d}/buffer.pt"
-            torch.save({k: buffer_state(rb) for k, rb in self.replay_buffers().items()}, self.run_dir / files["buffer"])
+            save_checkpoint({k: buffer_state(rb) for k, rb in self.replay_buffers().items()},
+                            self.run_dir / files["buffer"], "buffer")
             self._at("buffer")
         if self._best_pending is not None:
             self._best_file = f"ckpt/best-{g:06d}.pt"
@@ -337,14 +362,20 @@ class OffPolicyTrainer(ABC):
         torch.set_rng_state(state["torch_rng"])
         np.random.set_state(state["numpy_rng"])
         self._best_file = record["files"].get("best")
+        if self._best_file:             # published as best.pt below: whole and of this trainer's kind
+            verify_checkpoint(self.run_dir / self._best_file, self.best_kind)
         if "buffer" in record["files"]:
-            saved = torch.load(self.run_dir / record["files"]["buffer"], map_location="cpu", weights_only=False)
+            path = self.run_dir / record["files"]["buffer"]
+            saved = load_checkpoint(path, "buffer")
             buffers = self.replay_buffers()
             if set(saved) != set(buffers):
-                raise CheckpointError(f"{self.run_dir / record['files']['buffer']}: holds buffers {sorted(saved)}, "
-                                      f"this trainer has {sorted(buffers)}")
+                raise CheckpointError(f"{path}: holds buffers {sorted(saved)}, this trainer has {sorted(buffers)}")
             for name, rb in buffers.items():
-                restore_buffer(rb, saved[name])
+                try:
+                    restore_buffer(rb, saved[name])
+                except (KeyError, TypeError, AttributeError, RuntimeError) as err:
+                    raise CheckpointError(f"{path}: buffer {name!r} cannot be restored ({type(err).__name__}: "
+                                          f"{str(err).splitlines()[0] if str(err) else ''})") from None
         self._buffer_dropped = "buffer" not in record["files"]
         self._publish(record)   # a best.pt newer than the checkpoint (killed before the commit) is put back
         truncate_logs(self.run_dir, {"episode": self.episodes, "train": self.frames, "eval": self.frames})
