@@ -24,10 +24,6 @@ class SB3Policy(TensorDictModuleBase):
         return tensordict
 
 
-SB3_UNSAFE = ("Stable-Baselines3's own loader (SAC.load, load_from_zip_file) unpickles the zip's 'data' entry with "
-              "cloudpickle, which can run code hidden in the file: use it only on files you made")
-
-
 def load_sb3_parameters(model, path, *, sha256: str | None = None) -> None:
     """Set ``model``'s weights (its policy and optimisers) from an SB3 ``.zip`` without unpickling anything.
 
