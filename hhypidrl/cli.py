@@ -45,6 +45,9 @@ def float_in(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], flo
 seed_type = int_in(0, SEED_MAX)
 episodes_type = int_in(1, 1_000_000)
 threads_type = int_in(1, 256)
+follower_accel_type = float_in(0.0, 1000.0, lo_open=True)
+FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13; default: none, the paper's instant "
+                       "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")
 
 
 def resume_conflicts(run_dir: Path, given: dict, budget_fields: tuple = ()) -> list[str]:
@@ -107,3 +110,4 @@ def run(main: Callable, argv=None) -> None:
         sys.exit(2)
     if isinstance(result, dict) and result.get("target_met") is False:
         sys.exit(1)
+

@@ -5,6 +5,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation line --kappa 0.9 --ff-source intent
     python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware   # intent FF
     python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
+    python recipes/evaluate_followers.py --controller hm-drl --formation triangle --leader formation-aware --follower-accel 3
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -27,16 +28,17 @@ from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, eva
 from hhypidrl.runs import write_json
 
 
-def load_residual_policy(path: Path | None, formation: str, leader: str, device, disturbance: str = "nominal"):
+def load_residual_policy(path: Path | None, formation: str, leader: str, device, disturbance: str = "nominal",
+                         follower_accel: float | None = None):
     """The trained follower residual: ``path``, else the one shipped for ``formation`` behind ``leader`` (the
     paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own, the one
-    trained under ``disturbance`` where one is shipped)."""
+    trained under ``disturbance`` where one is shipped; with ``follower_accel`` the one trained for that limit)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     if path is None:
         path = shipped_followers_path("triangle")
         if leader == "formation-aware":
-            path = shipped_followers_path(formation, "formation-aware", disturbance)
-            if not path.exists():
+            path = shipped_followers_path(formation, "formation-aware", disturbance, follower_accel)
+            if not path.exists() and not follower_accel:
                 path = shipped_followers_path(formation, "formation-aware")
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
@@ -48,7 +50,7 @@ def feasibility_from_args(args) -> FeasibilityConfig:
     """``--kappa``: the limit for this formation and follower speed limit (keeping a leader checkpoint's
     ``observe``); without it, the limit the trained leader (``--leader-checkpoint``, or the formation-aware leader
     shipped for ``--formation``) was trained with, else none."""
-    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation)
+    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation, args.follower_accel)
     if args.kappa is None:
         return trained
     return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.max_speed,
@@ -87,6 +89,11 @@ def main(argv=None) -> dict:
                    help="what yields when the leader's command is infeasible (with --kappa)")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal",
                    help="disturbance preset of the test episodes (docs/disturbances.md)")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
+                   help=cli.FOLLOWER_ACCEL_HELP)
+    p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
+                   help="the feedback of the law: the paper's PD, or the square-root controller for a finite "
+                        "acceleration (default: sqrt with --follower-accel, else pd)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--json", type=Path, default=None)
@@ -97,20 +104,26 @@ def main(argv=None) -> dict:
                         "paired per-episode differences (controller - FF + PD) with 95 %% intervals")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.feedback == "sqrt" and args.follower_accel is None:
+        p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
-        ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward")))
+        ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
+        feedback=args.feedback or ("sqrt" if args.follower_accel else "pd")))
     policy = None
     if args.controller == "hm-drl":
-        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance)
-        control = policy.residual_control(control)              # its a_scaling, residual_hold and ff_source
+        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance,
+                                      args.follower_accel)
+        control = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
-                                follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation),
+                                follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,
+                                                        max_accel=args.follower_accel or 0.0),
                                 feasibility=feasibility_from_args(args),
                                 disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := residual_mismatch(policy.env_config, config)):
         raise SystemExit(f"error: {why}")
-    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation)
+    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation,
+                                follower_accel=args.follower_accel)
     t0 = time.perf_counter()
     if args.paired:
         summary, ref, paired, traj = evaluate_with_ff_pd(config, args.episodes, leader=leader, policy=policy,
@@ -123,14 +136,18 @@ def main(argv=None) -> dict:
                                                               leader_policy=leader),
                                  args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
-                   leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict())
-    print(f"{args.controller} / {args.formation} / leader={args.leader} / {args.disturbance}: "
+                   leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
+                   follower_accel=args.follower_accel)
+    limit = f" / a_f = {args.follower_accel:g} m/s^2, {control.feedback} feedback" if args.follower_accel else ""
+    print(f"{args.controller} / {args.formation} / leader={args.leader} / {args.disturbance}{limit}: "
           f"{summary['episodes']} episodes, seed {args.seed}")
     print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")
     print(f"  AvgDistErr {summary['avg_dist_err']:.3f} +- {summary['avg_dist_err_ci95']:.3f} m")
     print(f"  success    {100 * summary['success_rate']:.1f} % [{100 * summary['success_rate_ci95_low']:.1f}, "
           f"{100 * summary['success_rate_ci95_high']:.1f}]  (reached {100 * summary['reached_rate']:.1f} %, "
           f"collided {100 * summary['collided_rate']:.1f} %, mean steps {summary['steps']:.1f})")
+    print(f"  followers' acceleration mean {summary['accel_mean']:.2f}, p95 {summary['accel_p95']:.2f}, max "
+          f"{summary['accel_max']:.2f} m/s^2; jerk mean {summary['jerk_mean']:.1f}, p95 {summary['jerk_p95']:.1f} m/s^3")
     print(f"  wall time  {summary['wall_s']:.1f} s")
     if args.paired:
         (dp, hp), (dd, hd) = summary["paired_vs_ff_pd"]["avg_pos_err"], summary["paired_vs_ff_pd"]["avg_dist_err"]

@@ -26,12 +26,12 @@ from hhypidrl.runs import write_json
 
 def evaluation_feasibility(args, trained: FeasibilityConfig) -> FeasibilityConfig:
     """The limit the leader drives under: the one it was trained with, or, for the paper leader with
-    ``--formation F``, formation F's (``--kappa``, keeping the checkpoint's ``observe``)."""
+    ``--formation F``, formation F's (``--kappa``, ``--follower-accel``, keeping the checkpoint's ``observe``)."""
     if args.leader != "paper" or args.formation is None:
         return trained
     kappa = FeasibilityConfig().kappa if args.kappa is None else args.kappa
     return FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=args.formation),
-                             observe=trained.observe)
+                             observe=trained.observe, follower_max_accel=args.follower_accel or 0.0)
 
 
 def main(argv=None) -> dict:
@@ -43,6 +43,10 @@ def main(argv=None) -> dict:
                    help="formation whose feasibility limit the leader drives under (needed by formation-aware)")
     p.add_argument("--kappa", type=float, default=None,
                    help=f"margin of --formation's limit for the paper leader (default {FeasibilityConfig().kappa})")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
+                   help="with --leader formation-aware: the leader shipped for this follower acceleration limit "
+                        "[m/s^2] (assets/leader_<formation>_a<A_F>.pt); with --leader paper --formation F: drive the "
+                        "paper leader under F's acceleration limit too")
     p.add_argument("--checkpoint", type=Path, default=None, help="policy file (default: the --leader's shipped one)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
@@ -56,7 +60,10 @@ def main(argv=None) -> dict:
         p.error("--leader formation-aware needs --formation (triangle, line, ...)")
     if args.kappa is not None and (args.leader != "paper" or args.formation is None):
         p.error("--kappa sets the limit for the paper leader: use it with --leader paper --formation F")
-    path = leader_checkpoint_path("shipped" if args.leader == "paper" else args.leader, args.checkpoint, args.formation)
+    if args.follower_accel is not None and args.formation is None:
+        p.error("--follower-accel needs --formation (the formation whose slots it limits)")
+    path = leader_checkpoint_path("shipped" if args.leader == "paper" else args.leader, args.checkpoint, args.formation,
+                                  args.follower_accel if args.leader != "paper" else None)
     policy = load_leader_policy(path, device=args.device)
     trained = load_leader_env_config(path)
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward),
@@ -73,7 +80,8 @@ def main(argv=None) -> dict:
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")
     if config.feasibility.enabled:
         f = config.feasibility
-        print(f"  feasibility limit: formation {f.formation.name}, kappa {f.kappa:g}, {f.gives_way} gives way")
+        accel = f", slot acceleration <= {f.max_slot_accel:g} m/s^2" if f.accel_enabled else ""
+        print(f"  feasibility limit: formation {f.formation.name}, kappa {f.kappa:g}, {f.gives_way} gives way{accel}")
     print(f"  average reward  {summary['avg_reward']:9.2f} ± {summary['avg_reward_ci']:.2f}   (paper Table 3: 1390.82)")
     print(f"  average steps   {summary['avg_steps']:9.2f} ± {summary['avg_steps_ci']:.2f}   (paper: 48.1)")
     print(f"  success rate    {100 * summary['success_rate']:8.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]   (paper: 100 %)")

@@ -6,6 +6,7 @@
     python recipes/sac_followers_per.py --disturbance disturbed    # train and test under docs/disturbances.md's mix
     python recipes/sac_followers_per.py --run-dir runs/x --resume
     python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
+    python recipes/sac_followers_per.py --leader formation-aware --follower-accel 3   # issue 19: a_f = 3 m/s^2
 
 The followers' learners are updated in one batched step by default (``learner=team``,
 ``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
@@ -28,7 +29,8 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
-from hhypidrl.config import DISTURBANCE_PRESETS, FormationConfig, FormationEnvConfig, disturbance_preset
+from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
+                             FormationEnvConfig, disturbance_preset)
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
@@ -48,6 +50,10 @@ def parse_args(argv=None):
                         "its feasibility limit, which the env then applies (a resumed run keeps its leader)")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
                    help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
+                   help=cli.FOLLOWER_ACCEL_HELP + "; the residual then sits on --feedback")
+    p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
+                   help="the base law's feedback (default: sqrt with --follower-accel, else the paper's pd)")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -81,22 +87,28 @@ def main(argv=None) -> dict:
     run_dir = args.run_dir or Path("runs") / f"followers_{preset}_{formation}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
-    leader_kind = args.leader or "shipped"
-    if args.resume and (run_dir / "config.json").exists():          # the run's own leader and formation
+    leader_kind, accel = args.leader or "shipped", args.follower_accel
+    if args.resume and (run_dir / "config.json").exists():          # the run's own leader, formation, limit
         saved = json.loads((run_dir / "config.json").read_text())["env"]
         formation = args.formation or saved.get("formation", {}).get("name", formation)
         if args.leader is None:
             leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
+        if accel is None:
+            accel = saved.get("follower", {}).get("max_accel") or None
+    if args.feedback == "sqrt" and accel is None:
+        raise ConfigError("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
-                              feasibility=leader_feasibility(leader_kind, formation=formation),
-                              disturbance=disturbance_preset(args.disturbance or "nominal"))
+                              feasibility=leader_feasibility(leader_kind, formation=formation, follower_accel=accel),
+                              disturbance=disturbance_preset(args.disturbance or "nominal"),
+                              follower=FollowerConfig(max_accel=accel or 0.0),
+                              control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd")))
     env_cfg = with_overrides(base, parse_overrides(args.env_set))
-    leader = make_leader_policy(leader_kind, device=args.device, formation=formation)
+    leader = make_leader_policy(leader_kind, device=args.device, formation=formation, follower_accel=accel)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
             given["train"] = train_cfg.to_dict()
-        if args.formation is not None or args.env_set or args.disturbance is not None:
+        if args.formation is not None or args.env_set or args.disturbance is not None or accel is not None:
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,

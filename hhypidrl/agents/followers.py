@@ -50,7 +50,7 @@ class FollowerPolicy(TensorDictModuleBase):
     means what it was trained to mean at that config's ``control.a_scaling`` and ``control.residual_hold``.
     """
 
-    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source")
+    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share")
 
     def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()
@@ -191,12 +191,16 @@ def scale_last_layer(actor: nn.Module, scale: float) -> None:
 SHIPPED_FOLLOWERS = Path(__file__).resolve().parent.parent / "assets"
 
 
-def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal") -> Path:
+def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal",
+                           follower_accel: float | None = None) -> Path:
     """Where the follower residual shipped for ``formation`` behind ``leader`` lives: the paper leader's
     ``assets/followers_<formation>.pt``, the formation-aware leader's ``assets/followers_<formation>_fa.pt``; one
     trained under a disturbance preset other than ``nominal`` has the preset's name appended
-    (``followers_<formation>_fa_disturbed.pt``)."""
+    (``followers_<formation>_fa_disturbed.pt``), one for followers limited to ``follower_accel`` m/s^2 the limit
+    (``followers_<formation>_fa_a3.pt``)."""
+    from .leader import accel_tag
     suffix = ("_fa" if leader == "formation-aware" else "") + ("" if disturbance == "nominal" else f"_{disturbance}")
+    suffix += accel_tag(follower_accel)
     return SHIPPED_FOLLOWERS / f"followers_{formation}{suffix}.pt"
 
 

@@ -50,20 +50,29 @@ def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
 LEADER_KINDS = ("shipped", "formation-aware", "pursuit", "pursuit-slow")
 
 
-def formation_aware_leader_path(formation: str) -> Path:
+def accel_tag(follower_accel: float | None) -> str:
+    """``"_a3"`` for a follower acceleration limit of 3 m/s^2, ``""`` without one: the suffix of shipped files."""
+    return "" if not follower_accel else f"_a{follower_accel:g}"
+
+
+def formation_aware_leader_path(formation: str, follower_accel: float | None = None) -> Path:
     """The leader shipped for ``formation``, trained with that formation's feasibility limit in the loop
-    (``hhypidrl/assets/leader_<formation>.pt``); a :class:`CheckpointError` naming the formations that have one."""
-    path = ASSETS / f"leader_{formation}.pt"
+    (``hhypidrl/assets/leader_<formation>.pt``; with the followers' acceleration limit ``follower_accel`` too:
+    ``leader_<formation>_a<A>.pt``); a :class:`CheckpointError` naming the ones that are shipped."""
+    path = ASSETS / f"leader_{formation}{accel_tag(follower_accel)}.pt"
     if not path.exists():
         have = sorted(p.stem[len("leader_"):] for p in ASSETS.glob("leader_*.pt"))
-        raise CheckpointError(f"no formation-aware leader is shipped for formation {formation!r} (shipped for: "
-                              f"{', '.join(have) or 'none'}); train one with recipes/sac_leader.py --formation "
-                              f"{formation} --observe-limit and pass its best.pt as the leader checkpoint")
+        what = f"formation {formation!r}" + (f" and a follower acceleration of {follower_accel:g} m/s^2"
+                                             if follower_accel else "")
+        flags = f"--formation {formation}" + (f" --follower-accel {follower_accel:g}" if follower_accel else "")
+        raise CheckpointError(f"no formation-aware leader is shipped for {what} (shipped for: "
+                              f"{', '.join(have) or 'none'}); train one with recipes/sac_leader.py {flags} "
+                              "--observe-limit and pass its best.pt as the leader checkpoint")
     return path
 
 
-def leader_checkpoint_path(kind: str, checkpoint: str | Path | None = None,
-                           formation: str | None = None) -> Path | None:
+def leader_checkpoint_path(kind: str, checkpoint: str | Path | None = None, formation: str | None = None,
+                           follower_accel: float | None = None) -> Path | None:
     """The policy file behind a trained leader kind (``checkpoint`` overrides it); ``None`` for scripted kinds."""
     if kind not in LEADER_KINDS:
         raise ValueError(f"unknown leader {kind!r}; known: {LEADER_KINDS}")
@@ -74,25 +83,25 @@ def leader_checkpoint_path(kind: str, checkpoint: str | Path | None = None,
     if kind == "formation-aware":
         if formation is None:
             raise ValueError("leader 'formation-aware' needs the formation it was trained for")
-        return formation_aware_leader_path(formation)
+        return formation_aware_leader_path(formation, follower_accel)
     return None
 
 
-def leader_feasibility(kind: str, checkpoint: str | Path | None = None,
-                       formation: str | None = None) -> FeasibilityConfig:
+def leader_feasibility(kind: str, checkpoint: str | Path | None = None, formation: str | None = None,
+                       follower_accel: float | None = None) -> FeasibilityConfig:
     """The feasibility limit a leader kind was trained with (off for the paper leader and the scripted ones):
     the env that runs the leader must apply it, or the policy drives a motion it never learned."""
-    path = leader_checkpoint_path(kind, checkpoint, formation)
+    path = leader_checkpoint_path(kind, checkpoint, formation, follower_accel)
     return FeasibilityConfig() if path is None else load_leader_env_config(path).feasibility
 
 
 def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None,
-                       formation: str | None = None):
+                       formation: str | None = None, follower_accel: float | None = None):
     """A leader by name: ``shipped`` (the paper leader; ``checkpoint`` overrides the file), ``formation-aware``
-    (the leader shipped for ``formation``, see :func:`formation_aware_leader_path`; ``checkpoint`` overrides it),
-    ``pursuit`` (SPEC §10's scripted pursuit) or ``pursuit-slow`` (pursuit that slows while turning; reproduces
-    SPEC §10's figures)."""
-    path = leader_checkpoint_path(kind, checkpoint, formation)
+    (the leader shipped for ``formation`` and, if given, the followers' acceleration limit ``follower_accel``, see
+    :func:`formation_aware_leader_path`; ``checkpoint`` overrides it), ``pursuit`` (SPEC §10's scripted pursuit)
+    or ``pursuit-slow`` (pursuit that slows while turning; reproduces SPEC §10's figures)."""
+    path = leader_checkpoint_path(kind, checkpoint, formation, follower_accel)
     if path is not None:
         return load_leader_policy(path, device=device)
     from .scripted import PursuitLeader
