@@ -7,14 +7,25 @@ AEC form) takes the keyword arguments of :class:`hhypidrl.gym.formation.Formatio
 SPEC §6 observation ``[12 + 4(N-1)]``, its residual action ``[2]`` in ``[-1, 1]`` and its own reward.
 The followers act together and an episode ends for all of them at once (the leader reached its
 target or left the region, a collision, or the episode limit). Needs the ``[pettingzoo]`` extra.
+
+What ``step`` and ``reset`` are given is checked (:mod:`hhypidrl.gym._driver`): ``actions`` is a dict with an
+action for every live agent (PettingZoo's ``aec_to_parallel`` wrapper also indexes ``actions[agent]`` for each
+one) and no other key, each of shape ``(2,)`` and finite; the seed is ``None`` or an int in ``[0, 2**32 - 1]``.
+``reset(options=...)`` must be a dict or ``None``; the env takes no options, but PettingZoo's own API tests
+pass an arbitrary key (``{"options": 1}``) and require it to be accepted, so unknown keys are ignored with a
+warning naming them rather than refused (the Gymnasium envs refuse them).
 """
 from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from .gym._driver import check_action, check_options
 from .gym.formation import FormationGymEnv
 
 
@@ -58,7 +69,12 @@ class FormationParallelEnv(ParallelEnv):
         return self._action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        obs, _ = self.gym_env.reset(seed=seed, options=options)
+        if options:
+            if not isinstance(options, Mapping):
+                check_options(options, type(self).__name__)         # the one-line refusal of a non-dict
+            warnings.warn(f"{type(self).__name__}.reset(options=...) takes no options; ignored "
+                          f"{sorted(map(str, options))}", stacklevel=2)
+        obs, _ = self.gym_env.reset(seed=seed)
         self.agents = list(self.possible_agents)
         self._obs = obs
         return {a: obs[i] for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
@@ -66,10 +82,19 @@ class FormationParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("the episode is over (or never started): call reset()")
-        missing = set(self.agents) - set(actions)
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict {{agent: action}} over {self.agents}, "
+                             f"got {type(actions).__name__}")
+        unknown = sorted(map(str, set(actions) - set(self.agents)))
+        if unknown:
+            raise ValueError(f"actions for unknown agent(s) {unknown}; the agents are {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
         if missing:
-            raise ValueError(f"the followers act together: actions missing for {sorted(missing)}")
-        obs, _, terminated, truncated, info = self.gym_env.step(np.stack([actions[a] for a in self.agents]))
+            raise ValueError(f"the followers act together: actions missing for {missing} "
+                             f"(the agents are {self.agents})")
+        joint = np.stack([check_action(actions[a], self._action_spaces[a].shape, f"actions[{a!r}]")
+                          for a in self.agents])
+        obs, _, terminated, truncated, info = self.gym_env.step(joint)
         self._obs = obs
         agents = self.agents
         rewards = {a: float(info["follower_rewards"][i]) for i, a in enumerate(agents)}

@@ -15,7 +15,9 @@ def test_parallel_api_test_passes():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         parallel_api_test(hpz.parallel_env(config=SHORT), num_cycles=100)
-    assert [str(w.message) for w in caught] == []
+    # the only warning: the API test's own probe reset(options={"options": 1}), which must be accepted
+    assert [str(w.message) for w in caught] == [
+        "FormationParallelEnv.reset(options=...) takes no options; ignored ['options']"]
 
 
 def test_seed_test_and_aec_api_test_pass():

@@ -9,7 +9,8 @@ target or left the region, or robots collided; ``truncated``: the episode limit.
 
 Configuration through ``gymnasium.make`` keyword arguments (:func:`formation_config`, :func:`make_leader`):
 ``config`` (a ``FormationEnvConfig`` or nested dict), ``formation``, ``controller``, ``disturbance``,
-``leader``, ``leader_checkpoint``, ``device``.
+``leader``, ``leader_checkpoint``, ``device``. Actions (exactly ``(N, 2)``, ``(B, N, 2)`` batched, finite), seeds,
+``reset(options)``, ``num_envs`` and the order of calls are checked as in :mod:`hhypidrl.gym.leader`.
 """
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ from ..config.disturbance import disturbance_preset
 from ..envs.factory import make_formation_env
 from ..envs.formation import FOLLOWER_REWARD_TERMS, GROUP
 from ..follower_eval import controller_config
-from ._driver import TorchEnvDriver, draw_seed, to_numpy
+from ._driver import (ResetNeeded, TorchEnvDriver, check_num_envs, check_options, check_seed, draw_seed,
+                      to_numpy)
 
 #: the residual tasks (the learned cases of paper Table 7, recipes/ablation.py): the parts of the
 #: law the residual is added to; ``rl`` alone gets the followers' full speed as its scale, as in the ablation
@@ -110,6 +112,7 @@ class FormationGymEnv(gymnasium.Env):
         self.metadata = {**self.metadata, "render_fps": round(1 / self.config.world.dt)}
         self.n_followers = self.observation_space.shape[0]
         self._trail: list = []
+        self._ended: str | None = None          # "terminated" / "truncated" once the episode is over
         self._renderer = None
 
     @property
@@ -118,14 +121,20 @@ class FormationGymEnv(gymnasium.Env):
         return self.driver.env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
+        check_options(options, "FormationGymEnv")
         super().reset(seed=seed)
         td = self.driver.reset(seed if seed is not None else draw_seed(self.np_random))
+        self._ended = None
         self._trail = [to_numpy(td.get("leader_pose")[0, :2])]
         return to_numpy(td.get((GROUP, "observation"))[0]), {}
 
     def step(self, action):
-        state, nxt = self.driver.step(action)
+        if self._ended:
+            raise ResetNeeded(f"the episode ended ({self._ended}); call reset() before step()")
+        state, nxt = self.driver.step(action, single=True)
         terminated, truncated = (bool(f[0]) for f in self.driver.flags(nxt))
+        self._ended = "terminated" if terminated else "truncated" if truncated else None
         batched = step_info(nxt)
         info = {k: ({t: a[0] for t, a in v.items()} if isinstance(v, dict) else
                     (bool(v[0]) if v.dtype == bool else v[0])) for k, v in batched.items()}
@@ -166,7 +175,7 @@ class FormationVectorEnv(VectorEnv):
             raise ValueError("FormationVectorEnv does not render; use the single env (gymnasium.make) for frames")
         if max_episode_steps is not None:
             raise ValueError("the episode limit is config.world.max_steps, not max_episode_steps")
-        self.num_envs = int(num_envs)
+        self.num_envs = check_num_envs(num_envs, "FormationVectorEnv")
         self.config, self.driver, self.single_observation_space, self.single_action_space = _build(
             self.num_envs, config, formation, controller, disturbance, leader, leader_checkpoint, device)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -178,8 +187,10 @@ class FormationVectorEnv(VectorEnv):
         return self.driver.env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None and not isinstance(seed, (int, np.integer)):
+        if isinstance(seed, (list, tuple)) or (isinstance(seed, np.ndarray) and seed.ndim):
             raise ValueError("FormationVectorEnv has one generator for the batch: pass one int seed, not a list")
+        seed = check_seed(seed)
+        check_options(options, "FormationVectorEnv")
         super().reset(seed=seed)
         td = self.driver.reset(seed if seed is not None else draw_seed(self.np_random))
         return to_numpy(td.get((GROUP, "observation"))), {}

@@ -6,6 +6,12 @@ observation is exactly the one our SAC leader and our evaluator see: the paper's
 ``[a, delta]`` in ``[-1, 1]`` (acceleration and steering target). ``terminated``: the target is reached
 or the leader left the region; ``truncated``: the episode limit (``world.max_steps``). ``info`` holds
 the step's reward terms and the ``reached`` / ``outside`` flags.
+
+What they are given is checked (:mod:`hhypidrl.gym._driver`), each bad value one ``ValueError`` naming it: the
+action must have exactly the action space's shape (``(2,)``, ``(B, 2)`` for the vector env: never reshaped)
+and be finite; the seed ``None`` or an int in ``[0, 2**32 - 1]``; ``reset(options=...)`` takes no keys;
+``num_envs`` an int >= 1. The single env refuses ``step`` after its episode ended (``ResetNeeded``: call
+``reset()``); the vector envs reset their worlds themselves (next-step autoreset).
 """
 from __future__ import annotations
 
@@ -22,7 +28,8 @@ from ..config import LeaderEnvConfig
 from ..envs.factory import make_leader_env
 from ..envs.leader import REWARD_TERMS
 from ..observations import leader_obs_scale
-from ._driver import TorchEnvDriver, draw_seed, to_numpy
+from ._driver import (ResetNeeded, TorchEnvDriver, check_num_envs, check_options, check_seed, draw_seed,
+                      to_numpy)
 
 INFO_FLAGS = ("reached", "outside")
 
@@ -84,6 +91,7 @@ class LeaderNavEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.driver = TorchEnvDriver(make_leader_env(self.config, num_envs=1, device=device), "action")
         self._trail: list = []
+        self._ended: str | None = None          # "terminated" / "truncated" once the episode is over
         self._renderer = None
 
     @property
@@ -92,15 +100,21 @@ class LeaderNavEnv(gymnasium.Env):
         return self.driver.env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
+        check_options(options, "LeaderNavEnv")
         super().reset(seed=seed)
         td = self.driver.reset(seed if seed is not None else draw_seed(self.np_random))
+        self._ended = None
         self._trail = [to_numpy(td.get("pose")[0, :2])]
         return to_numpy(td.get("observation")[0]), {}
 
     def step(self, action):
-        state, nxt = self.driver.step(action)
+        if self._ended:
+            raise ResetNeeded(f"the episode ended ({self._ended}); call reset() before step()")
+        state, nxt = self.driver.step(action, single=True)
         v = _step_values(nxt)[0]
         terminated, truncated = (bool(f[0]) for f in self.driver.flags(nxt))
+        self._ended = "terminated" if terminated else "truncated" if truncated else None
         info = {"reward_terms": dict(zip(REWARD_TERMS, v[1:8].tolist())),
                 "reached": bool(v[8]), "outside": bool(v[9])}
         self._trail.append(to_numpy(state.get("pose")[0, :2]))
@@ -141,7 +155,7 @@ class LeaderNavVectorEnv(VectorEnv):
         if max_episode_steps is not None:
             raise ValueError("the episode limit is config.world.max_steps, not max_episode_steps")
         self.config = leader_config(config)
-        self.num_envs = int(num_envs)
+        self.num_envs = check_num_envs(num_envs, "LeaderNavVectorEnv")
         self.render_mode = None
         self.single_observation_space = leader_observation_space(self.config)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -154,8 +168,10 @@ class LeaderNavVectorEnv(VectorEnv):
         return self.driver.env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is not None and not isinstance(seed, (int, np.integer)):
+        if isinstance(seed, (list, tuple)) or (isinstance(seed, np.ndarray) and seed.ndim):
             raise ValueError("LeaderNavVectorEnv has one generator for the batch: pass one int seed, not a list")
+        seed = check_seed(seed)
+        check_options(options, "LeaderNavVectorEnv")
         super().reset(seed=seed)
         td = self.driver.reset(seed if seed is not None else draw_seed(self.np_random))
         return to_numpy(td.get("observation")), {}
