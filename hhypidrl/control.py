@@ -137,18 +137,6 @@ def previous_slot_velocity(v: torch.Tensor, omega: torch.Tensor, offsets: torch.
     return rotate(u, -(omega * dt).unsqueeze(-1))
 
 
-def accel_limited_feedback(fb_want: torch.Tensor, fb_prev: torch.Tensor, ff: torch.Tensor, ff_prev: torch.Tensor,
-                           max_change: float) -> torch.Tensor:
-    """The feedback ``[B, N, 2]`` that moves from the one in force, ``fb_prev``, toward ``fb_want`` by at most the
-    velocity change the feed-forward leaves of ``max_change = a_f dt``: ``max(a_f dt - |ff - ff_prev|, 0)``. The
-    command ``ff + fb`` then changes by at most ``a_f dt`` wherever the feed-forward does, so the actuator's limit
-    never cuts into the feed-forward (all world frame)."""
-    left = (max_change - (ff - ff_prev).norm(dim=-1, keepdim=True)).clamp_min(0.0)
-    step = fb_want - fb_prev
-    n = step.norm(dim=-1, keepdim=True)
-    return fb_prev + step * torch.clamp(left / n.clamp_min(1e-12), max=1.0)
-
-
 def residual_velocity(action: torch.Tensor, a_scaling: float) -> torch.Tensor:
     """RL residual ``v_rl = a_scaling * a``, ``a [B, N, 2]`` in ``[-1, 1]^2`` (clipped here), in ``O_L``."""
     return a_scaling * action.clamp(-1.0, 1.0)
@@ -175,15 +163,14 @@ def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_thet
                    leader_v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
                    action: torch.Tensor, dt: float, control: ControlConfig, follower: FollowerConfig,
                    leader_v_next: torch.Tensor | None = None,
-                   omega_next: torch.Tensor | None = None,
-                   velocity: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                   omega_next: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The full HM-DRL law for one step from the state at ``t`` (SPEC §5).
 
     ``error``/``error_rate [B, N, 2]`` are ``e_t`` and its derivative estimate in ``O_L``, leader
     values ``[B]``, ``action [B, N, 2]``. With ``control.ff_source = "intent"`` the feed-forward is
     :func:`feedforward_intent` of ``leader_v_next, omega_next [B]`` (required then) instead of the paper's
-    four terms of ``v_t, omega_t, alpha_t``. With ``control.feedback = "sqrt"`` the PD is replaced by
-    :func:`sqrt_law` (it needs the followers' own ``velocity [B, N, 2]``, world frame). Returns ``v_world`` (the
+    four terms of ``v_t, omega_t, alpha_t``. With ``control.feedback = "sqrt"`` the PD is replaced by the
+    square-root feedback of :func:`sqrt_law`. Returns ``v_world`` (the
     saturated command), ``v_local`` (the unsaturated sum), and the parts ``v_ff``, ``v_pd`` (the feedback),
     ``v_rl``, all ``[B, N, 2]``.
     """
@@ -196,49 +183,33 @@ def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_thet
         v_ff = feedforward_velocity(leader_v, omega, alpha, offsets, dt, control)
     v_rl = residual_velocity(action, control.a_scaling)
     if control.feedback == "sqrt":
-        if velocity is None:
-            raise ValueError("ControlConfig.feedback = 'sqrt' needs the followers' velocity")
-        return sqrt_law(error=error, v_ff=v_ff, v_rl=v_rl, velocity=velocity, leader_theta=leader_theta,
-                        leader_v=leader_v, omega=omega, offsets=offsets, dt=dt, control=control, follower=follower)
+        return sqrt_law(error=error, v_ff=v_ff, v_rl=v_rl, leader_theta=leader_theta, leader_v=leader_v, omega=omega,
+                        offsets=offsets, dt=dt, control=control, follower=follower)
     v_pd = pd_velocity(error, error_rate, control.kp, control.kd)
     v_world, v_local = command_velocity(v_ff, v_pd, v_rl, leader_theta, control, follower)
     return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_pd, "v_rl": v_rl}
 
 
-def sqrt_law(*, error, v_ff, v_rl, velocity, leader_theta, leader_v, omega, offsets, dt: float,
-             control: ControlConfig, follower: FollowerConfig) -> dict[str, torch.Tensor]:
-    """The follower law for a finite acceleration ``a_f`` (SPEC §13, ``control.feedback = "sqrt"``).
+def sqrt_law(*, error, v_ff, v_rl, leader_theta, leader_v, omega, offsets, dt: float, control: ControlConfig,
+             follower: FollowerConfig) -> dict[str, torch.Tensor]:
+    """The follower law for a finite acceleration ``a_f`` (SPEC §13, ``control.feedback = "sqrt"``):
+    ``v = v_ff + sqrt_feedback(e) + v_rl``, the actuator limiting its change to ``a_f dt``.
 
-    The feed-forward ``v_ff`` (this step's, ``O_L``) goes first; the feedback, :func:`sqrt_feedback` of the error
-    plus the residual, braking at ``a_fb = brake_share (a_f - |dv_ff| / dt)`` (the acceleration the feed-forward's
-    own change ``dv_ff`` leaves), changes from the feedback in force (the followers' velocity minus the last step's
-    feed-forward, :func:`previous_slot_velocity`) by at most what is left (:func:`accel_limited_feedback`). With the
-    intent feed-forward the last step's slot velocity is exact; with the paper's it is that step's slot velocity
-    too, an estimate of the command then. Parts switched off in ``control`` are left out as in
-    :func:`command_velocity`.
+    The square-root feedback brakes toward the slot at ``a_fb = max(brake_share (a_f - |dv_ff| / dt),
+    brake_floor a_f)``: what the feed-forward's own change ``dv_ff`` (this step's slot velocity against the last
+    step's, :func:`previous_slot_velocity`) leaves of ``a_f``, and never less than ``brake_floor a_f`` (a braking curve
+    that collapses whenever the leader manoeuvres leaves the follower behind: measured, docs/acceleration.md).
+    A parked leader leaves the whole ``a_f``: a 1 m offset then closes within 10 % of the bang-bang time. Parts
+    switched off in ``control`` are left out as in :func:`command_velocity`.
     """
     a_f = control.law_accel if control.law_accel > 0 else follower.max_accel
     theta = leader_theta.unsqueeze(-1)
     zero = torch.zeros_like(v_ff)
-    ff = rotate(v_ff if control.use_ff else zero, theta)
-    ff_prev = rotate(previous_slot_velocity(leader_v, omega, offsets, dt) if control.use_ff else zero, theta)
-    left = (a_f - (ff - ff_prev).norm(dim=-1, keepdim=True) / dt).clamp_min(0.0)
-    v_fb = sqrt_feedback(error, control.kp, control.brake_share * left, dt) if control.use_pd else zero
-    want = rotate(v_fb + (v_rl if control.use_rl else zero), theta)
-    fb = accel_limited_feedback(want, velocity - ff_prev, ff, ff_prev, a_f * dt)
-    v_world = saturate_follower_velocity(ff + fb, follower)
-    return {"v_world": v_world, "v_local": world_to_local(ff + fb, theta), "v_ff": v_ff, "v_pd": v_fb, "v_rl": v_rl}
-
-
-def pd_closed_loop_matrix(kp: float, kd: float, dt: float, derivative: str = "filtered",
-                          filter_tau: float = 0.1) -> torch.Tensor:
-    """Closed-loop matrix ``[3, 3]`` of one error axis of a velocity-commanded point under PD alone.
-
-    State ``(e_t, e_{t-1}, d_{t-1})`` with ``e_{t+1} = e_t - dt (K_p e_t + K_d d_t)`` and ``d_t``
-    from :func:`error_rate` (``b = 0`` for ``raw``). The loop is stable iff the spectral radius < 1.
-    """
-    b = 0.0 if derivative == "raw" else filter_tau / (filter_tau + dt)
-    g = (1.0 - b) / dt
-    d_row = torch.tensor([g, -g, b], dtype=torch.float64)
-    e_row = torch.tensor([1.0 - dt * kp, 0.0, 0.0], dtype=torch.float64) - dt * kd * d_row
-    return torch.stack((e_row, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), d_row))
+    ff = v_ff if control.use_ff else zero
+    dv_ff = ff - previous_slot_velocity(leader_v, omega, offsets, dt) if control.use_ff else zero
+    left = (a_f - dv_ff.norm(dim=-1, keepdim=True) / dt).clamp_min(0.0)
+    a_fb = torch.clamp(control.brake_share * left, min=control.brake_floor * a_f)
+    v_fb = sqrt_feedback(error, control.kp, a_fb, dt) if control.use_pd else zero
+    v_local = ff + v_fb + (v_rl if control.use_rl else zero)
+    v_world = saturate_follower_velocity(rotate(v_local, theta), follower)
+    return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_fb, "v_rl": v_rl}

@@ -90,8 +90,9 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
 
 
 def bound(formation: str, args) -> dict:
-    leader = make_leader_policy(args.leader, formation=formation)
-    args.feasibility = leader_feasibility(args.leader, formation=formation)
+    leader_accel = args.follower_accel if args.accel_leader else None
+    leader = make_leader_policy(args.leader, formation=formation, follower_accel=leader_accel)
+    args.feasibility = leader_feasibility(args.leader, formation=formation, follower_accel=leader_accel)
     ep = floor_episodes(floor_config(formation, args.feasibility, args.max_accel, ff_source=args.ff_source),
                         args.episodes, args.seed, leader)
     timings = {}
@@ -196,11 +197,16 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--follower-accel", type=cli.float_in(0.0, 1000.0, lo_open=True), default=None, metavar="A",
                    help="follower acceleration limit a_f [m/s^2] in every rollout, and the floor under it beside the "
                         "speed-only one (default: off, the paper's instant velocity; part 3 is skipped under it)")
+    p.add_argument("--accel-leader", action="store_true",
+                   help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
+                        "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
+    if args.accel_leader and (args.leader != "formation-aware" or args.follower_accel is None):
+        raise SystemExit("error: --accel-leader needs --leader formation-aware and --follower-accel")
     args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]

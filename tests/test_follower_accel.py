@@ -139,7 +139,7 @@ def _close_offset(a_f, distance=1.0, steps=60, **control):
     for _ in range(steps):
         e = offsets.unsqueeze(0) - p
         out = hm_drl_command(error=e, error_rate=torch.zeros_like(e), leader_theta=z, leader_v=z, omega=z, alpha=z,
-                             offsets=offsets, action=torch.zeros(1, 1, 2), dt=DT, control=ctl, follower=fol, velocity=v)
+                             offsets=offsets, action=torch.zeros(1, 1, 2), dt=DT, control=ctl, follower=fol)
         v = limit_velocity_change(v, out["v_world"], a_f * DT)
         p = p + v * DT
         xs.append(float(p[0, 0, 0]) + 2.0)
@@ -170,19 +170,6 @@ def test_sqrt_feedback_closed_form():
     assert float(at_edge[0, 0]) == pytest.approx(kp * linear, rel=1e-6)
     tiny = sqrt_feedback(torch.tensor([[1e-3, 0.0]]), 50.0, a, dt)             # never past the slot in one step
     assert float(tiny[0, 0]) == pytest.approx(1e-3 / dt, rel=1e-6)
-
-
-def test_feedback_change_never_exceeds_what_the_feedforward_leaves():
-    from hhypidrl.control import accel_limited_feedback
-    g = torch.Generator().manual_seed(0)
-    ff, ff_prev, fb_prev, want = (torch.randn(64, 3, 2, generator=g) for _ in range(4))
-    max_change = 1.5
-    fb = accel_limited_feedback(want, fb_prev, ff, ff_prev, max_change)
-    total = ((ff + fb) - (ff_prev + fb_prev)).norm(dim=-1)
-    ff_change = (ff - ff_prev).norm(dim=-1)
-    assert bool((total <= torch.maximum(ff_change, torch.full_like(ff_change, max_change)) + 1e-5).all())
-    free = (want - fb_prev).norm(dim=-1) <= (max_change - ff_change)
-    assert torch.allclose(fb[free], want[free], atol=1e-6)                    # where the budget allows: as wanted
 
 
 def test_sqrt_law_needs_an_acceleration_to_plan_with():

@@ -50,7 +50,7 @@ class FollowerPolicy(TensorDictModuleBase):
     means what it was trained to mean at that config's ``control.a_scaling`` and ``control.residual_hold``.
     """
 
-    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share")
+    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share", "brake_floor")
 
     def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()

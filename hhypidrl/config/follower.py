@@ -68,14 +68,16 @@ class ControlConfig(Config):
                                                    "a new residual every step; FF + PD act every step)")
     feedback: str = param("pd", choices=("pd", "sqrt"),
                           doc="'pd': the paper's PD; 'sqrt': the square-root controller for a finite acceleration "
-                              "(SPEC §13, issue 19; hhypidrl.control.sqrt_feedback): the speed toward the slot is "
-                              "K_p |e| near it and sqrt(2 a_fb |e|) farther, so it can always brake in time, and the "
-                              "feedback's change per step is limited to the acceleration the feed-forward leaves")
+                              "(SPEC §13, issue 19; hhypidrl.control.sqrt_law): the speed toward the slot is "
+                              "K_p |e| near it and sqrt(2 a_fb |e|) farther, so it can always brake in time")
     law_accel: float = param(0.0, lo=0.0, hi=1000.0,
                              doc="acceleration a_f [m/s^2] the 'sqrt' law plans with (0 = the follower's max_accel)")
     brake_share: float = param(0.9, lo=0.0, hi=1.0, lo_open=True,
-                               doc="share of the acceleration left after the feed-forward that the 'sqrt' law's "
-                                   "braking curve assumes (a_fb = brake_share (a_f - |dv_ff| / dt))")
+                               doc="share of the acceleration the feed-forward's own change leaves that the 'sqrt' "
+                                   "law's braking curve assumes: a_fb = max(brake_share (a_f - |dv_ff| / dt), "
+                                   "brake_floor a_f)")
+    brake_floor: float = param(0.5, lo=0.0, hi=1.0,
+                               doc="the least share of a_f the 'sqrt' law's braking curve assumes")
 
     def validate(self) -> None:
         if not (self.use_ff or self.use_pd or self.use_rl):

@@ -319,7 +319,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
-                             leader_v_next=intent[0], omega_next=intent[1], velocity=f.get("velocity"))
+                             leader_v_next=intent[0], omega_next=intent[1])
         vel = cmd["v_world"]
         if self._actuation:
             vel, d_group = self._actuate(vel, tensordict)

@@ -59,30 +59,63 @@ def fig_formation_trajectory(traj: dict, path, *, title: str = "", world_size=(2
     return path
 
 
+def fig_formations_side_by_side(trajs: dict, path, *, title: str = "", world_size=(20.0, 20.0),
+                                every: int = 10) -> Path:
+    """Several controllers' episodes (``{panel title: traj}``, see :func:`draw_formation`) side by side, one PNG."""
+    fig, axes = plt.subplots(1, len(trajs), figsize=(5.2 * len(trajs), 5.4), squeeze=False)
+    for ax, (name, traj) in zip(axes[0], trajs.items()):
+        draw_formation(ax, traj, world_size=world_size, every=every)
+        ax.set_title(name, fontsize=9)
+    axes[0][0].legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def animate_formation(traj: dict, path, *, title: str = "", world_size=(20.0, 20.0), fps: int = 10,
                       follower_radius: float = 0.24) -> Path:
     """GIF of one episode (matplotlib ``PillowWriter``): robots, trails and desired slots per step."""
-    t = _np(traj)
-    n = t["positions"].shape[1]
-    fig, ax = plt.subplots(figsize=(5, 5))
-    _axes(ax, t, world_size)
-    ax.set_title(title)
-    lead_trail, = ax.plot([], [], "k-", lw=1.5)
-    lead_dot, = ax.plot([], [], "ks", ms=8)
-    trails = [ax.plot([], [], "-", color=COLORS[i % len(COLORS)], lw=1)[0] for i in range(n)]
-    slots = [ax.plot([], [], "x", color=COLORS[i % len(COLORS)], ms=7)[0] for i in range(n)]
-    bodies = [ax.add_patch(Circle((0, 0), follower_radius, color=COLORS[i % len(COLORS)], alpha=0.7)) for i in range(n)]
+    return animate_formations({title: traj}, path, world_size=world_size, fps=fps, follower_radius=follower_radius)
 
-    def draw(k):
-        lead_trail.set_data(t["leader_pose"][:k + 1, 0], t["leader_pose"][:k + 1, 1])
-        lead_dot.set_data([t["leader_pose"][k, 0]], [t["leader_pose"][k, 1]])
-        for i in range(n):
-            trails[i].set_data(t["positions"][:k + 1, i, 0], t["positions"][:k + 1, i, 1])
-            slots[i].set_data([t["desired"][k, i, 0]], [t["desired"][k, i, 1]])
-            bodies[i].center = tuple(t["positions"][k, i])
-        return [lead_trail, lead_dot, *trails, *slots, *bodies]
 
-    anim = FuncAnimation(fig, draw, frames=len(t["leader_pose"]), blit=False)
+def animate_formations(trajs: dict, path, *, world_size=(20.0, 20.0), fps: int = 10,
+                       follower_radius: float = 0.24) -> Path:
+    """GIF of episodes side by side (``{panel title: traj}``; the shorter ones hold their last frame)."""
+    ts = {name: _np(traj) for name, traj in trajs.items()}
+    fig, axes = plt.subplots(1, len(ts), figsize=(5 * len(ts), 5), squeeze=False)
+    artists = []
+    for ax, (name, t) in zip(axes[0], ts.items()):
+        n = t["positions"].shape[1]
+        _axes(ax, t, world_size)
+        ax.set_title(name, fontsize=9 if len(ts) > 1 else None)
+        lead_trail, = ax.plot([], [], "k-", lw=1.5)
+        lead_dot, = ax.plot([], [], "ks", ms=8)
+        trails = [ax.plot([], [], "-", color=COLORS[i % len(COLORS)], lw=1)[0] for i in range(n)]
+        slots = [ax.plot([], [], "x", color=COLORS[i % len(COLORS)], ms=7)[0] for i in range(n)]
+        bodies = [ax.add_patch(Circle((0, 0), follower_radius, color=COLORS[i % len(COLORS)], alpha=0.7))
+                  for i in range(n)]
+        artists.append((t, lead_trail, lead_dot, trails, slots, bodies))
+
+    def draw(frame):
+        out = []
+        for t, lead_trail, lead_dot, trails, slots, bodies in artists:
+            k = min(frame, len(t["leader_pose"]) - 1)
+            lead_trail.set_data(t["leader_pose"][:k + 1, 0], t["leader_pose"][:k + 1, 1])
+            lead_dot.set_data([t["leader_pose"][k, 0]], [t["leader_pose"][k, 1]])
+            for i in range(len(trails)):
+                trails[i].set_data(t["positions"][:k + 1, i, 0], t["positions"][:k + 1, i, 1])
+                slots[i].set_data([t["desired"][k, i, 0]], [t["desired"][k, i, 1]])
+                bodies[i].center = tuple(t["positions"][k, i])
+            out += [lead_trail, lead_dot, *trails, *slots, *bodies]
+        return out
+
+    frames = max(len(t["leader_pose"]) for t in ts.values())
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     anim.save(path, writer=PillowWriter(fps=fps))

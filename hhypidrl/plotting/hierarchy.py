@@ -1,4 +1,5 @@
-"""The hierarchy's trade-off figure: the leader's mission time against the formation's error over κ (issue 12)."""
+"""The hierarchy's figures: the leader's mission time against the formation's error over κ (issue 12), and the
+formation's error against the followers' acceleration limit (issue 19)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -77,6 +78,46 @@ def fig_kappa_pareto(points: list[dict], references: list[dict], path, formation
         for h, label in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(label, h)
     fig.legend(handles.values(), handles.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+HIERARCHY_COLORS = {"paper": "tab:blue", "formation-aware": "tab:orange", "accel-aware": "tab:green"}
+
+
+def fig_accel_sweep(rows: list[dict], path, formations: list[str]) -> Path:
+    """One panel per formation: AvgPosErr [m] (log) against the followers' acceleration limit ``a_f`` (``None`` =
+    unlimited, drawn leftmost), one line per hierarchy (colour) and controller (FF + PD filled, HM-DRL open).
+
+    ``rows`` (``recipes/compare_hierarchies.py --accel-sweep``): dicts with ``formation``, ``hierarchy``,
+    ``controller`` (``ff+pd``, ``hm-drl``), ``follower_accel`` and ``avg_pos_err``; optional ``floor`` rows
+    (``controller = "floor"``) are drawn as grey crosses."""
+    fig, axes = plt.subplots(1, len(formations), figsize=(6.2 * len(formations), 4.8), squeeze=False)
+    limits = sorted({r["follower_accel"] for r in rows if r["follower_accel"] is not None}, reverse=True)
+    xs = {None: 0, **{a: k + 1 for k, a in enumerate(limits)}}
+    for ax, formation in zip(axes[0], formations):
+        mine = [r for r in rows if r["formation"] == formation]
+        for h, color in HIERARCHY_COLORS.items():
+            for c, marker, ls in (("ff+pd", "o", "-"), ("hm-drl", "s", "--")):
+                pts = sorted(((xs[r["follower_accel"]], r["avg_pos_err"]) for r in mine
+                              if r["hierarchy"] == h and r["controller"] == c), key=lambda p: p[0])
+                if pts:
+                    ax.plot(*zip(*pts), ls=ls, marker=marker, color=color, mfc=color if c == "ff+pd" else "white",
+                            label=f"{h}: {'FF + PD' if c == 'ff+pd' else 'HM-DRL'}")
+        floors = sorted((xs[r["follower_accel"]], r["avg_pos_err"]) for r in mine if r["controller"] == "floor")
+        if floors:
+            ax.plot(*zip(*floors), "x", color="grey", ms=9, mew=2, ls="", label="certified floor (accel-aware leader)")
+        ax.set_xticks(list(xs.values()), ["∞" if a is None else f"{a:g}" for a in xs])
+        ax.set_yscale("log")
+        ax.set_xlabel("followers' acceleration limit a_f [m/s²]")
+        ax.set_ylabel("AvgPosErr [m]")
+        ax.set_title(formation)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
