@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -99,15 +101,52 @@ def _diff(a: dict, b: dict, prefix: str = "", skip: tuple = ()) -> list[tuple]:
     return rows
 
 
+#: the exit codes of every recipe run through :func:`run` (README, "Exit codes")
+EXIT_OK, EXIT_TARGET_MISSED, EXIT_BAD_INPUT = 0, 1, 2
+
+
 def run(main: Callable, argv=None) -> None:
-    """Run a recipe's ``main``: the errors a user can cause end as one ``error: ...`` line and exit code 2;
-    a result with ``"target_met": False`` (the recipe said what was missed) exits with 1."""
-    from .training.base import RunFolderBusy, TrainingDiverged
+    """Run a recipe's ``main`` and map how it ended to the exit code:
+
+    - 0: done; 1: a result with ``"target_met": False`` (the recipe said what was missed);
+    - 2: the errors a user can cause (bad input, a refused checkpoint or ``--resume``, a busy run folder, a
+      diverged run), each one ``error: ...`` line; argparse's own usage errors exit 2 too;
+    - 130 / 143 (``128 + signal``): SIGINT (Ctrl-C) or SIGTERM, one line (a training run says at which frame,
+      which checkpoint generation it can resume from, and that ``--resume`` does it), no traceback.
+    """
+    from .training.base import Interrupted, RunFolderBusy, TrainingDiverged
+    previous = _sigterm_as_interrupt(Interrupted)
     try:
         result = main(argv)
     except (ConfigError, CheckpointError, RunFolderBusy, TrainingDiverged, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(EXIT_BAD_INPUT)
+    except KeyboardInterrupt as err:
+        signum = getattr(err, "signum", signal.SIGINT)
+        print(str(err) or f"interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+        sys.exit(128 + signum)
+    except SystemExit as err:
+        if isinstance(err.code, str):            # a recipe's own "error: ..." line (e.g. a refused --resume)
+            print(err.code, file=sys.stderr)
+            sys.exit(EXIT_BAD_INPUT)
+        raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if isinstance(result, dict) and result.get("target_met") is False:
-        sys.exit(1)
+        sys.exit(EXIT_TARGET_MISSED)
 
+
+def _sigterm_as_interrupt(interrupted: type):
+    """Make SIGTERM raise ``interrupted(SIGTERM)`` like Ctrl-C raises ``KeyboardInterrupt`` (main thread, unless
+    it is ignored or already handled in Python); returns the handler to put back, or None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is not signal.SIG_DFL:
+        return None
+
+    def handler(signum, frame):
+        raise interrupted(signum)
+    signal.signal(signal.SIGTERM, handler)
+    return previous

@@ -16,6 +16,12 @@ trainer holds an exclusive lock on ``.lock`` for its life: a second trainer on t
 Budgets are frames, episodes or consecutive evaluations on target; ``max_minutes`` is a safety cap whose
 use is reported (the result then depends on the machine's speed). Non-finite losses or weights stop the
 run at the last good checkpoint with :class:`TrainingDiverged`.
+
+SIGINT (Ctrl-C) and SIGTERM stop training with :class:`TrainingInterrupted` (a ``KeyboardInterrupt``) whose
+message is one line, "interrupted at frame N (SIGINT); the last checkpoint is generation G (frame F); resume
+with --resume": a signal that arrives while a checkpoint is being written is held until that checkpoint is
+written whole (published ``best.pt`` and ``evals.pt`` included), and the committed generation is checked
+against its SHA-256s before it is named. ``hhypidrl.cli.run`` prints the line and exits 130 / 143.
 """
 from __future__ import annotations
 
@@ -24,7 +30,9 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -47,6 +55,22 @@ class TrainingDiverged(RuntimeError):
 
 class RunFolderBusy(RuntimeError):
     """Another trainer holds the run folder's lock."""
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM (``signum``) asked the process to stop; a ``KeyboardInterrupt``, so code that handles
+    Ctrl-C handles SIGTERM alike. The exit code for it is ``128 + signum`` (130, 143)."""
+
+    def __init__(self, signum: int, message: str = ""):
+        super().__init__(message or f"interrupted ({signal.Signals(signum).name})")
+        self.signum = int(signum)
+
+
+class TrainingInterrupted(Interrupted):
+    """A signal stopped training; the message names the frame, the last checkpoint and how to resume."""
 
 
 class RunLock:
@@ -435,11 +459,63 @@ class OffPolicyTrainer(ABC):
                 "cpu_s": self.cpu, "last_eval": summary, "best_score": self.best_score, "stopped_by": self.stopped_by}
 
     def run(self) -> dict:
-        """Train until the budget is spent; returns counters, the last evaluation and ``stopped_by``."""
+        """Train until the budget is spent; returns counters, the last evaluation and ``stopped_by``.
+
+        SIGINT and SIGTERM end it with :class:`TrainingInterrupted` (see the module docstring)."""
+        self._saving, self._held_signal = False, None
+        previous = self._catch_stop_signals()
         try:
             return self._run()
+        except KeyboardInterrupt as err:
+            raise self._interrupted(getattr(err, "signum", signal.SIGINT)) from None
         finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
             self.lock.release()
+
+    # ------------------------------------------------------------------ signals
+    def _catch_stop_signals(self) -> dict:
+        """Route SIGINT and SIGTERM to :meth:`_on_stop_signal` (main thread only; a signal the process was
+        started ignoring, as ``nohup`` or a shell's background job do, stays ignored). Returns what to restore."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        previous = {}
+        for sig in STOP_SIGNALS:
+            handler = signal.getsignal(sig)
+            if handler is signal.SIG_IGN:
+                continue
+            previous[sig] = signal.SIG_DFL if handler is None else handler
+            signal.signal(sig, self._on_stop_signal)
+        return previous
+
+    def _on_stop_signal(self, signum, frame) -> None:
+        if self._saving:                # the checkpoint being written is finished first (_checkpoint)
+            self._held_signal = signum
+            return
+        raise Interrupted(signum)
+
+    def _checkpoint(self) -> None:
+        """:meth:`_save` with SIGINT and SIGTERM held until the generation is written and published whole."""
+        self._saving = True
+        try:
+            self._save()
+        finally:
+            self._saving = False
+        if self._held_signal is not None:
+            raise Interrupted(self._held_signal)
+
+    def _interrupted(self, signum: int) -> TrainingInterrupted:
+        """The one-line report of an interruption, after checking the committed checkpoint it names."""
+        at = f"interrupted at frame {self.frames} ({signal.Signals(signum).name})"
+        if not (self.run_dir / self.CHECKPOINT).exists():
+            return TrainingInterrupted(signum, f"{at}, before the first checkpoint (written at the first "
+                                               "evaluation); start the run again without --resume")
+        try:
+            record = committed_checkpoint(self.run_dir)
+        except CheckpointError as err:
+            return TrainingInterrupted(signum, f"{at}; the last checkpoint cannot be resumed: {err}")
+        return TrainingInterrupted(signum, f"{at}; the last checkpoint is generation {record['generation']} "
+                                           f"(frame {record['frames']}); resume with --resume")
 
     def _run(self) -> dict:
         c = self.cfg
@@ -496,7 +572,7 @@ class OffPolicyTrainer(ABC):
                     terms, term_batches = {}, 0
                     self.wall, self.cpu = clock()
                     budget_left = self._budget_left()
-                    self._save()
+                    self._checkpoint()
                     bar.set_postfix(self.postfix(summary))
                 if not budget_left:
                     break
