@@ -213,3 +213,17 @@ def sqrt_law(*, error, v_ff, v_rl, leader_theta, leader_v, omega, offsets, dt: f
     v_local = ff + v_fb + (v_rl if control.use_rl else zero)
     v_world = saturate_follower_velocity(rotate(v_local, theta), follower)
     return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_fb, "v_rl": v_rl}
+
+
+def pd_closed_loop_matrix(kp: float, kd: float, dt: float, derivative: str = "filtered",
+                          filter_tau: float = 0.1) -> torch.Tensor:
+    """Closed-loop matrix ``[3, 3]`` of one error axis of a velocity-commanded point under PD alone.
+
+    State ``(e_t, e_{t-1}, d_{t-1})`` with ``e_{t+1} = e_t - dt (K_p e_t + K_d d_t)`` and ``d_t``
+    from :func:`error_rate` (``b = 0`` for ``raw``). The loop is stable iff the spectral radius < 1.
+    """
+    b = 0.0 if derivative == "raw" else filter_tau / (filter_tau + dt)
+    g = (1.0 - b) / dt
+    d_row = torch.tensor([g, -g, b], dtype=torch.float64)
+    e_row = torch.tensor([1.0 - dt * kp, 0.0, 0.0], dtype=torch.float64) - dt * kd * d_row
+    return torch.stack((e_row, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), d_row))
