@@ -104,16 +104,16 @@ def stack(formation: str, hierarchy: str, condition: str, follower_accel: float 
         residual = shipped_followers_path("triangle")
     else:
         residual = shipped_followers_path(formation, "formation-aware", disturbance, leader_accel)
-    control = ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent")
-    if hierarchy == ACCEL_HIERARCHY:
-        control = control.replace(feedback="sqrt", law_accel=stack_accel)
     policy = load_follower_policy(residual, device=device)
+    control = policy.residual_control(ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent"))
+    if hierarchy == ACCEL_HIERARCHY:
+        control = control.replace(feedback="sqrt", law_accel=0.0 if follower_accel else stack_accel)
     base = FormationEnvConfig(formation=FormationConfig(name=formation),
                               feasibility=leader_feasibility(kind, formation=formation, follower_accel=leader_accel),
                               disturbance=disturbance_preset(disturbance),
                               follower=FollowerConfig(max_accel=follower_accel or 0.0))
     leader = make_leader_policy(kind, device=device, formation=formation, follower_accel=leader_accel)
-    return leader, base.replace(control=policy.residual_control(control)), policy, residual
+    return leader, base.replace(control=control), policy, residual
 
 
 def run_cell(formation: str, condition: str, hierarchy: str, args, residual: Path | None = None,
@@ -239,10 +239,11 @@ def main(argv=None) -> dict:
 def table(s: dict) -> str:
     out = [f"{s['episodes']} test episodes from seed {s['seed']} per cell, paired on the same episodes; "
            f"AvgPosErr / AvgDistErr [m], success, leader mean steps (successful leader episodes). "
-           f"Wall {s['wall_s']:.0f} s.\n",
-           "| formation, condition | paper hierarchy: FF + PD | HM-DRL | formation-aware: FF + PD (intent) | HM-DRL | "
-           "HM-DRL formation-aware − paper | leader steps formation-aware − paper |",
-           "|---|---|---|---|---|---|---|"]
+           f"Wall {s['wall_s']:.0f} s.\n"]
+    if any(not c.get("follower_accel") for c in s["cells"]):
+        out += ["| formation, condition | paper hierarchy: FF + PD | HM-DRL | formation-aware: FF + PD (intent) | "
+                "HM-DRL | HM-DRL formation-aware − paper | leader steps formation-aware − paper |",
+                "|---|---|---|---|---|---|---|"]
     fmt = lambda r: f"{r['avg_pos_err']:.3f} / {r['avg_dist_err']:.3f}, {100 * r['success_rate']:.1f} %"  # noqa: E731
     for c in s["cells"]:
         if c.get("follower_accel"):

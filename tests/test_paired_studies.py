@@ -66,3 +66,38 @@ def test_disturbed_residual_is_shipped_and_picked_under_the_disturbed_preset(for
     nominal_residual = _recipe("evaluate_followers").main(
         args + ["--disturbance", "disturbed", "--followers", str(shipped_followers_path(formation, "formation-aware"))])
     assert picked["avg_pos_err"] == direct["avg_pos_err"] != nominal_residual["avg_pos_err"]
+
+
+def test_compare_hierarchies_acceleration_condition_pairs_three_hierarchies_and_a_floor(tmp_path):
+    out = _recipe("compare_hierarchies").main(["--formations", "triangle", "--conditions-only", "--follower-accel",
+                                               "3", "--episodes", "3", "--out", str(tmp_path)])
+    cell = out["cells"][0]
+    assert cell["condition"] == "a_f=3" and cell["follower_accel"] == 3.0
+    acc, fa = cell["accel-aware"], cell["formation-aware"]
+    assert acc["feedback"] == "sqrt" and fa["feedback"] == "pd"
+    assert acc["residual"].endswith("followers_triangle_fa_a3.pt")
+    d = cell["paired"]["hm-drl: accel-aware - formation-aware"]["avg_pos_err"][0]
+    assert d == pytest.approx(acc["hm-drl"]["avg_pos_err"] - fa["hm-drl"]["avg_pos_err"], abs=1e-6)
+    floor = cell["floor"]
+    assert 0 < floor["lower"] <= floor["upper"] + 1e-9
+    assert floor["lower"] <= acc["ff+pd"]["avg_pos_err"] + 1e-6            # no controller beats the floor
+    for h in ("paper", "formation-aware", "accel-aware"):
+        assert cell[h]["ff+pd"]["accel_max"] <= 3.0 + 1e-4 and cell[h]["hm-drl"]["accel_p95"] <= 3.0 + 1e-4
+    assert "triangle, 3" in (tmp_path / "hierarchies.md").read_text()
+
+
+def test_accel_sweep_figures_draw_every_hierarchy(tmp_path):
+    import torch
+    from hhypidrl.plotting.formation import animate_formations, fig_formations_side_by_side
+    from hhypidrl.plotting.hierarchy import fig_accel_sweep
+    rows = [{"formation": "line", "hierarchy": h, "controller": c, "follower_accel": a, "avg_pos_err": 0.1 + k}
+            for k, h in enumerate(("paper", "formation-aware", "accel-aware")) for c in ("ff+pd", "hm-drl")
+            for a in (None, 3.0)] + [{"formation": "line", "hierarchy": "accel-aware", "controller": "floor",
+                                      "follower_accel": 3.0, "avg_pos_err": 0.05}]
+    assert fig_accel_sweep(rows, tmp_path / "s.png", ["line"]).stat().st_size > 0
+    t = torch.linspace(0, 1, 6)
+    traj = {"leader_pose": torch.stack((5 + t, 5 + t, t), -1), "positions": torch.stack((4 + t, 4 + t), -1)[:, None],
+            "desired": torch.stack((4 + t, 4.2 + t), -1)[:, None], "target": torch.tensor([9.0, 9.0])}
+    short = {k: (v[:3] if k != "target" else v) for k, v in traj.items()}
+    assert fig_formations_side_by_side({"a": traj, "b": short}, tmp_path / "t.png").stat().st_size > 0
+    assert animate_formations({"a": traj, "b": short}, tmp_path / "t.gif").stat().st_size > 0

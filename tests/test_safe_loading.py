@@ -397,7 +397,7 @@ def test_round_trip_of_plain_data_numpy_and_tensordicts(tmp_path):
     assert torch.equal(back["gen"], obj["gen"])
 
 
-@pytest.mark.parametrize("bad, needle", [({"f": print}, "builtins.print"), ({"o": object()}, "object"),
+@pytest.mark.parametrize("bad, needle", [({"f": os.getcwd}, "getcwd"), ({"o": object()}, "object"),
                                          ({"a": np.array([object()])}, "dtype object"),
                                          ({"__hhypidrl__": 1}, "reserved")])
 def test_what_the_safe_loader_would_refuse_is_never_written(tmp_path, bad, needle):

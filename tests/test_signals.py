@@ -7,7 +7,6 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -26,25 +25,6 @@ SETTINGS = ["max_frames=1000000", "eval_every_frames=32", "eval_episodes=1", "in
             "stop_after_evals=0", "max_minutes=0", "threads=1"]
 LINE = re.compile(r"^interrupted at frame (\d+) \((SIGINT|SIGTERM)\); the last checkpoint is generation (\d+) "
                   r"\(frame (\d+)\); resume with --resume$")
-
-#: one child process runs the recipe as from the command line (``cli.run`` under ``__main__``) twice: the run,
-#: then, once the test has checked the folder, the same with ``--resume``; it prints the first run's exit code,
-#: the second's is the process's own (importing torch and TorchRL takes seconds: one process keeps the test short)
-LAUNCHER = textwrap.dedent("""
-    import pathlib, runpy, sys, time
-    go, script, first, second = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3].split(), sys.argv[4].split()
-    sys.argv = [script, *first]
-    try:
-        runpy.run_path(script, run_name="__main__")
-    except SystemExit as stop:
-        print(f"exit code {stop.code}", flush=True)
-    print("--- resume", file=sys.stderr, flush=True)
-    while not go.exists():
-        time.sleep(0.02)
-    sys.argv = [script, *second]
-    runpy.run_path(script, run_name="__main__")
-""")
-
 
 def _default_signals():
     """The child starts with Python's own SIGINT handling even if this process was started ignoring SIGINT."""
@@ -85,43 +65,58 @@ def _lock_is_free(run: Path) -> bool:
     return True
 
 
-def test_sigint_then_resume_then_sigterm(tmp_path):
-    run, go = tmp_path / "run", tmp_path / "go"
-    first = " ".join(["--run-dir", str(run), "--no-progress", "--set", *SETTINGS])
-    second = " ".join(["--run-dir", str(run), "--resume", "--no-progress"])
+def _start(args: list[str], cwd: Path) -> subprocess.Popen:
+    """The recipe as from the command line (``cli.run`` under ``__main__``), in a child process of its own."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", LAUNCHER, str(go), str(RECIPES / "sac_leader.py"), first, second],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_signals)
+    return subprocess.Popen([sys.executable, str(RECIPES / "sac_leader.py"), *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals)
+
+
+def _stop(proc: subprocess.Popen, sig) -> tuple[str, str]:
     try:
-        _wait_for(proc, run, 1)                                     # the first checkpoint is written
-        proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 120
-        while not _lock_is_free(run):                               # the first run has let go of the folder
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.02)
-        record = committed_checkpoint(run)                          # whole: every file matches its SHA-256
-        assert (run / "best.pt").read_bytes() == (run / record["files"]["best"]).read_bytes()
-        go.touch()
-        _wait_for(proc, run, record["generation"] + 1)              # --resume trains on
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=120)
+        proc.send_signal(sig)
+        return proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    err1, err2 = err.split("--- resume\n")
-    assert "exit code 130" in out and proc.returncode == 143, (out, err)
-    frame, name, gen, ckpt_frame = _one_line(err1).groups()
+
+
+def test_sigint_then_resume_then_sigterm(tmp_path):
+    run = tmp_path / "run"
+    proc = _start(["--run-dir", str(run), "--no-progress", "--set", *SETTINGS], tmp_path)
+    _wait_for(proc, run, 1)                                         # the first checkpoint is written
+    out, err = _stop(proc, signal.SIGINT)
+    assert proc.returncode == 130, (out, err)
+    assert _lock_is_free(run)                                       # the run has let go of the folder
+    record = committed_checkpoint(run)                              # whole: every file matches its SHA-256
+    assert (run / "best.pt").read_bytes() == (run / record["files"]["best"]).read_bytes()
+    frame, name, gen, ckpt_frame = _one_line(err).groups()
     assert name == "SIGINT" and int(gen) == record["generation"] >= 1
     assert int(ckpt_frame) == record["frames"] <= int(frame)
+    proc = _start(["--run-dir", str(run), "--resume", "--no-progress"], tmp_path)
+    _wait_for(proc, run, record["generation"] + 1)                  # --resume trains on
+    out, err = _stop(proc, signal.SIGTERM)
+    assert proc.returncode == 143, (out, err)
     assert f"from checkpoint generation {gen}: {ckpt_frame} frames" in out
-    frame2, name2, gen2, ckpt_frame2 = _one_line(err2).groups()
+    frame2, name2, gen2, ckpt_frame2 = _one_line(err).groups()
     assert name2 == "SIGTERM" and int(gen2) > int(gen) and int(ckpt_frame2) > int(ckpt_frame)
     assert committed_checkpoint(run)["generation"] == int(gen2)
 
 
 # ------------------------------------------------------------------ in process: the held signal, the handlers
+@pytest.fixture(autouse=True)
+def default_stop_handlers():
+    """The suite may run as a background job, which starts with SIGINT ignored (and the trainer rightly leaves an
+    ignored signal alone): give these tests the handlers a foreground process has, and put the old ones back."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for sig, handler in before.items():
+        signal.signal(sig, handler)
+
+
 TINY = LeaderSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=1, init_random_frames=32, max_frames=320,
                        max_minutes=0.0, batch_size=16, buffer_size=1000, eval_every_frames=32, eval_episodes=1,
                        hidden=16, stop_after_evals=0)
@@ -178,7 +173,8 @@ def test_a_signal_between_checkpoints_names_the_last_one(tmp_path, monkeypatch):
 
 
 def test_a_signal_before_the_first_checkpoint(tmp_path, monkeypatch):
-    monkeypatch.setattr(LeaderTrainer, "evaluate_policy", lambda self: _kill_self(signal.SIGTERM))
+    real = LeaderTrainer.evaluate_policy
+    monkeypatch.setattr(LeaderTrainer, "evaluate_policy", lambda self: (_kill_self(signal.SIGTERM), real(self))[1])
     with pytest.raises(TrainingInterrupted, match=r"^interrupted at frame 32 \(SIGTERM\), before the first "
                                                   r"checkpoint .*start the run again without --resume$"):
         LeaderTrainer(tmp_path / "run", TINY, progress=False).run()

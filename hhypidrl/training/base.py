@@ -489,10 +489,18 @@ class OffPolicyTrainer(ABC):
         return previous
 
     def _on_stop_signal(self, signum, frame) -> None:
-        if self._saving:                # the checkpoint being written is finished first (_checkpoint)
-            self._held_signal = signum
-            return
-        raise Interrupted(signum)
+        """Record the signal; the loop stops at its next safe point (:meth:`_check_stop`). Raising here, at an
+        arbitrary bytecode, can land inside a library's context manager whose cleanup then fails in its own way
+        (measured: TorchRL's ``set_exploration_type`` turned it into a ``RuntimeError``, exit 1). A second signal
+        while the first waits, outside a checkpoint write, stops at once."""
+        if self._held_signal is not None and not self._saving:
+            raise Interrupted(signum)
+        self._held_signal = signum
+
+    def _check_stop(self) -> None:
+        """Stop here if a signal came: between updates, batches and before a checkpoint is begun."""
+        if self._held_signal is not None:
+            raise Interrupted(self._held_signal)
 
     def _checkpoint(self) -> None:
         """:meth:`_save` with SIGINT and SIGTERM held until the generation is written and published whole."""
@@ -543,6 +551,7 @@ class OffPolicyTrainer(ABC):
         term_batches = 0
         try:
             for batch in collector:
+                self._check_stop()
                 self.frames += batch.numel()
                 self._log_episodes(batch)
                 self.store(batch)
@@ -551,6 +560,7 @@ class OffPolicyTrainer(ABC):
                 term_batches += 1
                 if self.frames >= c.init_random_frames and self.can_update():
                     for _ in range(c.updates_per_batch):
+                        self._check_stop()
                         losses = self.update_step()
                         self.updates += 1
                     if not _finite(losses.values()):
@@ -572,6 +582,7 @@ class OffPolicyTrainer(ABC):
                     terms, term_batches = {}, 0
                     self.wall, self.cpu = clock()
                     budget_left = self._budget_left()
+                    self._check_stop()
                     self._checkpoint()
                     bar.set_postfix(self.postfix(summary))
                 if not budget_left:
