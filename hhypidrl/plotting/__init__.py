@@ -1,1 +1,14 @@
 """Figures (matplotlib, Agg backend): one module per layer."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def save_figure(fig, path, dpi: int = 120) -> Path:
+    """Write ``fig`` to ``path`` (its folder made), close it, return the path: the one way every figure is saved."""
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -7,6 +7,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from . import save_figure  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
@@ -52,11 +54,7 @@ def fig_formation_trajectory(traj: dict, path, *, title: str = "", world_size=(2
     draw_formation(ax, traj, world_size=world_size, every=every)
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def fig_formations_side_by_side(trajs: dict, path, *, title: str = "", world_size=(20.0, 20.0),
@@ -70,11 +68,7 @@ def fig_formations_side_by_side(trajs: dict, path, *, title: str = "", world_siz
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def animate_formation(traj: dict, path, *, title: str = "", world_size=(20.0, 20.0), fps: int = 10,

@@ -9,6 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from . import save_figure  # noqa: E402
+
 FAMILY_COLORS = {"paper leader + limit": "tab:blue", "formation-aware": "tab:orange"}
 CONTROLLERS = {"ff_pd": ("FF + PD (intent)", "o", "-"), "hm_drl": ("HM-DRL (formation-aware residual)", "s", "--")}
 
@@ -79,11 +81,7 @@ def fig_kappa_pareto(points: list[dict], references: list[dict], path, formation
             handles.setdefault(label, h)
     fig.legend(handles.values(), handles.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 HIERARCHY_COLORS = {"paper": "tab:blue", "formation-aware": "tab:orange", "accel-aware": "tab:green"}
@@ -119,8 +117,4 @@ def fig_accel_sweep(rows: list[dict], path, formations: list[str]) -> Path:
         ax.grid(True, which="both", alpha=0.3)
     axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
