@@ -68,7 +68,7 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=cli.int_in(1, 1000), default=3, help="training seeds 0..S-1 per learned case")
     p.add_argument("--minutes-per-run", type=cli.float_in(0.01, 1e4), default=10.0,
                    help="training wall budget per learned run")
-    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
+    p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
     p.add_argument("--episodes", type=cli.episodes_type, default=200, help="test episodes per run")
     p.add_argument("--test-seed", type=cli.seed_type, default=0)
     p.add_argument("--num-cpus", type=cli.int_in(1, 4096), default=None, help="local Ray CPUs = runs at once (default: all cores)")

@@ -154,6 +154,8 @@ CLI = [
     ("sac_followers_per", "--env-set control.feedback=sqrt", "ControlConfig.feedback = 'sqrt' needs an acceleration"),
     ("sac_followers_per", "--env-set follower.max_accel=-3", "FollowerConfig.max_accel = -3.0 is outside"),
     ("sac_followers_per", "--env-set control.brake_share=0", "ControlConfig.brake_share = 0.0 is outside"),
+    ("sac_leader", "--set hidden=16 --set max_frames=64 hidden=32", "override 'hidden' is given twice"),
+    ("sac_followers_per", "--env-set control.kp=4 --env-set control.kp=5", "override 'control.kp' is given twice"),
     ("sac_leader", "--formation line --follower-accel 3 --set hidden=16 --kappa-accel 1.5",
      "--kappa-accel: must be a finite number in (0.0, 1.0]"),
 ]
@@ -230,3 +232,13 @@ def test_square_formation_trains_and_tests_end_to_end(tmp_path):
     assert (tmp_path / "sq" / "final_eval.json").exists()
     assert report["square"]["hm-drl"]["episodes"] == 2
     shutil.rmtree(tmp_path / "sq")
+
+
+def test_repeated_set_flags_merge_and_a_key_given_twice_is_refused():
+    from hhypidrl.config.base import parse_overrides
+    args = _recipe("sac_leader").parse_args(["--set", "hidden=16", "--set", "max_minutes=1"])
+    assert parse_overrides(args.set) == {"hidden": 16, "max_minutes": 1}          # merged, not replaced
+    args = _recipe("sac_followers_per").parse_args(["--env-set", "control.kp=4", "--env-set", "control.kd=1"])
+    assert parse_overrides(args.env_set) == {"control.kp": 4, "control.kd": 1}
+    with pytest.raises(ConfigError, match="override 'hidden' is given twice"):
+        parse_overrides(["hidden=16", "max_frames=64", "hidden=32"])

@@ -132,12 +132,15 @@ class LoopConfig(Config):
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
-    """``["a=1", "b.c=paper", "d=[1, 2]"]`` -> ``{"a": 1, "b.c": "paper", "d": [1, 2]}`` (JSON values, else strings)."""
+    """``["a=1", "b.c=paper", "d=[1, 2]"]`` -> ``{"a": 1, "b.c": "paper", "d": [1, 2]}`` (JSON values, else strings);
+    a key given twice is an error (it would keep the last without a word)."""
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep or not key:
             raise ConfigError(f"override {pair!r} must look like FIELD=VALUE")
+        if key in out:
+            raise ConfigError(f"override {key!r} is given twice ({key}={json.dumps(out[key])} and {pair}); give it once")
         try:
             out[key] = json.loads(raw)
         except json.JSONDecodeError:
