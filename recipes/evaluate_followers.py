@@ -104,6 +104,8 @@ def main(argv=None) -> dict:
                         "paired per-episode differences (controller - FF + PD) with 95 %% intervals")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.followers is not None and args.controller != "hm-drl":
+        p.error(f"--followers is the residual of --controller hm-drl; --controller {args.controller} has none")
     if args.feedback == "sqrt" and args.follower_accel is None:
         p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     control = controller_config(args.controller, ControlConfig(

@@ -58,11 +58,11 @@ def parse_args(argv=None):
     p.add_argument("--formation", default=None,
                    help="train formation-aware: a named formation (triangle, line, ...), a JSON object of "
                         "FormationConfig fields, or a JSON file (default: none, the paper's leader)")
-    p.add_argument("--kappa", type=float, default=FeasibilityConfig().kappa,
-                   help="margin: slot speeds <= kappa v_f,max (with --formation)")
-    p.add_argument("--follower-max-speed", type=float, default=FeasibilityConfig().follower_max_speed,
+    p.add_argument("--kappa", type=float, default=None,
+                   help=f"margin: slot speeds <= kappa v_f,max (with --formation; default {FeasibilityConfig().kappa})")
+    p.add_argument("--follower-max-speed", type=float, default=None,
                    help="v_f,max [m/s] (with --formation)")
-    p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
+    p.add_argument("--gives-way", choices=("speed", "steering"), default=None,
                    help="what yields when the policy's command is infeasible (with --formation)")
     p.add_argument("--follower-accel", type=cli.float_in(0.0, 1000.0, lo_open=True), default=None, metavar="A_F",
                    help="the followers' acceleration limit a_f [m/s^2] the leader must respect too (with --formation; "
@@ -82,17 +82,18 @@ def feasibility_from_args(args) -> FeasibilityConfig:
     """The limit the flags ask for (off without ``--formation``)."""
     if args.kappa_accel is not None and args.follower_accel is None:
         raise ConfigError("--kappa-accel needs --follower-accel")
+    limit = {"kappa": args.kappa, "follower_max_speed": args.follower_max_speed, "gives_way": args.gives_way,
+             "follower_max_accel": args.follower_accel, "kappa_accel": args.kappa_accel}
     if args.formation is None:
-        for flag, given in (("--observe-limit", args.observe_limit), ("--follower-accel", args.follower_accel)):
-            if given:
-                raise ConfigError(f"{flag} needs --formation")
+        flags = {"observe": "--observe-limit", "kappa": "--kappa", "follower_max_speed": "--follower-max-speed",
+                 "gives_way": "--gives-way", "follower_max_accel": "--follower-accel"}
+        for field, flag in flags.items():
+            if (args.observe_limit if field == "observe" else limit[field] is not None):
+                raise ConfigError(f"{flag} needs --formation (it sets the formation's limit)")
         return FeasibilityConfig()
-    accel = {} if args.follower_accel is None else {"follower_max_accel": args.follower_accel}
-    if args.kappa_accel is not None:
-        accel["kappa_accel"] = args.kappa_accel
-    return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.follower_max_speed,
-                             formation=FormationConfig.from_arg(args.formation), gives_way=args.gives_way,
-                             observe=args.observe_limit, **accel)
+    given = {k: v for k, v in limit.items() if v is not None}
+    return FeasibilityConfig(enabled=True, formation=FormationConfig.from_arg(args.formation),
+                             observe=args.observe_limit, **given)
 
 
 def main(argv=None) -> dict:
