@@ -93,17 +93,7 @@ def to_plain(obj):
     if type(obj) in (dict, OrderedDict):
         if TAG in obj:
             raise TypeError(f"the key {TAG!r} is reserved in checkpoints")
-        items = {k: to_plain(v) for k, v in obj.items()}
-        if all(items[k] is v for k, v in obj.items()):
-            return obj
-        new = type(obj)(items)
-        if hasattr(obj, "_metadata"):                           # nn.Module.state_dict's version record
-            new._metadata = obj._metadata
-        return new
-    if type(obj) in (list, tuple):
-        items = [to_plain(v) for v in obj]
-        return obj if all(a is b for a, b in zip(items, obj)) else type(obj)(items)
-    return obj
+    return _map_containers(obj, to_plain)
 
 
 def from_plain(obj):
@@ -122,7 +112,14 @@ def from_plain(obj):
             return TensorDict({k: from_plain(v) for k, v in obj["fields"].items()}, batch_size=obj["batch_size"])
         if tag is not None:
             raise ValueError(f"unknown tagged entry {tag!r}")
-        items = {k: from_plain(v) for k, v in obj.items()}
+    return _map_containers(obj, from_plain)
+
+
+def _map_containers(obj, fn):
+    """``obj`` with ``fn`` applied to the entries of a dict / OrderedDict / list / tuple (the object itself where no
+    entry changes; a state dict keeps its ``_metadata``, the module version record); anything else as it is."""
+    if type(obj) in (dict, OrderedDict):
+        items = {k: fn(v) for k, v in obj.items()}
         if all(items[k] is v for k, v in obj.items()):
             return obj
         new = type(obj)(items)
@@ -130,7 +127,7 @@ def from_plain(obj):
             new._metadata = obj._metadata
         return new
     if type(obj) in (list, tuple):
-        items = [from_plain(v) for v in obj]
+        items = [fn(v) for v in obj]
         return obj if all(a is b for a, b in zip(items, obj)) else type(obj)(items)
     return obj
 

@@ -135,15 +135,19 @@ def _replace_in_run(run: Path, name: str, data: bytes) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ every loader
-def _leader(tmp_path, leader_run, ablation_run, variant, sentinel):
+def _hostile_file(tmp_path, variant, kind, sentinel):
     path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "leader", sentinel))
+    path.write_bytes(hostile(variant, kind, sentinel))
+    return path
+
+
+def _leader(tmp_path, leader_run, ablation_run, variant, sentinel):
+    path = _hostile_file(tmp_path, variant, "leader", sentinel)
     return path, lambda: load_leader_policy(path)
 
 
 def _followers(tmp_path, leader_run, ablation_run, variant, sentinel):
-    path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "followers", sentinel))
+    path = _hostile_file(tmp_path, variant, "followers", sentinel)
     return path, lambda: load_follower_policy(path)
 
 
@@ -207,27 +211,23 @@ def _recipe_call(name, argv):
 
 
 def _evaluate_leader_recipe(tmp_path, leader_run, ablation_run, variant, sentinel):
-    path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "leader", sentinel))
+    path = _hostile_file(tmp_path, variant, "leader", sentinel)
     return path, _recipe_call("evaluate_leader", ["--checkpoint", str(path), "--episodes", "2"])
 
 
 def _evaluate_followers_recipe(tmp_path, leader_run, ablation_run, variant, sentinel):
-    path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "followers", sentinel))
+    path = _hostile_file(tmp_path, variant, "followers", sentinel)
     return path, _recipe_call("evaluate_followers", ["--controller", "hm-drl", "--followers", str(path),
                                                      "--episodes", "2"])
 
 
 def _upgrade(tmp_path, leader_run, ablation_run, variant, sentinel):
-    path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "leader", sentinel))
+    path = _hostile_file(tmp_path, variant, "leader", sentinel)
     return path, lambda: upgrade_file(path)
 
 
 def _info(tmp_path, leader_run, ablation_run, variant, sentinel):
-    path = tmp_path / "x.pt"
-    path.write_bytes(hostile(variant, "followers", sentinel))
+    path = _hostile_file(tmp_path, variant, "followers", sentinel)
 
     def call():
         text = describe(path)
