@@ -34,6 +34,7 @@ import torch
 
 from .config import LeaderConfig
 from .feasibility import slot_speeds
+from .kinematics import next_speed_and_steer
 
 MARGIN = 1e-4          # the limit aims at max_change (1 - MARGIN): the action's float round trip stays below it
 LINE_POINTS = 32       # the line search tries 32 points along the command, then 31 between the best and the next
@@ -144,11 +145,9 @@ def _anchor(v, phi, goal, violation: _Violation, robot: LeaderConfig, dt: float)
 def command_targets(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, robot: LeaderConfig,
                     dt: float) -> tuple[torch.Tensor, torch.Tensor]:
     """What the leader's step makes of ``action [..., 2]`` from ``v, phi``: the new ``(v', phi')``."""
-    a, steer = action.clamp(-1.0, 1.0).unbind(-1)
-    dphi = robot.max_steer_rate * dt
-    v1 = (v + a * robot.max_accel * dt).clamp(0.0, robot.max_speed)
-    phi1 = (phi + (steer * robot.max_steer - phi).clamp(-dphi, dphi)).clamp(-robot.max_steer, robot.max_steer)
-    return v1, phi1
+    return next_speed_and_steer(v, phi, action[..., 0], action[..., 1], dt=dt, max_speed=robot.max_speed,
+                                max_accel=robot.max_accel, max_steer=robot.max_steer,
+                                max_steer_rate=robot.max_steer_rate)
 
 
 def limit_leader_accel(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *,

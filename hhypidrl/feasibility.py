@@ -24,6 +24,7 @@ from __future__ import annotations
 import torch
 
 from .config import LeaderConfig
+from .kinematics import next_speed_and_steer
 
 INF = float("inf")
 MARGIN = 1e-5  # limit_leader_action aims at s (1 - MARGIN): the step's float32 rounding (~1e-7) stays below s
@@ -142,9 +143,9 @@ def limit_leader_action(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor
     a_cmd, steer_cmd = action.clamp(-1.0, 1.0).unbind(-1)
     a_max, v_max, phi_max, wb = robot.max_accel, robot.max_speed, robot.max_steer, robot.wheelbase
     dphi = robot.max_steer_rate * dt
-    v_des = (v + a_cmd * a_max * dt).clamp(0.0, v_max)
+    v_des, phi_des = next_speed_and_steer(v, phi, a_cmd, steer_cmd, dt=dt, max_speed=v_max, max_accel=a_max,
+                                          max_steer=phi_max, max_steer_rate=robot.max_steer_rate)
     v_floor = (v - a_max * dt).clamp(0.0, v_max)
-    phi_des = (phi + (steer_cmd * phi_max - phi).clamp(-dphi, dphi)).clamp(-phi_max, phi_max)
     k_des = torch.tan(phi_des) / wb
     k_lo_r = torch.tan((phi - dphi).clamp(-phi_max, phi_max)) / wb
     k_hi_r = torch.tan((phi + dphi).clamp(-phi_max, phi_max)) / wb

@@ -22,6 +22,19 @@ def ackermann_derivative(theta: torch.Tensor, v: torch.Tensor, phi: torch.Tensor
     return v * torch.cos(theta), v * torch.sin(theta), yaw_rate(v, phi, wheelbase)
 
 
+def next_speed_and_steer(v: torch.Tensor, phi: torch.Tensor, accel_cmd: torch.Tensor, steer_cmd: torch.Tensor, *,
+                         dt: float, max_speed: float, max_accel: float, max_steer: float,
+                         max_steer_rate: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The speed and steering angle one step gives the leader (SPEC §2): ``v`` changed by the clipped command and
+    clamped to ``[0, v_max]``, ``phi`` moved toward ``steer_cmd * phi_max`` by at most ``max_steer_rate * dt``."""
+    accel_cmd = accel_cmd.clamp(-1.0, 1.0)
+    steer_cmd = steer_cmd.clamp(-1.0, 1.0)
+    v_new = (v + accel_cmd * max_accel * dt).clamp(0.0, max_speed)
+    max_dphi = max_steer_rate * dt
+    phi_new = phi + (steer_cmd * max_steer - phi).clamp(-max_dphi, max_dphi)
+    return v_new, phi_new.clamp(-max_steer, max_steer)
+
+
 def ackermann_step(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, v: torch.Tensor,
                    phi: torch.Tensor, accel_cmd: torch.Tensor, steer_cmd: torch.Tensor, *,
                    dt: float, wheelbase: float, max_speed: float, max_accel: float,
@@ -33,12 +46,8 @@ def ackermann_step(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, v: tor
     most ``max_steer_rate * dt``; then the pose is integrated with the *new* ``v, phi``; ``theta``
     is wrapped to ``[-pi, pi)``. Returns ``(x, y, theta, v, phi)``.
     """
-    accel_cmd = accel_cmd.clamp(-1.0, 1.0)
-    steer_cmd = steer_cmd.clamp(-1.0, 1.0)
-    v_new = (v + accel_cmd * max_accel * dt).clamp(0.0, max_speed)
-    max_dphi = max_steer_rate * dt
-    phi_new = phi + (steer_cmd * max_steer - phi).clamp(-max_dphi, max_dphi)
-    phi_new = phi_new.clamp(-max_steer, max_steer)
+    v_new, phi_new = next_speed_and_steer(v, phi, accel_cmd, steer_cmd, dt=dt, max_speed=max_speed,
+                                          max_accel=max_accel, max_steer=max_steer, max_steer_rate=max_steer_rate)
     x_dot, y_dot, theta_dot = ackermann_derivative(theta, v_new, phi_new, wheelbase)
     return (x + x_dot * dt, y + y_dot * dt, wrap_angle(theta + theta_dot * dt), v_new, phi_new)
 

@@ -82,16 +82,14 @@ def feasibility_from_args(args) -> FeasibilityConfig:
     """The limit the flags ask for (off without ``--formation``)."""
     if args.kappa_accel is not None and args.follower_accel is None:
         raise ConfigError("--kappa-accel needs --follower-accel")
-    limit = {"kappa": args.kappa, "follower_max_speed": args.follower_max_speed, "gives_way": args.gives_way,
-             "follower_max_accel": args.follower_accel, "kappa_accel": args.kappa_accel}
+    flags = {"--kappa": "kappa", "--follower-max-speed": "follower_max_speed", "--gives-way": "gives_way",
+             "--follower-accel": "follower_max_accel", "--kappa-accel": "kappa_accel"}
+    given = {field: v for flag, field in flags.items() if (v := getattr(args, flag[2:].replace("-", "_"))) is not None}
     if args.formation is None:
-        flags = {"observe": "--observe-limit", "kappa": "--kappa", "follower_max_speed": "--follower-max-speed",
-                 "gives_way": "--gives-way", "follower_max_accel": "--follower-accel"}
-        for field, flag in flags.items():
-            if (args.observe_limit if field == "observe" else limit[field] is not None):
-                raise ConfigError(f"{flag} needs --formation (it sets the formation's limit)")
+        named = [flag for flag, field in flags.items() if field in given] + ["--observe-limit"] * args.observe_limit
+        if named:
+            raise ConfigError(f"{named[0]} needs --formation (it sets the formation's limit)")
         return FeasibilityConfig()
-    given = {k: v for k, v in limit.items() if v is not None}
     return FeasibilityConfig(enabled=True, formation=FormationConfig.from_arg(args.formation),
                              observe=args.observe_limit, **given)
 
