@@ -47,20 +47,17 @@ def _turn(v: torch.Tensor, phi: torch.Tensor, wheelbase: float, dt: float) -> tu
     return torch.cos(w), torch.sin(w)
 
 
-def _next_part(v1, phi1, r, wheelbase: float, dt: float) -> torch.Tensor:
-    """``v' e_x + R(omega' dt) r / dt`` ``[..., N, 2]``: the next step's slot velocity plus ``r / dt``."""
-    c1, s1 = _turn(v1, phi1, wheelbase, dt)
-    x, y = r[:, 0], r[:, 1]
-    return torch.stack((v1.unsqueeze(-1) + (c1 * x - s1 * y) / dt, (s1 * x + c1 * y) / dt), -1)
-
-
-def _prev_part(v, phi, r, wheelbase: float, dt: float) -> torch.Tensor:
-    """``v R(-omega dt) e_x + (2 I - R(-omega dt)) r / dt`` ``[..., N, 2]``: the last step's slot velocity plus
-    ``r / dt``, so that ``u' - u = _next_part - _prev_part``."""
+def _parts(v, phi, r, wheelbase: float, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """For a state ``(v, phi)`` (``[...]``), both ``[..., N, 2]`` with one turn ``omega dt`` computed:
+    ``v e_x + R(omega dt) r / dt`` (the slot velocity over the step *from* it, plus ``r / dt``) and
+    ``v R(-omega dt) e_x + (2 I - R(-omega dt)) r / dt`` (over the step *to* it, plus ``r / dt``), so that
+    ``u' - u`` is the first of the next state minus the second of the current one."""
     c, s = _turn(v, phi, wheelbase, dt)
     x, y = r[:, 0], r[:, 1]
     vv = v.unsqueeze(-1)
-    return torch.stack((vv * c + (2 * x - (c * x + s * y)) / dt, -vv * s + (2 * y - (-s * x + c * y)) / dt), -1)
+    nxt = torch.stack((vv + (c * x - s * y) / dt, (s * x + c * y) / dt), -1)
+    prev = torch.stack((vv * c + (2 * x - (c * x + s * y)) / dt, -vv * s + (2 * y - (-s * x + c * y)) / dt), -1)
+    return nxt, prev
 
 
 def slot_velocity_change(v: torch.Tensor, phi: torch.Tensor, v_next: torch.Tensor, phi_next: torch.Tensor,
@@ -68,7 +65,7 @@ def slot_velocity_change(v: torch.Tensor, phi: torch.Tensor, v_next: torch.Tenso
     """``u' - u`` ``[..., N, 2]`` in the leader frame at ``t``: how much every slot's velocity changes between the
     leader's last step (state ``v, phi``) and its next one (``v_next, phi_next``), all ``[...]``."""
     r = offsets.to(v)
-    return _next_part(v_next, phi_next, r, wheelbase, dt) - _prev_part(v, phi, r, wheelbase, dt)
+    return _parts(v_next, phi_next, r, wheelbase, dt)[0] - _parts(v, phi, r, wheelbase, dt)[1]
 
 
 def max_slot_velocity_change(v, phi, v_next, phi_next, offsets, *, wheelbase: float, dt: float) -> torch.Tensor:
@@ -84,13 +81,13 @@ class _Violation:
     def __init__(self, v, phi, offsets, max_change: float, hold_share: float, max_slot_speed: float | None,
                  robot: LeaderConfig, dt: float):
         self.r, self.wb, self.dt = offsets.to(v), robot.wheelbase, dt
-        self.prev = _prev_part(v, phi, self.r, self.wb, dt).unsqueeze(-3)          # [..., 1, N, 2]
+        self.prev = _parts(v, phi, self.r, self.wb, dt)[1].unsqueeze(-3)           # [..., 1, N, 2]
         self.max_change, self.hold_share, self.max_slot_speed = max_change, hold_share, max_slot_speed
 
     def __call__(self, v1: torch.Tensor, phi1: torch.Tensor) -> torch.Tensor:
-        nxt = _next_part(v1, phi1, self.r, self.wb, self.dt)
+        nxt, prev_of_next = _parts(v1, phi1, self.r, self.wb, self.dt)
         out = (nxt - self.prev).norm(dim=-1).amax(-1) - self.max_change
-        hold = (nxt - _prev_part(v1, phi1, self.r, self.wb, self.dt)).norm(dim=-1).amax(-1)
+        hold = (nxt - prev_of_next).norm(dim=-1).amax(-1)
         out = torch.maximum(out, hold - self.hold_share * self.max_change)
         if self.max_slot_speed is not None:
             speed = slot_speeds(v1, v1 * torch.tan(phi1) / self.wb, self.r).amax(-1) - self.max_slot_speed
