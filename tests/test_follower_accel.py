@@ -157,19 +157,20 @@ def test_sqrt_law_closes_a_1m_offset_in_near_minimum_time_without_overshoot(a_f)
 
 
 def test_sqrt_feedback_closed_form():
+    """float32 against float64 closed forms: a few ulps of norm, sqrt and division, so rel 1e-5."""
     from hhypidrl.control import sqrt_feedback
     kp, a, dt = 5.0, 3.0, 0.1
     e = torch.tensor([[0.05, 0.0], [0.0, -0.5], [3.0, 4.0]])
     out = sqrt_feedback(e, kp, a, dt)
     linear = a / kp ** 2                                                       # 0.12 m
-    assert torch.allclose(out[0], kp * e[0])                                   # inside the linear region
-    assert float(out[1].norm()) == pytest.approx(math.sqrt(2 * a * (0.5 - linear / 2)), rel=1e-6)
-    assert float(out[2].norm()) == pytest.approx(math.sqrt(2 * a * (5.0 - linear / 2)), rel=1e-6)
+    assert torch.allclose(out[0], kp * e[0], rtol=1e-5)                        # inside the linear region
+    assert float(out[1].norm()) == pytest.approx(math.sqrt(2 * a * (0.5 - linear / 2)), rel=1e-5)
+    assert float(out[2].norm()) == pytest.approx(math.sqrt(2 * a * (5.0 - linear / 2)), rel=1e-5)
     assert torch.allclose(out[2] / out[2].norm(), e[2] / 5.0)                  # toward the slot
     at_edge = sqrt_feedback(torch.tensor([[linear, 0.0]]), kp, a, dt)          # both forms agree where they meet
-    assert float(at_edge[0, 0]) == pytest.approx(kp * linear, rel=1e-6)
+    assert float(at_edge[0, 0]) == pytest.approx(kp * linear, rel=1e-5)
     tiny = sqrt_feedback(torch.tensor([[1e-3, 0.0]]), 50.0, a, dt)             # never past the slot in one step
-    assert float(tiny[0, 0]) == pytest.approx(1e-3 / dt, rel=1e-6)
+    assert float(tiny[0, 0]) == pytest.approx(1e-3 / dt, rel=1e-5)
 
 
 def test_sqrt_law_needs_an_acceleration_to_plan_with():
