@@ -78,6 +78,19 @@ class ControlConfig(Config):
                                    "brake_floor a_f)")
     brake_floor: float = param(0.5, lo=0.0, hi=1.0,
                                doc="the least share of a_f the 'sqrt' law's braking curve assumes")
+    leader_estimator: str = param("none", choices=("none", "predict", "kalman"),
+                                  doc="leader state over a delayed, noisy link (issue 20, hhypidrl.leader_estimator): "
+                                      "'none' uses the message as received; 'predict' rolls it forward over the "
+                                      "delay with the broadcast commands; 'kalman' filters it first (an EKF with "
+                                      "the commands as input). Acts only where leader sensing disturbances are on")
+    kalman_pos_std: float = param(0.02, lo=0.0, hi=10.0, lo_open=True,
+                                  doc="leader position noise per axis [m] the 'kalman' estimator assumes (R)")
+    kalman_heading_std: float = param(0.005, lo=0.0, hi=3.0, lo_open=True,
+                                      doc="leader heading noise [rad] the 'kalman' estimator assumes (R)")
+    kalman_process_pos_std: float = param(0.002, lo=0.0, hi=10.0,
+                                          doc="per-step position uncertainty [m] of the leader model (Q): slip")
+    kalman_process_heading_std: float = param(0.001, lo=0.0, hi=3.0,
+                                              doc="per-step heading uncertainty [rad] of the leader model (Q)")
 
     def validate(self) -> None:
         if not (self.use_ff or self.use_pd or self.use_rl):

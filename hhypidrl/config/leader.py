@@ -152,6 +152,10 @@ class LeaderSACConfig(LoopConfig):
     eval_every_frames: int = param(4096, lo=1, hi=10**9, doc="deterministic evaluation period [env frames]")
     eval_episodes: int = param(200, lo=1, hi=10**6, doc="episodes per periodic evaluation")
     eval_seed: int = param(12345, lo=0, hi=2**32 - 1, doc="seed of the periodic evaluation episodes")
+    keep_success_cap: float = param(1.0, lo=0.0, hi=1.0, lo_open=True,
+                                    doc="best.pt is the evaluation with the highest min(success, cap), ties broken "
+                                        "by fewer steps: 1 keeps the best success; below 1, once the cap is met, "
+                                        "the fastest such policy")
     keep_buffer: bool = param(False, doc="keep the replay buffer when the run finishes (to extend it later with "
                                          "--resume); off, a finished run folder holds only the learner state")
     threads: int = param(1, lo=0, hi=256, doc="torch threads on CPU (0 = torch's default; 1 is fastest and "

@@ -34,6 +34,9 @@ so that every slot of ``feasibility.formation`` stays at most ``kappa v_f,max`` 
 ``v_{t+1}``, ``omega_{t+1}``, broadcast). The broadcast shares the leader message's link: with leader sensing
 disturbances on it arrives ``leader_delay`` steps late (no noise: it is a digital command), kept in
 ``leader_intent_history [B, K+1, 2]`` (``(v, omega)`` commanded, newest first; zeros at reset, the leader at rest).
+With ``control.leader_estimator`` on (and leader sensing on) the broadcast is kept whatever the feed-forward, and
+``leader_sensed`` is the estimate of the leader now (:mod:`hhypidrl.leader_estimator`); ``kalman`` adds
+``leader_filter_mean [B, 3]`` and ``leader_filter_cov [B, 3, 3]`` (the filtered pose ``k`` steps ago).
 """
 from __future__ import annotations
 
@@ -46,6 +49,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..config import FormationEnvConfig
 from .. import disturbances as dist
+from .. import leader_estimator as est
 from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, leader_angular_velocity,
                        position_error_local)
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
@@ -100,8 +104,14 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.leader_limit, self.leader_limit_features = self._make_feasibility()
         d = self.config.disturbance
         self._actuation, self._sensing = d.actuation_enabled, d.sensing_enabled
-        self._intent = self.config.control.ff_source == "intent"
-        self._intent_link = self._sensing and self._intent
+        ctl = self.config.control
+        self._intent = ctl.ff_source == "intent"
+        self._estimator = ctl.leader_estimator if self._sensing else "none"
+        self._command_link = self._sensing and (self._intent or self._estimator != "none")
+        if self._estimator == "kalman":
+            like = torch.zeros((), device=self.device)
+            self._kalman_q = est.noise_covariance(ctl.kalman_process_pos_std, ctl.kalman_process_heading_std, like)
+            self._kalman_r = est.noise_covariance(ctl.kalman_pos_std, ctl.kalman_heading_std, like)
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
         fol = self.config.follower
         self._max_dv = fol.max_accel * self.config.world.dt if fol.accel_limited else None
@@ -152,8 +162,10 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._sensing:
             extra["leader_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 4)
             extra["leader_sensed"] = flt(*bs, len(dist.SENSED_FIELDS))
-        if self._intent_link:
+        if self._command_link:
             extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2)
+        if self._estimator == "kalman":
+            extra["leader_filter_mean"], extra["leader_filter_cov"] = flt(*bs, 3), flt(*bs, 3, 3)
         self.full_observation_spec = Composite(
             leader_pose=flt(*bs, 3), leader_speed=flt(*bs, 1), leader_steer=flt(*bs, 1), leader_target=flt(*bs, 2),
             leader_omega=flt(*bs, 1), leader_alpha=flt(*bs, 1), leader_accel=flt(*bs, 1),
@@ -232,9 +244,11 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._sensing:
             msg = torch.cat((pose, torch.zeros(k, 1, device=dev)), -1)
             root["leader_history"] = msg.unsqueeze(1).expand(k, d.leader_delay + 1, 4).clone()
-            root["leader_sensed"] = dist.sensed_leader_state(self._sense(dist.delayed(root["leader_history"])), None,
-                                                             self.config.world.dt)
-        if self._intent_link:
+            message = self._sense(dist.delayed(root["leader_history"]))
+            root["leader_sensed"] = dist.sensed_leader_state(message, None, self.config.world.dt)
+            if self._estimator == "kalman":
+                root["leader_filter_mean"], root["leader_filter_cov"] = est.kalman_init(message[:, :3], self._kalman_r)
+        if self._command_link:
             root["leader_intent_history"] = torch.zeros(k, d.leader_delay + 1, 2, device=dev)
         return root, group
 
@@ -309,13 +323,14 @@ class FormationEnv(RowResetMerge, EnvBase):
         s = tensordict.get("leader_sensed") if self._sensing else None
         lead_c = (pose[:, 2], v, omega, alpha) if s is None else (s[:, 2], s[:, 3], s[:, 4], s[:, 5])
         intent = (None, None)
-        if self._intent:
+        if self._intent or self._command_link:
             commanded = torch.stack((v1, yaw_rate(v1, phi1, lead.wheelbase)), -1)
-            if self._intent_link:
+            if self._command_link:
                 d_root["leader_intent_history"] = dist.push_history(tensordict.get("leader_intent_history"),
                                                                     commanded)
                 commanded = dist.delayed(d_root["leader_intent_history"])
-            intent = (commanded[:, 0], commanded[:, 1])
+            if self._intent:
+                intent = (commanded[:, 0], commanded[:, 1])
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
@@ -332,7 +347,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         alpha1 = leader_angular_acceleration(omega1, omega, dt)
         accel1 = (v1 - v) / dt
         if self._sensing:
-            d_root.update(self._sense_step(tensordict, pose1, v1))
+            d_root.update(self._sense_step(tensordict, pose1, v1, d_root.get("leader_intent_history")))
         feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1, d_root.get("leader_sensed"))
         rate1 = error_rate(feats["error"], e_t, f.get("error_rate"), dt, cfg.control)
         # events and rewards at t+1
@@ -372,13 +387,30 @@ class FormationEnv(RowResetMerge, EnvBase):
                                   self._lag_a, self._max_dv)
         return vel, {"gain": f.get("gain"), "motor_velocity": motor}
 
-    def _sense_step(self, tensordict: TensorDictBase, pose1: torch.Tensor, v1: torch.Tensor) -> dict:
+    def _sense_step(self, tensordict: TensorDictBase, pose1: torch.Tensor, v1: torch.Tensor,
+                    commands: torch.Tensor | None) -> dict:
         """Leader sensing disturbances: push the true leader at ``t+1`` into the history and sense the
-        delayed, noisy message. Returns the new ``leader_history`` and ``leader_sensed``."""
+        delayed, noisy message. Returns the new ``leader_history`` and ``leader_sensed`` (and filter state).
+
+        With ``control.leader_estimator`` on, ``leader_sensed`` is the estimate of the leader at ``t+1`` from the
+        message ``P_{t+1-k}`` and the received commands ``commands [B, k+1, 2]`` (``I_t ... I_{t-k}``, newest
+        first; the followers hold ``I_{t+1-k}`` and older): ``kalman`` filters the message with ``I_{t-k}`` (which
+        moved the leader to ``t+1-k``), then both roll it ``k`` steps ahead with ``I_{t+1-k}``
+        (:mod:`hhypidrl.leader_estimator`)."""
+        dt, k = self.config.world.dt, self.config.disturbance.leader_delay
         history = dist.push_history(tensordict.get("leader_history"), torch.cat((pose1, v1.unsqueeze(-1)), -1))
-        sensed = dist.sensed_leader_state(self._sense(dist.delayed(history)), tensordict.get("leader_sensed"),
-                                          self.config.world.dt)
-        return {"leader_history": history, "leader_sensed": sensed}
+        message, previous = self._sense(dist.delayed(history)), tensordict.get("leader_sensed")
+        out = {"leader_history": history}
+        if self._estimator == "none":
+            out["leader_sensed"] = dist.sensed_leader_state(message, previous, dt)
+            return out
+        pose, newest = message[:, :3], commands[:, max(k - 1, 0)]
+        if self._estimator == "kalman":
+            pose, cov = est.kalman_step(tensordict.get("leader_filter_mean"), tensordict.get("leader_filter_cov"),
+                                        commands[:, k], pose, dt, self._kalman_q, self._kalman_r)
+            out["leader_filter_mean"], out["leader_filter_cov"] = pose, cov
+        out["leader_sensed"] = est.estimated_state(est.roll_forward(pose, newest, k, dt), newest, previous, dt)
+        return out
 
 
 def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:

@@ -1,7 +1,9 @@
 """SAC training of the leader (paper §IV-A, Table 1) on the shared off-policy loop.
 
-The kept policy (``best.pt``) is the one with the highest deterministic evaluation success rate,
-ties broken by fewer steps, on ``eval_episodes`` episodes from ``eval_seed`` (not the test seed).
+The kept policy (``best.pt``) is the one with the highest deterministic evaluation success rate (capped at
+``keep_success_cap``), ties broken by fewer steps, on ``eval_episodes`` episodes from ``eval_seed`` (not the
+test seed). A cap below 1 keeps the fastest policy among those that meet it: under a reward that pays for a
+slow approach, the first policy to reach full success is rarely the one worth keeping.
 """
 from __future__ import annotations
 
@@ -82,7 +84,7 @@ class LeaderTrainer(OffPolicyTrainer):
         rollout = leader_rollout(self.agent.actor, episodes=self.cfg.eval_episodes, seed=self.cfg.eval_seed,
                                  config=self.env_cfg, device=self.device)
         summary = summarize_leader(leader_episode_stats(rollout, self.env_cfg))
-        score = (summary["success_rate"], -summary["avg_steps"])
+        score = (min(summary["success_rate"], self.cfg.keep_success_cap), -summary["avg_steps"])
         return summary, score, {"paths": first_episode_paths(rollout, TRAJ_WORLDS)}
 
     def best_state(self, summary: dict) -> dict:
