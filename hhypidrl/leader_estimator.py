@@ -38,6 +38,13 @@ def roll_forward(pose: torch.Tensor, command: torch.Tensor, steps: int, dt: floa
     return pose
 
 
+def roll_plan(pose: torch.Tensor, plan: torch.Tensor, dt: float) -> torch.Tensor:
+    """``pose [B, 3]`` moved one step per command of ``plan [B, k, 2]`` (the leader's broadcast plan)."""
+    for j in range(plan.shape[1]):
+        pose = pose_step(pose, plan[:, j], dt)
+    return pose
+
+
 def motion_jacobian(pose: torch.Tensor, command: torch.Tensor, dt: float) -> torch.Tensor:
     """``d pose_step / d pose [B, 3, 3]`` at ``pose``: the identity plus the heading's effect on the position."""
     th = pose[..., 2]

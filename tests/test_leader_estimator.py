@@ -153,3 +153,18 @@ def test_bad_estimator_names_the_field():
         ControlConfig(leader_estimator="ukf")
     with pytest.raises(ConfigError, match="kalman_pos_std"):
         ControlConfig(kalman_pos_std=0.0)
+
+
+@pytest.mark.parametrize("k", [2, 4])
+def test_leader_plan_makes_the_delayed_estimate_exact(k):
+    """With the leader's broadcast plan (its own deterministic policy rolled ahead) the estimate over a ``k``-step
+    delay is the leader itself once the first plan has arrived; holding the newest command is not."""
+    steps = _run(_env("predict", k, leader_plan=True), 40)
+    for t, td in enumerate(steps):
+        ok = ~td["done"].squeeze(-1)
+        if t >= k and ok.any():
+            err = (td["leader_sensed"][ok, :2] - td["leader_pose"][ok, :2]).norm(dim=-1).max()
+            assert err < 1e-4, (t, float(err))
+    held = _run(_env("predict", k), 40)
+    worst = max(float((td["leader_sensed"][:, :2] - td["leader_pose"][:, :2]).norm(dim=-1).max()) for td in held[k:])
+    assert worst > 1e-2

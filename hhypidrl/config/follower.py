@@ -83,6 +83,10 @@ class ControlConfig(Config):
                                       "'none' uses the message as received; 'predict' rolls it forward over the "
                                       "delay with the broadcast commands; 'kalman' filters it first (an EKF with "
                                       "the commands as input). Acts only where leader sensing disturbances are on")
+    leader_plan: bool = param(False, doc="the leader broadcasts its next k commands with each message (its own "
+                                         "policy and limits rolled forward; k = leader_delay): the estimator "
+                                         "rolls over them and the intent feed-forward uses the one for now, "
+                                         "instead of holding the newest received command")
     kalman_pos_std: float = param(0.02, lo=0.0, hi=10.0, lo_open=True,
                                   doc="leader position noise per axis [m] the 'kalman' estimator assumes (R)")
     kalman_heading_std: float = param(0.005, lo=0.0, hi=3.0, lo_open=True,

@@ -108,6 +108,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         self._intent = ctl.ff_source == "intent"
         self._estimator = ctl.leader_estimator if self._sensing else "none"
         self._command_link = self._sensing and (self._intent or self._estimator != "none")
+        self._plan = self._command_link and ctl.leader_plan and self.config.disturbance.leader_delay > 0
+        self._broadcast = self.config.disturbance.leader_delay + 1 if self._plan else 1
         if self._estimator == "kalman":
             like = torch.zeros((), device=self.device)
             self._kalman_q = est.noise_covariance(ctl.kalman_process_pos_std, ctl.kalman_process_heading_std, like)
@@ -163,7 +165,7 @@ class FormationEnv(RowResetMerge, EnvBase):
             extra["leader_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 4)
             extra["leader_sensed"] = flt(*bs, len(dist.SENSED_FIELDS))
         if self._command_link:
-            extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2)
+            extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2 * self._broadcast)
         if self._estimator == "kalman":
             extra["leader_filter_mean"], extra["leader_filter_cov"] = flt(*bs, 3), flt(*bs, 3, 3)
         self.full_observation_spec = Composite(
@@ -249,7 +251,7 @@ class FormationEnv(RowResetMerge, EnvBase):
             if self._estimator == "kalman":
                 root["leader_filter_mean"], root["leader_filter_cov"] = est.kalman_init(message[:, :3], self._kalman_r)
         if self._command_link:
-            root["leader_intent_history"] = torch.zeros(k, d.leader_delay + 1, 2, device=dev)
+            root["leader_intent_history"] = torch.zeros(k, d.leader_delay + 1, 2 * self._broadcast, device=dev)
         return root, group
 
     def _sense(self, message: torch.Tensor) -> torch.Tensor:
@@ -326,9 +328,12 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._intent or self._command_link:
             commanded = torch.stack((v1, yaw_rate(v1, phi1, lead.wheelbase)), -1)
             if self._command_link:
+                broadcast = commanded
+                if self._plan:
+                    broadcast = torch.cat((commanded, self._leader_plan(x, y, th, v1, phi1, target)), -1)
                 d_root["leader_intent_history"] = dist.push_history(tensordict.get("leader_intent_history"),
-                                                                    commanded)
-                commanded = dist.delayed(d_root["leader_intent_history"])
+                                                                    broadcast)
+                commanded = dist.delayed(d_root["leader_intent_history"])[:, -2:]
             if self._intent:
                 intent = (commanded[:, 0], commanded[:, 1])
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
@@ -404,13 +409,31 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._estimator == "none":
             out["leader_sensed"] = dist.sensed_leader_state(message, previous, dt)
             return out
-        pose, newest = message[:, :3], commands[:, max(k - 1, 0)]
+        commands = commands.unflatten(-1, (self._broadcast, 2))
+        pose, received = message[:, :3], commands[:, max(k - 1, 0)]
         if self._estimator == "kalman":
             pose, cov = est.kalman_step(tensordict.get("leader_filter_mean"), tensordict.get("leader_filter_cov"),
-                                        commands[:, k], pose, dt, self._kalman_q, self._kalman_r)
+                                        commands[:, k, 0], pose, dt, self._kalman_q, self._kalman_r)
             out["leader_filter_mean"], out["leader_filter_cov"] = pose, cov
-        out["leader_sensed"] = est.estimated_state(est.roll_forward(pose, newest, k, dt), newest, previous, dt)
+        if self._plan:
+            pose, newest = est.roll_plan(pose, received[:, :k], dt), received[:, k - 1]
+        else:
+            newest = received[:, 0]
+            pose = est.roll_forward(pose, newest, k, dt)
+        out["leader_sensed"] = est.estimated_state(pose, newest, previous, dt)
         return out
+
+    def _leader_plan(self, x: torch.Tensor, y: torch.Tensor, th: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
+                     target: torch.Tensor) -> torch.Tensor:
+        """``control.leader_plan``: the leader's next ``k`` commands ``[B, 2k]`` (``I_{t+1} ... I_{t+k}``, each
+        ``(v, omega)``), from rolling its own policy and limits forward from its new state (``[B]`` each). Exact
+        for a deterministic leader: it is the motion it will drive unless its episode ends."""
+        plan = []
+        for _ in range(self.config.disturbance.leader_delay):
+            obs = leader_raw_observation(x, y, th, v, target)
+            x, y, th, v, phi = self.leader_move(torch.stack((x, y, th), -1), v, phi, self.leader_action(obs, phi))
+            plan.append(torch.stack((v, yaw_rate(v, phi, self.config.leader.wheelbase)), -1))
+        return torch.cat(plan, -1)
 
 
 def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:
