@@ -54,6 +54,13 @@ def parse_args(argv=None):
                    help=cli.FOLLOWER_ACCEL_HELP + "; the residual then sits on --feedback")
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the base law's feedback (default: sqrt with --follower-accel, else the paper's pd)")
+    p.add_argument("--estimator", choices=("none", "predict", "kalman"), default=None,
+                   help="leader state over the link (control.leader_estimator; docs/link.md); default none")
+    p.add_argument("--observer", choices=("off", "on"), default=None,
+                   help="the followers' disturbance observer, with the preset's actuator lag known "
+                        "(control.disturbance_observer, control.observer_lag_tau); default off")
+    p.add_argument("--leader-plan", action="store_true",
+                   help="the leader broadcasts its next k commands (control.leader_plan)")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -66,6 +73,14 @@ def parse_args(argv=None):
     p.add_argument("--logger", choices=LOGGERS, default="csv",
                    help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures)")
     return p.parse_args(argv)
+
+
+def link_control(args) -> dict:
+    """The link stack's ``ControlConfig`` fields from ``--estimator``, ``--observer`` and ``--leader-plan``."""
+    observer = args.observer == "on"
+    lag = disturbance_preset(args.disturbance or "nominal").lag_tau if observer else 0.0
+    return dict(leader_estimator=args.estimator or "none", leader_plan=args.leader_plan,
+                disturbance_observer=observer, observer_lag_tau=lag)
 
 
 def test_on(env_cfg: FormationEnvConfig, policy, leader, episodes: int, device) -> dict:
@@ -101,14 +116,16 @@ def main(argv=None) -> dict:
                               feasibility=leader_feasibility(leader_kind, formation=formation, follower_accel=accel),
                               disturbance=disturbance_preset(args.disturbance or "nominal"),
                               follower=FollowerConfig(max_accel=accel or 0.0),
-                              control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd")))
+                              control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
+                                                    **link_control(args)))
     env_cfg = with_overrides(base, parse_overrides(args.env_set))
     leader = make_leader_policy(leader_kind, device=args.device, formation=formation, follower_accel=accel)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
             given["train"] = train_cfg.to_dict()
-        if args.formation is not None or args.env_set or args.disturbance is not None or accel is not None:
+        if (args.formation is not None or args.env_set or args.disturbance is not None or accel is not None
+                or args.estimator is not None or args.observer is not None or args.leader_plan):
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,

@@ -87,6 +87,16 @@ class ControlConfig(Config):
                                          "policy and limits rolled forward; k = leader_delay): the estimator "
                                          "rolls over them and the intent feed-forward uses the one for now, "
                                          "instead of holding the newest received command")
+    disturbance_observer: bool = param(False, doc="the followers estimate their own gain error and drift from what "
+                                                  "they sent and how they moved (recursive least squares, "
+                                                  "hhypidrl.disturbance_observer) and invert it, and the lag of "
+                                                  "observer_lag_tau (issue 20)")
+    observer_forgetting: float = param(0.99, lo=0.5, hi=1.0, doc="forgetting factor of the observer's least "
+                                                                 "squares (0.99: a memory of about 10 s)")
+    observer_p0: float = param(1.0, lo=0.0, hi=1e6, lo_open=True, doc="prior (and largest) covariance of the "
+                                                                       "observer's estimate")
+    observer_lag_tau: float = param(0.0, lo=0.0, hi=10.0, doc="actuator lag time constant [s] the observer's motor "
+                                                              "model assumes and its lead term inverts (0: none)")
     kalman_pos_std: float = param(0.02, lo=0.0, hi=10.0, lo_open=True,
                                   doc="leader position noise per axis [m] the 'kalman' estimator assumes (R)")
     kalman_heading_std: float = param(0.005, lo=0.0, hi=3.0, lo_open=True,

@@ -37,6 +37,9 @@ disturbances on it arrives ``leader_delay`` steps late (no noise: it is a digita
 With ``control.leader_estimator`` on (and leader sensing on) the broadcast is kept whatever the feed-forward, and
 ``leader_sensed`` is the estimate of the leader now (:mod:`hhypidrl.leader_estimator`); ``kalman`` adds
 ``leader_filter_mean [B, 3]`` and ``leader_filter_cov [B, 3, 3]`` (the filtered pose ``k`` steps ago).
+With ``control.disturbance_observer`` the followers' command passes through the observer
+(:mod:`hhypidrl.disturbance_observer`), which keeps ``("followers", k)`` for k in ``observer_model [B, N, 2]``,
+``observer_theta [B, N, 3]`` (estimated gain and drift) and ``observer_cov [B, N, 3, 3]``.
 """
 from __future__ import annotations
 
@@ -49,13 +52,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..config import FormationEnvConfig
 from .. import disturbances as dist
+from .. import disturbance_observer as dob
 from .. import leader_estimator as est
 from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, leader_angular_velocity,
                        position_error_local)
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
                           pairwise_distances, sample_follower_positions)
 from ..geometry import world_to_local
-from ..kinematics import ackermann_step, limit_velocity_change, omni_step, yaw_rate
+from ..kinematics import ackermann_step, limit_velocity_change, omni_step, saturate_follower_velocity, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
 from ..rewards import follower_reward_terms
@@ -117,6 +121,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         self._lag_a = dist.lag_coefficient(self.config.world.dt, d.lag_tau)
         fol = self.config.follower
         self._max_dv = fol.max_accel * self.config.world.dt if fol.accel_limited else None
+        self._observer = ctl.disturbance_observer
+        self._observer_a = dist.lag_coefficient(self.config.world.dt, ctl.observer_lag_tau)
         self.rng = torch.Generator()
         self._make_specs()
         self.set_seed(0 if seed is None else seed)
@@ -161,6 +167,9 @@ class FormationEnv(RowResetMerge, EnvBase):
         if self._actuation:
             followers["gain"], followers["motor_velocity"] = flt(*na, 1), flt(*na, 2)
             extra["drift"] = flt(*bs, 2)
+        if self._observer:
+            followers["observer_model"], followers["observer_theta"] = flt(*na, 2), flt(*na, 3)
+            followers["observer_cov"] = flt(*na, 3, 3)
         if self._sensing:
             extra["leader_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 4)
             extra["leader_sensed"] = flt(*bs, len(dist.SENSED_FIELDS))
@@ -243,6 +252,10 @@ class FormationEnv(RowResetMerge, EnvBase):
             group["gain"] = dist.sample_gains(k, n, d.gain_spread, self.rng).to(dev)
             group["motor_velocity"] = torch.zeros(k, n, 2, device=dev)
             root["drift"] = dist.sample_drift(k, d.drift_speed, self.rng).to(dev)
+        if self._observer:
+            group["observer_model"] = torch.zeros(k, n, 2, device=dev)
+            group["observer_theta"], group["observer_cov"] = dob.observer_init(
+                k, n, p0=self.config.control.observer_p0, device=dev)
         if self._sensing:
             msg = torch.cat((pose, torch.zeros(k, 1, device=dev)), -1)
             root["leader_history"] = msg.unsqueeze(1).expand(k, d.leader_delay + 1, 4).clone()
@@ -341,11 +354,15 @@ class FormationEnv(RowResetMerge, EnvBase):
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
                              leader_v_next=intent[0], omega_next=intent[1])
         vel = cmd["v_world"]
+        if self._observer:
+            vel, model1 = self._compensate(vel, f)
         if self._actuation:
             vel, d_group = self._actuate(vel, tensordict)
             d_root["drift"] = tensordict.get("drift")
         elif self._max_dv is not None:
             vel = limit_velocity_change(f.get("velocity"), vel, self._max_dv)
+        if self._observer:
+            d_group.update(self._observe(f, model1, vel))
         p = omni_step(f.get("position"), vel, dt)
         pose1 = torch.stack((x, y, th), -1)
         omega1 = leader_angular_velocity(th, pose[:, 2], dt)
@@ -382,6 +399,23 @@ class FormationEnv(RowResetMerge, EnvBase):
             "leader_accel": accel1.unsqueeze(-1), "leader_observation": lobs, "step_count": steps,
             "reached": reached.unsqueeze(-1), "collision": collided.unsqueeze(-1), GROUP: followers,
             "done": done, "terminated": terminated, "truncated": truncated}, self.batch_size, self.device)
+
+    def _compensate(self, v_des: torch.Tensor, f: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``control.disturbance_observer``: the command ``[B, N, 2]`` that makes the followers move at the law's
+        ``v_des`` under their estimated gain, drift and lag, saturated, and the motor model after sending it (the
+        sent command, so nothing winds up: :mod:`hhypidrl.disturbance_observer`)."""
+        theta, model = f.get("observer_theta"), f.get("observer_model")
+        sent = saturate_follower_velocity(dob.compensate(v_des, theta, model, self._observer_a), self.config.follower)
+        max_change = None if self._max_dv is None else self._max_dv / theta[..., :1]
+        return sent, dob.lag_model_step(model, sent, self._observer_a, max_change)
+
+    def _observe(self, f: TensorDictBase, model1: torch.Tensor, vel: torch.Tensor) -> dict:
+        """The observer's update from the motor model and the realised velocity ``[B, N, 2]`` (the followers
+        measure their own motion)."""
+        ctl = self.config.control
+        theta, cov = dob.observer_update(f.get("observer_theta"), f.get("observer_cov"), model1, vel,
+                                         ctl.observer_forgetting, ctl.observer_p0)
+        return {"observer_model": model1, "observer_theta": theta, "observer_cov": cov}
 
     def _actuate(self, v_cmd: torch.Tensor, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """Follower actuation disturbances: gain, lag, drift, noise on the commands ``[B, N, 2]``.
