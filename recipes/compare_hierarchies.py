@@ -19,6 +19,13 @@ Paired per-episode differences with 95 % intervals: formation-aware − paper fo
 AvgDistErr, and the leader's mission time in steps over the episodes both leaders finished), and HM-DRL − FF + PD
 within each hierarchy. Writes ``hierarchies.json`` and ``hierarchies.md`` to ``--out``.
 
+``--link`` (issue 20) adds a third hierarchy to the nominal / disturbed / harsh cells, **link-aware**: the
+formation-aware leader broadcasting its next ``k`` commands (``leader_plan``), the ``kalman`` leader estimator and
+the followers' disturbance observer (the condition's actuator lag known), under FF + PD and under the residual
+trained on that stack under ``disturbed`` (``assets/followers_<formation>_fa_disturbed_kalman_plan_dob.pt``, or
+``--link-residual FORMATION:PATH``); pairs link-aware − formation-aware. ``harsh`` is the preset beyond every range
+of ``disturbed`` (nothing is tuned or trained on it; the formation-aware hierarchy uses its ``disturbed`` residual).
+
 ``--follower-accel A [A ...]`` (issue 19) adds the conditions ``a_f=A``: nominal, the followers' acceleration
 limited to ``A`` m/s^2 in the actuator, and a third hierarchy, **accel-aware**: the leader shipped for that limit
 (``assets/leader_<formation>_a<A>.pt``, trained under the formation's speed *and* acceleration limits), FF + the
@@ -48,6 +55,9 @@ from hhypidrl.stats import mean_ci
 
 HIERARCHIES = ("paper", "formation-aware")
 ACCEL_HIERARCHY = "accel-aware"
+LINK_HIERARCHY = "link-aware"
+LINK_TAG = "_kalman_plan_dob"
+ALL_HIERARCHIES = (*HIERARCHIES, ACCEL_HIERARCHY, LINK_HIERARCHY)
 CONTROLLERS = ("ff+pd", "hm-drl")
 
 
@@ -63,7 +73,11 @@ def residual_arg(text: str) -> tuple[str, Path]:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--formations", nargs="+", default=["triangle", "line"], choices=["triangle", "line"])
-    p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=["nominal", "disturbed"])
+    p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=["nominal", "disturbed", "harsh"])
+    p.add_argument("--link", action="store_true",
+                   help="add the link-aware hierarchy to the nominal/disturbed/harsh cells (issue 20, docs/link.md)")
+    p.add_argument("--link-residual", type=residual_arg, action="append", default=[], metavar="FORMATION:PATH",
+                   help="the link-aware hierarchy's residual (default: the one shipped for it)")
     p.add_argument("--disturbed-residual", type=residual_arg, action="append", default=[],
                    metavar="FORMATION:PATH", help="formation-aware residual for the disturbed condition")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, nargs="*", default=[], metavar="A_F",
@@ -93,19 +107,29 @@ def paired_steps(a: dict, b: dict) -> tuple[float, float, int]:
 
 
 def stack(formation: str, hierarchy: str, condition: str, follower_accel: float | None, stack_accel: float | None,
-          device) -> tuple:
+          device, residual: Path | None = None) -> tuple:
     """``(leader, config, residual)`` of one hierarchy: its leader, its HM-DRL env config (the residual's control
     fields applied) under ``condition`` and the followers' limit ``follower_accel`` (``None``: unlimited), and its
-    residual. The accel-aware hierarchy is the stack shipped for ``stack_accel``."""
+    residual (``residual`` overrides its own). The accel-aware hierarchy is the stack shipped for ``stack_accel``."""
     kind = "shipped" if hierarchy == "paper" else "formation-aware"
     leader_accel = stack_accel if hierarchy == ACCEL_HIERARCHY else None
-    disturbance = condition if condition in ("nominal", "disturbed") else "nominal"
-    if hierarchy == "paper":
+    disturbance = condition if condition in ("nominal", "disturbed", "harsh") else "nominal"
+    trained_under = "disturbed" if disturbance == "harsh" else disturbance          # none is trained on harsh
+    link = hierarchy == LINK_HIERARCHY
+    if residual is not None:
+        pass
+    elif hierarchy == "paper":
         residual = shipped_followers_path("triangle")
+    elif link:
+        residual = shipped_followers_path(formation, "formation-aware", "disturbed", None, LINK_TAG)
     else:
-        residual = shipped_followers_path(formation, "formation-aware", disturbance, leader_accel)
+        residual = shipped_followers_path(formation, "formation-aware", trained_under, leader_accel)
     policy = load_follower_policy(residual, device=device)
-    control = policy.residual_control(ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent"))
+    control = ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent")
+    if link:
+        control = control.replace(leader_estimator="kalman", leader_plan=True, disturbance_observer=True,
+                                  observer_lag_tau=disturbance_preset(disturbance).lag_tau)
+    control = policy.residual_control(control)
     if hierarchy == ACCEL_HIERARCHY:
         control = control.replace(feedback="sqrt", law_accel=0.0 if follower_accel else stack_accel)
     base = FormationEnvConfig(formation=FormationConfig(name=formation),
@@ -119,10 +143,8 @@ def stack(formation: str, hierarchy: str, condition: str, follower_accel: float 
 def run_cell(formation: str, condition: str, hierarchy: str, args, residual: Path | None = None,
              follower_accel: float | None = None) -> dict:
     """FF + PD and HM-DRL of one hierarchy on one formation and condition (``residual`` overrides its own)."""
-    leader, hm, policy, own = stack(formation, hierarchy, condition, follower_accel, follower_accel, args.device)
-    if residual is not None:
-        policy = load_follower_policy(residual, device=args.device)
-        hm = hm.replace(control=policy.residual_control(hm.control))
+    leader, hm, policy, own = stack(formation, hierarchy, condition, follower_accel, follower_accel, args.device,
+                                    residual)
     summary, ref, paired, traj = evaluate_with_ff_pd(hm, args.episodes, leader=leader, policy=policy, seed=args.seed,
                                                      device=args.device)
     cells = {"ff+pd": ref, "hm-drl": summary}
@@ -176,22 +198,26 @@ def _pair(a: dict, b: dict) -> dict:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
-    disturbed = dict(args.disturbed_residual)
+    disturbed, link_residuals = dict(args.disturbed_residual), dict(args.link_residual)
     t0, results = time.perf_counter(), []
     conditions = [] if args.conditions_only else [(c, None) for c in args.conditions]
     conditions += [(f"a_f={a:g}", a) for a in args.follower_accel]
     trajectories = {}
     for formation in args.formations:
         for condition, a_f in conditions:
-            hierarchies = (*HIERARCHIES, ACCEL_HIERARCHY) if a_f else HIERARCHIES
+            hierarchies = (*HIERARCHIES, ACCEL_HIERARCHY) if a_f else (*HIERARCHIES, *[LINK_HIERARCHY] * args.link)
             fa_residual = disturbed.get(formation) if condition == "disturbed" else None
             cell = {"formation": formation, "condition": condition, "follower_accel": a_f}
             for h in hierarchies:
-                cell[h] = run_cell(formation, condition, h, args, fa_residual if h == "formation-aware" else None, a_f)
+                override = {"formation-aware": fa_residual, LINK_HIERARCHY: link_residuals.get(formation)}.get(h)
+                cell[h] = run_cell(formation, condition, h, args, override, a_f)
                 trajectories[(formation, condition, h)] = cell[h].pop("trajectory")
             paired = {}
             for c in CONTROLLERS:
                 paired[f"{c}: formation-aware - paper"] = _pair(cell["formation-aware"][c], cell["paper"][c])
+                if LINK_HIERARCHY in hierarchies:
+                    paired[f"{c}: {LINK_HIERARCHY} - formation-aware"] = _pair(cell[LINK_HIERARCHY][c],
+                                                                             cell["formation-aware"][c])
                 if a_f:
                     for other in HIERARCHIES:
                         paired[f"{c}: {ACCEL_HIERARCHY} - {other}"] = _pair(cell[ACCEL_HIERARCHY][c], cell[other][c])
@@ -256,15 +282,35 @@ def table(s: dict) -> str:
                    f"{f['hm-drl']['leader_steps_reached']:.1f} steps | {hm['avg_pos_err'][0]:+.3f} ± {hm['avg_pos_err'][1]:.3f}"
                    f" / {hm['avg_dist_err'][0]:+.3f} ± {hm['avg_dist_err'][1]:.3f} | {steps[0]:+.1f} ± {steps[1]:.1f} "
                    f"({steps[2]} episodes) |")
+    out += link_table(s)
     out += accel_table(s)
     out.append("\nHM-DRL − FF + PD within each hierarchy (paired, AvgPosErr / AvgDistErr [m]):\n")
     for c in s["cells"]:
-        hs = (*HIERARCHIES, ACCEL_HIERARCHY) if c.get("follower_accel") else HIERARCHIES
+        hs = [h for h in ALL_HIERARCHIES if h in c]
         parts = [f"{h} {c['paired'][f'{h}: hm-drl - ff+pd']['avg_pos_err'][0]:+.4f} ± "
                  f"{c['paired'][f'{h}: hm-drl - ff+pd']['avg_pos_err'][1]:.4f} / "
                  f"{c['paired'][f'{h}: hm-drl - ff+pd']['avg_dist_err'][0]:+.4f}" for h in hs]
         out.append(f"- {c['formation']}, {c['condition']}: " + "; ".join(parts))
     return "\n".join(out) + "\n"
+
+
+def link_table(s: dict) -> list[str]:
+    """The link-aware cells: the formation-aware leader broadcasting its plan, the ``kalman`` estimator and the
+    disturbance observer under FF + PD and under its residual, paired against the formation-aware hierarchy."""
+    cells = [c for c in s["cells"] if LINK_HIERARCHY in c]
+    if not cells:
+        return []
+    fmt = lambda r: f"{r['avg_pos_err']:.3f} / {r['avg_dist_err']:.3f}, {100 * r['success_rate']:.1f} %"  # noqa: E731
+    out = ["\nThe link-aware hierarchy (formation-aware leader broadcasting its next k commands, `kalman` leader "
+           "estimator, disturbance observer with the condition's lag known; its residual trained under `disturbed`)"
+           ":\n", "| formation, condition | link-aware: FF + PD | HM-DRL | FF + PD link-aware − formation-aware | "
+           "HM-DRL link-aware − formation-aware |", "|---|---|---|---|---|"]
+    for c in cells:
+        lk, d = c[LINK_HIERARCHY], c["paired"]
+        pf, ph = (d[f"{k}: {LINK_HIERARCHY} - formation-aware"]["avg_pos_err"] for k in CONTROLLERS)
+        out.append(f"| {c['formation']}, {c['condition']} | {fmt(lk['ff+pd'])} | {fmt(lk['hm-drl'])} | "
+                   f"{pf[0]:+.3f} ± {pf[1]:.3f} | {ph[0]:+.3f} ± {ph[1]:.3f} |")
+    return out
 
 
 def accel_table(s: dict) -> list[str]:

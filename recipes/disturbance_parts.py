@@ -3,6 +3,8 @@
     python recipes/disturbance_parts.py --out docs/results/disturbance_parts/paper
     python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
         --out docs/results/disturbance_parts/formation_aware
+    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
+        --estimator kalman --leader-plan --observer on --out docs/results/disturbance_parts/link
 
 For each formation and controller, on the same ``--episodes`` test episodes from ``--seed``: nominal, each non-zero
 part of ``--preset`` alone at its preset value, the whole preset, and the whole preset without its leader delay.
@@ -31,6 +33,11 @@ def parse_args(argv=None):
     p.add_argument("--controllers", nargs="+", default=["ff+pd", "pd"], choices=["ff+pd", "pd"])
     p.add_argument("--leader", choices=LEADER_KINDS, default="shipped")
     p.add_argument("--ff-source", choices=("backward", "intent"), default="backward")
+    p.add_argument("--estimator", choices=("none", "predict", "kalman"), default="none",
+                   help="leader state over the link (docs/link.md)")
+    p.add_argument("--leader-plan", action="store_true", help="the leader broadcasts its next k commands")
+    p.add_argument("--observer", choices=("off", "on"), default="off",
+                   help="the followers' disturbance observer, each part's actuator lag known")
     p.add_argument("--preset", choices=sorted(set(DISTURBANCE_PRESETS) - {"nominal"}), default="disturbed")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
@@ -59,14 +66,18 @@ def main(argv=None) -> dict:
         base = FormationEnvConfig(formation=FormationConfig(name=formation),
                                   feasibility=leader_feasibility(args.leader, formation=formation))
         for controller in args.controllers:
-            control = controller_config(controller, ControlConfig(ff_source=args.ff_source))
+            control = controller_config(controller, ControlConfig(
+                ff_source=args.ff_source, leader_estimator=args.estimator, leader_plan=args.leader_plan,
+                disturbance_observer=args.observer == "on"))
             for part, dist in parts(disturbance_preset(args.preset)).items():
-                cfg = base.replace(control=control, disturbance=dist)
+                cfg = base.replace(control=control.replace(observer_lag_tau=dist.lag_tau if args.observer == "on"
+                                                           else 0.0), disturbance=dist)
                 s, _ = evaluate(lambda b, c=cfg: make_formation_env(c, num_envs=b, leader_policy=leader),
                                 args.episodes, seed=args.seed)
                 rows.append({"formation": formation, "controller": controller, "part": part,
                              **{k: s[k] for k in ("avg_pos_err", "avg_dist_err", "success_rate")}})
-    summary = {"leader": args.leader, "ff_source": args.ff_source, "preset": args.preset, "episodes": args.episodes,
+    summary = {"leader": args.leader, "ff_source": args.ff_source, "estimator": args.estimator,
+               "leader_plan": args.leader_plan, "observer": args.observer, "preset": args.preset, "episodes": args.episodes,
                "seed": args.seed, "rows": rows, "wall_s": time.perf_counter() - t0}
     write_json(summary, args.out / "parts.json")
     (args.out / "parts.md").write_text(table(summary))
@@ -76,7 +87,9 @@ def main(argv=None) -> dict:
 
 def table(s: dict) -> str:
     cols = list(dict.fromkeys((r["formation"], r["controller"]) for r in s["rows"]))
-    head = (f"Leader {s['leader']}, {s['ff_source']} feed-forward, parts of `{s['preset']}`; {s['episodes']} test "
+    link = (f", estimator {s.get('estimator', 'none')}{' over the plan' if s.get('leader_plan') else ''}, observer "
+            f"{s.get('observer', 'off')}")
+    head = (f"Leader {s['leader']}, {s['ff_source']} feed-forward{link}, parts of `{s['preset']}`; {s['episodes']} test "
             f"episodes from seed {s['seed']}; AvgPosErr / AvgDistErr [m] / success. Wall {s['wall_s']:.0f} s.\n\n"
             "| part | " + " | ".join(f"{f} {c}" for f, c in cols) + " |\n|---|" + "---|" * len(cols) + "\n")
     cell = {(r["formation"], r["controller"], r["part"]): r for r in s["rows"]}

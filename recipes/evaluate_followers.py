@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
+from hhypidrl.agents.followers import link_tag
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
@@ -29,16 +30,17 @@ from hhypidrl.runs import write_json
 
 
 def load_residual_policy(path: Path | None, formation: str, leader: str, device, disturbance: str = "nominal",
-                         follower_accel: float | None = None):
+                         follower_accel: float | None = None, link: str = ""):
     """The trained follower residual: ``path``, else the one shipped for ``formation`` behind ``leader`` (the
     paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own, the one
-    trained under ``disturbance`` where one is shipped; with ``follower_accel`` the one trained for that limit)."""
+    trained under ``disturbance`` where one is shipped; with ``follower_accel`` the one trained for that limit; with
+    a link stack (``agents.followers.link_tag``) the one trained on it, which must be shipped)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     if path is None:
         path = shipped_followers_path("triangle")
         if leader == "formation-aware":
-            path = shipped_followers_path(formation, "formation-aware", disturbance, follower_accel)
-            if not path.exists() and not follower_accel:
+            path = shipped_followers_path(formation, "formation-aware", disturbance, follower_accel, link)
+            if not path.exists() and not follower_accel and not link:
                 path = shipped_followers_path(formation, "formation-aware")
     if not Path(path).exists():
         raise SystemExit(f"error: --controller hm-drl needs trained follower checkpoints; {path} does not exist. "
@@ -127,7 +129,7 @@ def main(argv=None) -> dict:
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance,
-                                      args.follower_accel)
+                                      args.follower_accel, link_tag(control))
         control = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback
     config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,

@@ -191,16 +191,25 @@ def scale_last_layer(actor: nn.Module, scale: float) -> None:
 SHIPPED_FOLLOWERS = Path(__file__).resolve().parent.parent / "assets"
 
 
+def link_tag(control) -> str:
+    """The link stack of a ``ControlConfig`` as a file-name suffix: ``"_kalman_plan_dob"`` for the ``kalman``
+    estimator over the leader's plan with the disturbance observer, ``""`` for none of them (docs/link.md)."""
+    parts = ([] if control.leader_estimator == "none" else [control.leader_estimator])
+    parts += (["plan"] if control.leader_plan else []) + (["dob"] if control.disturbance_observer else [])
+    return "".join(f"_{p}" for p in parts)
+
+
 def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal",
-                           follower_accel: float | None = None) -> Path:
+                           follower_accel: float | None = None, link: str = "") -> Path:
     """Where the follower residual shipped for ``formation`` behind ``leader`` lives: the paper leader's
     ``assets/followers_<formation>.pt``, the formation-aware leader's ``assets/followers_<formation>_fa.pt``; one
     trained under a disturbance preset other than ``nominal`` has the preset's name appended
     (``followers_<formation>_fa_disturbed.pt``), one for followers limited to ``follower_accel`` m/s^2 the limit
-    (``followers_<formation>_fa_a3.pt``)."""
+    (``followers_<formation>_fa_a3.pt``), one on a link stack its :func:`link_tag`
+    (``followers_<formation>_fa_disturbed_kalman_plan_dob.pt``)."""
     from .leader import accel_tag
     suffix = ("_fa" if leader == "formation-aware" else "") + ("" if disturbance == "nominal" else f"_{disturbance}")
-    suffix += accel_tag(follower_accel)
+    suffix += accel_tag(follower_accel) + link
     return SHIPPED_FOLLOWERS / f"followers_{formation}{suffix}.pt"
 
 

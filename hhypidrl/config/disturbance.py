@@ -52,6 +52,10 @@ DISTURBANCE_PRESETS: dict[str, DisturbanceConfig] = {
     "disturbed": DisturbanceConfig(lag_tau=0.15, gain_spread=0.1, velocity_noise=0.05, drift_speed=0.3,
                                    leader_pos_noise=0.02, leader_heading_noise=0.005, leader_speed_noise=0.05,
                                    leader_delay=1),
+    # beyond every range of "disturbed" (issue 20): for testing what was tuned on "disturbed", never for tuning
+    "harsh": DisturbanceConfig(lag_tau=0.3, gain_spread=0.2, velocity_noise=0.08, drift_speed=0.5,
+                               leader_pos_noise=0.04, leader_heading_noise=0.01, leader_speed_noise=0.1,
+                               leader_delay=3),
 }
 
 
