@@ -30,12 +30,17 @@ from hhypidrl.follower_eval import controller_config, evaluate
 from hhypidrl.plotting.link import fig_link_sweep
 from hhypidrl.runs import write_json
 
-STACKS = {"FF + PD": ("ff+pd", "none", False), "FF + PD + predict": ("ff+pd", "predict", False),
-          "FF + PD + kalman": ("ff+pd", "kalman", False), "FF + PD + kalman + plan": ("ff+pd", "kalman", True),
-          "HM-DRL + kalman": ("hm-drl", "kalman", False), "HM-DRL + kalman + plan": ("hm-drl", "kalman", True)}
+STACKS = {"ff+pd": ("ff+pd", "none", False), "ff+pd+predict": ("ff+pd", "predict", False),
+          "ff+pd+kalman": ("ff+pd", "kalman", False), "ff+pd+kalman+plan": ("ff+pd", "kalman", True),
+          "hm-drl+kalman": ("hm-drl", "kalman", False), "hm-drl+kalman+plan": ("hm-drl", "kalman", True)}
 DELAYS = (0, 1, 2, 3, 4, 5, 6)
 NOISES = (0.0, 0.01, 0.02, 0.05, 0.1)
 HEADING_PER_METRE = 0.25
+
+
+def label(stack: str) -> str:
+    """``"FF + PD + kalman"`` for ``"ff+pd+kalman"``: the line's name in the figure and the table."""
+    return " + ".join(p.upper() if p in ("ff", "pd", "hm-drl") else p for p in stack.split("+"))
 
 
 def link_points(delays, noises) -> list[tuple[str, float, DisturbanceConfig]]:
@@ -97,7 +102,7 @@ def main(argv=None) -> dict:
         summary, _ = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device,
                                                            leader_policy=leaders[formation]),
                               args.episodes, policy=residual, seed=args.seed)
-        rows.append({"formation": formation, "stack": stack, "axis": axis, "value": value,
+        rows.append({"formation": formation, "stack": label(stack), "axis": axis, "value": value,
                      **{k: summary[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate",
                                                 "accel_p95")}})
     wall = time.perf_counter() - t0
@@ -109,11 +114,11 @@ def main(argv=None) -> dict:
         for formation in args.formations:
             print(f"{formation}, AvgPosErr [m] against {axis}:")
             values = sorted({r["value"] for r in rows if r["axis"] == axis})
-            print("  " + " " * 18 + " ".join(f"{v:>7g}" for v in values))
-            for stack in args.stacks:
+            print("  " + " " * 24 + " ".join(f"{v:>7g}" for v in values))
+            for stack in dict.fromkeys(r["stack"] for r in rows):
                 errs = {r["value"]: r["avg_pos_err"] for r in rows
                         if r["axis"] == axis and r["formation"] == formation and r["stack"] == stack}
-                print(f"  {stack:<18}" + " ".join(f"{errs[v]:7.3f}" for v in values))
+                print(f"  {stack:<24}" + " ".join(f"{errs[v]:7.3f}" for v in values))
     print(f"{len(rows)} points x {args.episodes} episodes (seed {args.seed}) in {wall:.0f} s; wrote {args.out}")
     return result
 

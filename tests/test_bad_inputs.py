@@ -161,6 +161,22 @@ CLI = [
     ("sac_followers_per", "--env-set control.kp=4 --env-set control.kp=5", "override 'control.kp' is given twice"),
     ("sac_leader", "--formation line --follower-accel 3 --set hidden=16 --kappa-accel 1.5",
      "--kappa-accel: must be a finite number in (0.0, 1.0]"),
+    ("sac_leader", "--set keep_success_cap=0", "LeaderSACConfig.keep_success_cap = 0.0 is outside"),
+    ("evaluate_followers", "--estimator ukf", "--estimator: invalid choice: 'ukf'"),
+    ("evaluate_followers", "--observer maybe", "--observer: invalid choice: 'maybe'"),
+    ("evaluate_followers", "--controller hm-drl --leader formation-aware --disturbance harsh --estimator kalman "
+     "--observer on", "followers_triangle_fa_harsh_kalman_dob.pt does not exist"),
+    ("sac_followers_per", "--estimator ukf", "--estimator: invalid choice: 'ukf'"),
+    ("sac_followers_per", "--observer 1", "--observer: invalid choice: '1'"),
+    ("sac_followers_per", "--env-set control.leader_estimator=ukf", "ControlConfig.leader_estimator"),
+    ("sac_followers_per", "--env-set control.observer_forgetting=0.1", "ControlConfig.observer_forgetting = 0.1 is outside"),
+    ("sac_followers_per", "--env-set control.kalman_pos_std=0", "ControlConfig.kalman_pos_std = 0.0 is outside"),
+    ("sac_followers_per", "--env-set control.observer_lag_tau=-0.1", "ControlConfig.observer_lag_tau = -0.1 is outside"),
+    ("delay_sweep", "--out {nostudy} --delays -1", "--delays: must be in [0, 50], got -1"),
+    ("delay_sweep", "--out {nostudy} --noises 0.1 x", "--noises: must be a number in [0.0, 10.0], got 'x'"),
+    ("delay_sweep", "--out {nostudy} --stacks FF", "--stacks: invalid choice: 'FF'"),
+    ("disturbance_parts", "--out {nostudy} --estimator ukf", "--estimator: invalid choice: 'ukf'"),
+    ("compare_hierarchies", "--link-residual triangle", "--link-residual: expected FORMATION:PATH"),
 ]
 
 
