@@ -44,6 +44,29 @@ def float_in(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], flo
     return _number_in(float, "a number", lo, hi, lo_open)
 
 
+def device_type(text: str) -> str:
+    """An argparse ``type``: a torch device this machine has (``cpu``, ``cuda``, ``cuda:N``, ``mps``), checked
+    before any work so that a missing GPU is one line, not a traceback from deep inside torch."""
+    import torch
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a torch device (use cpu, cuda, cuda:N or mps)") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: this machine has no usable CUDA GPU "
+                                             "(torch.cuda.is_available() is False); use cpu")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(f"{text!r}: this machine has {torch.cuda.device_count()} CUDA "
+                                             "device(s)")
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: this machine has no MPS device; use cpu")
+    elif device.type != "cpu":
+        raise argparse.ArgumentTypeError(f"{text!r}: only cpu, cuda and mps devices are supported")
+    return text
+
+
 seed_type = int_in(0, SEED_MAX)
 episodes_type = int_in(1, 1_000_000)
 threads_type = int_in(1, 256)

@@ -72,7 +72,7 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)

@@ -106,7 +106,7 @@ def main(argv=None) -> dict:
     p.add_argument("--leader-plan", action="store_true",
                    help="the leader broadcasts its next k commands (k = the preset's leader delay): the estimator "
                         "and the intent feed-forward use them")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--out", type=Path, default=None, help="folder for the figure and GIF (default: next to --json)")
@@ -118,6 +118,9 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     if args.followers is not None and args.controller != "hm-drl":
         p.error(f"--followers is the residual of --controller hm-drl; --controller {args.controller} has none")
+    if args.paired and args.episodes < 2:
+        p.error("--paired needs --episodes >= 2 (the 95 % interval of a paired difference over one episode is "
+                "undefined)")
     if args.feedback == "sqrt" and args.follower_accel is None:
         p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     control = controller_config(args.controller, ControlConfig(

@@ -52,7 +52,7 @@ def main(argv=None) -> dict:
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
                    help="reward used for the reported average reward (default: the paper's)")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
     p.add_argument("--figure", type=Path, default=None, help="write a trajectory figure here (PNG)")
     args = p.parse_args(argv)

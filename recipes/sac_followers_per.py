@@ -64,7 +64,7 @@ def parse_args(argv=None):
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
     p.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="PATH=VALUE",
                    help="override FormationEnvConfig fields by dotted path, e.g. control.ff_signs=paper control.kd=0")

@@ -52,7 +52,7 @@ def parse_args(argv=None):
                    "(--set may then change only max_frames, max_episodes, max_minutes, threads, keep_buffer, "
                    "stop_after_evals)")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE",
                    help="override LeaderSACConfig fields, e.g. --set max_frames=80000 num_envs=16")
     p.add_argument("--formation", default=None,

@@ -64,7 +64,7 @@ def parse_args(argv=None):
     p.add_argument("--test-episodes", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/sb3_leader_s<seed>")
     p.add_argument("--json", type=Path, default=None, help="also write the test summary here")

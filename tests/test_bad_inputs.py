@@ -177,6 +177,13 @@ CLI = [
     ("delay_sweep", "--out {nostudy} --stacks FF", "--stacks: invalid choice: 'FF'"),
     ("disturbance_parts", "--out {nostudy} --estimator ukf", "--estimator: invalid choice: 'ukf'"),
     ("compare_hierarchies", "--link-residual triangle", "--link-residual: expected FORMATION:PATH"),
+    ("evaluate_followers", "--paired --episodes 1", "--paired needs --episodes >= 2"),
+    ("evaluate_followers", "--device foo", "--device: 'foo' is not a torch device"),
+    ("evaluate_followers", "--device cuda:99", "--device: 'cuda:99': this machine has"),
+    ("sac_leader", "--device tpu", "--device: 'tpu'"),
+    ("sac_followers_per", "--device cuda:99", "--device: 'cuda:99': this machine has"),
+    ("evaluate_leader", "--device cpu:x", "--device: 'cpu:x' is not a torch device"),
+    ("delay_sweep", "--out {nostudy} --device cuda:99", "--device: 'cuda:99': this machine has"),
 ]
 
 
