@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.envs import AckermannNavEnv, FormationEnv, make_formation_env, make_leader_env
@@ -140,7 +141,7 @@ def main(argv=None) -> list[dict]:
                    default=["leader", "formation", "numpy"])
     p.add_argument("--compile-sizes", type=int, nargs="*", default=[4096],
                    help="B values that also get a FormationEnv(compile_step=True) row")
-    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--json", type=cli.json_file, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     meta = {"date": datetime.datetime.now().isoformat(timespec="seconds"), "threads": args.threads,

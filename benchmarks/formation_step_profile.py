@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import _update_during_reset
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.envs import make_formation_env
@@ -101,7 +102,7 @@ def main(argv=None) -> dict:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-compile", action="store_true", help="skip the compiled-step row")
-    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--json", type=cli.json_file, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     res = profile(args.B, args.reset_rows, args.leader, args.calls, args.repeats, not args.no_compile)

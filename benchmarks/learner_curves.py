@@ -19,6 +19,7 @@ from pathlib import Path
 import matplotlib
 import torch
 
+from hhypidrl import cli
 from hhypidrl.runs import read_scalar
 from hhypidrl.stats import mean_ci, welch_difference
 
@@ -93,8 +94,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--team", type=Path, nargs="+", required=True, help="finished team-learner run folders")
     p.add_argument("--list", type=Path, nargs="+", required=True, help="finished list-learner run folders")
-    p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--plot", type=Path, default=None)
+    p.add_argument("--json", type=cli.json_file, default=None)
+    p.add_argument("--plot", type=cli.figure_file, default=None)
     args = p.parse_args(argv)
     team, lst = [run_record(r) for r in args.team], [run_record(r) for r in args.list]
     result = {"team": team, "list": lst, "comparison": compare(team, lst)}

@@ -31,6 +31,7 @@ from tensordict import TensorDict
 from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from hhypidrl import cli
 from hhypidrl.agents.followers import FollowerTeam
 from hhypidrl.agents.per import CriticWeightedSACLoss
 from hhypidrl.agents.sac import make_sac_agent
@@ -175,7 +176,7 @@ def main(argv=None) -> dict:
     p.add_argument("--collector-batches", type=int, default=5)
     p.add_argument("--compile", action="store_true",
                    help="also time an agent whose SACLoss is wrapped in torch.compile (about a minute to compile)")
-    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--json", type=cli.json_file, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -16,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+from hhypidrl import cli
 from hhypidrl.runs import read_scalar
 
 
@@ -60,8 +61,8 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--leader", type=Path, default=None, help="a finished leader run folder")
     p.add_argument("--followers", type=Path, nargs="*", default=[], help="finished follower run folders")
     p.add_argument("--leader-threshold", type=float, default=0.99)
-    p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--plot", type=Path, default=None, help="PNG of the follower runs' validation curves")
+    p.add_argument("--json", type=cli.json_file, default=None)
+    p.add_argument("--plot", type=cli.figure_file, default=None, help="PNG of the follower runs' validation curves")
     args = p.parse_args(argv)
     rows = []
     if args.leader:

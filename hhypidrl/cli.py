@@ -5,6 +5,7 @@ import argparse
 import json
 import signal
 import sys
+import tempfile
 import threading
 from pathlib import Path
 from typing import Callable
@@ -67,6 +68,78 @@ def device_type(text: str) -> str:
     return text
 
 
+def _writable_place(path: Path) -> str | None:
+    """Why ``path`` (a file or folder to be created or replaced) cannot be written, or ``None``: the nearest
+    existing ancestor must be a folder this process may write into."""
+    parent = path.parent if path.parent != Path("") else Path(".")
+    while not parent.exists() and not parent.is_symlink():
+        if parent == parent.parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{parent} is not a folder"
+    return _probe_write(parent)
+
+
+def _probe_write(folder: Path) -> str | None:
+    """Why nothing can be created in ``folder``, or ``None``: a real probe (a temporary file made and removed),
+    since permission bits do not tell for root, read-only mounts or ``/proc``."""
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".hhypidrl-probe-"):
+            pass
+    except OSError as err:
+        return f"cannot write into {folder} ({err.strerror or err})"
+    return None
+
+
+def output_file(*suffixes: str) -> Callable[[str], Path]:
+    """An argparse ``type`` for a file a recipe writes (``--json``, ``--figure``): checked before any work. It
+    must end in one of ``suffixes``; an existing path must be a regular file (a directory, a symlink or a
+    device node is refused, never replaced or followed); its folder must be writable (created if missing)."""
+    shown = " or ".join(suffixes)
+
+    def parse(text: str) -> Path:
+        if not text.strip():
+            raise argparse.ArgumentTypeError("is empty; give a file name")
+        path = Path(text)
+        if path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"{text!r} must end in {shown}")
+        if path.is_symlink():
+            raise argparse.ArgumentTypeError(f"{text!r} is a symlink; give the file's real path")
+        if path.exists() and not path.is_file():
+            raise argparse.ArgumentTypeError(f"{text!r} exists and is not a regular file")
+        why = _writable_place(path)
+        if why:
+            raise argparse.ArgumentTypeError(f"{text!r}: {why}")
+        return path
+    parse.__name__ = "file"
+    return parse
+
+
+def output_dir(text: str) -> Path:
+    """An argparse ``type`` for a folder a recipe writes into (``--out``, ``--run-dir``): checked before any
+    work. Not empty (``""`` would write into the current folder); an existing path must be a folder (a symlink
+    to one is followed: that is where the user keeps runs); otherwise its nearest existing ancestor must be a
+    writable folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty; give a folder")
+    path = Path(text)
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text!r} exists and is not a folder")
+        why = _probe_write(path)
+        if why:
+            raise argparse.ArgumentTypeError(f"{text!r}: {why}")
+        return path
+    why = _writable_place(path)
+    if why:
+        raise argparse.ArgumentTypeError(f"{text!r}: {why}")
+    return path
+
+
+output_dir.__name__ = "folder"
+json_file = output_file(".json")
+figure_file = output_file(".png", ".pdf", ".svg")
 seed_type = int_in(0, SEED_MAX)
 episodes_type = int_in(1, 1_000_000)
 threads_type = int_in(1, 256)

@@ -60,8 +60,8 @@ METRICS = (("avg_pos_err", "AvgPosErr [m]", 1.0), ("success_rate", "success [%]"
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--study", type=Path, default=Path("runs/ablation"), help="study folder (one folder per run)")
-    p.add_argument("--out", type=Path, default=None, help="where ablation.{json,md,png} go (default: --study)")
+    p.add_argument("--study", type=cli.output_dir, default=Path("runs/ablation"), help="study folder (one folder per run)")
+    p.add_argument("--out", type=cli.output_dir, default=None, help="where ablation.{json,md,png} go (default: --study)")
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=sorted(DISTURBANCE_PRESETS))
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))

@@ -91,7 +91,7 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--device", type=cli.device_type, default="cpu")
-    p.add_argument("--out", type=Path, default=Path("runs/hierarchies"))
+    p.add_argument("--out", type=cli.output_dir, default=Path("runs/hierarchies"))
     args = p.parse_args(argv)
     if args.accel_sweep and not args.follower_accel:
         p.error("--accel-sweep needs --follower-accel (the accel-aware stack it sweeps)")

@@ -74,7 +74,7 @@ def main(argv=None) -> dict:
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     a_f = args.follower_accel

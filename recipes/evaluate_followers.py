@@ -108,8 +108,8 @@ def main(argv=None) -> dict:
                         "and the intent feed-forward use them")
     p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--out", type=Path, default=None, help="folder for the figure and GIF (default: next to --json)")
+    p.add_argument("--json", type=cli.json_file, default=None)
+    p.add_argument("--out", type=cli.output_dir, default=None, help="folder for the figure and GIF (default: next to --json)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--paired", action="store_true",
                    help="also run FF + PD (this config without the residual) on the same episodes and report the "

@@ -53,8 +53,8 @@ def main(argv=None) -> dict:
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
                    help="reward used for the reported average reward (default: the paper's)")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--json", type=Path, default=None, help="write the summary here")
-    p.add_argument("--figure", type=Path, default=None, help="write a trajectory figure here (PNG)")
+    p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
+    p.add_argument("--figure", type=cli.figure_file, default=None, help="write a trajectory figure here (PNG)")
     args = p.parse_args(argv)
     if args.leader == "formation-aware" and args.formation is None and args.checkpoint is None:
         p.error("--leader formation-aware needs --formation (triangle, line, ...)")

@@ -32,7 +32,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--formations", nargs="+", default=["triangle", "line"])
     p.add_argument("--controllers", nargs="+", default=["ff+pd", "pd", "ff"])
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows, t_all = [], time.perf_counter()

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from hhypidrl import cli
 from hhypidrl.agents.leader import make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
@@ -82,7 +83,7 @@ def main(argv=None) -> dict:
     p.add_argument("--spawn-radius", type=float, default=FollowerConfig().spawn_radius,
                    help="followers spawn within this distance of their slots [m] (0: on them)")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
     if args.episodes < 1:
         raise SystemExit("error: --episodes must be >= 1")

@@ -205,7 +205,7 @@ def main(argv=None) -> dict:
     p.add_argument("--no-floor", action="store_true", help="skip the certified floor (its solve is most of the time)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--out", type=Path, default=Path("runs/kappa_pareto"))
+    p.add_argument("--out", type=cli.output_dir, default=Path("runs/kappa_pareto"))
     args = p.parse_args(argv)
     for f, kappa, path in args.trained:
         if f not in args.formations:

@@ -8,13 +8,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hhypidrl import cli
 from hhypidrl.plotting.leader import fig_eval_curves
 
 
 def main(argv=None) -> Path:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", metavar="LABEL=RUN_DIR")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     p.add_argument("--x", choices=("updates", "frames", "wall"), default="updates")
     args = p.parse_args(argv)
     runs = {}

@@ -197,7 +197,7 @@ def main(argv=None) -> dict:
     p.add_argument("--followers", type=Path, default=shipped_followers_path(),
                    help="a learned residual to test beside the others (default: the shipped one, if any)")
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     for path in args.critic:                     # refuse a bad run folder now, not after minutes of evaluation

@@ -61,7 +61,7 @@ def parse_args(argv=None):
                         "(control.disturbance_observer, control.observer_lag_tau); default off")
     p.add_argument("--leader-plan", action="store_true",
                    help="the leader broadcasts its next k commands (control.leader_plan)")
-    p.add_argument("--run-dir", type=Path, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
+    p.add_argument("--run-dir", type=cli.output_dir, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")

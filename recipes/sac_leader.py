@@ -47,7 +47,7 @@ def parse_args(argv=None):
     p.add_argument("--preset", choices=sorted(LEADER_PRESETS), default=None, help="default: quick")
     p.add_argument("--reward", choices=("paper", "potential"), default=None,
                    help="leader reward form (default: paper)")
-    p.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/leader_<preset>_<reward>_s<seed>)")
+    p.add_argument("--run-dir", type=cli.output_dir, default=None, help="run folder (default runs/leader_<preset>_<reward>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its last checkpoint "
                    "(--set may then change only max_frames, max_episodes, max_minutes, threads, keep_buffer, "
                    "stop_after_evals)")

@@ -66,8 +66,8 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
-    p.add_argument("--run-dir", type=Path, default=None, help="default runs/sb3_leader_s<seed>")
-    p.add_argument("--json", type=Path, default=None, help="also write the test summary here")
+    p.add_argument("--run-dir", type=cli.output_dir, default=None, help="default runs/sb3_leader_s<seed>")
+    p.add_argument("--json", type=cli.json_file, default=None, help="also write the test summary here")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     for name in ("timesteps", "n_envs", "batch_size", "buffer_size", "train_freq", "gradient_steps",

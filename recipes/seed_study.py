@@ -37,7 +37,7 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--device", type=cli.device_type, default="cpu")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=cli.output_dir, required=True)
     return p.parse_args(argv)
 
 

@@ -201,7 +201,7 @@ def main(argv=None) -> list[dict]:
                    help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
                         "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")
     p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--out", type=cli.output_dir, default=None)
     args = p.parse_args(argv)
     if args.episodes < 1 or args.iters < 1 or args.plan_iters < 0:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")

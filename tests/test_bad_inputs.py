@@ -184,6 +184,16 @@ CLI = [
     ("sac_followers_per", "--device cuda:99", "--device: 'cuda:99': this machine has"),
     ("evaluate_leader", "--device cpu:x", "--device: 'cpu:x' is not a torch device"),
     ("delay_sweep", "--out {nostudy} --device cuda:99", "--device: 'cuda:99': this machine has"),
+    ("evaluate_followers", "--json {run}", "--json: '"),
+    ("evaluate_followers", "--json {nostudy}/x.txt", "must end in .json"),
+    ("evaluate_leader", "--json {random}/x.json", "random.pt is not a folder"),
+    ("evaluate_leader", "--figure {nostudy}/x.xyz", "--figure: '"),
+    ("evaluate_leader", "--json /proc/hhypidrl/x.json", "cannot write into /proc"),
+    ("sac_leader", "--run-dir {random}", "random.pt' exists and is not a folder"),
+    ("sac_followers_per", "--run-dir {random}/sub", "random.pt is not a folder"),
+    ("compare_hierarchies", "--out {random}", "random.pt' exists and is not a folder"),
+    ("delay_sweep", "--out {flipped}", "flipped.pt' exists and is not a folder"),
+    ("sb3_leader", "--json {run}/x.png", "--json: '"),
 ]
 
 
@@ -268,3 +278,25 @@ def test_repeated_set_flags_merge_and_a_key_given_twice_is_refused():
     assert parse_overrides(args.env_set) == {"control.kp": 4, "control.kd": 1}
     with pytest.raises(ConfigError, match="override 'hidden' is given twice"):
         parse_overrides(["hidden=16", "max_frames=64", "hidden=32"])
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--run-dir", ""], "--run-dir: is empty; give a folder"),
+    (["--run-dir", "  "], "--run-dir: is empty; give a folder"),
+])
+def test_empty_run_dir_is_refused(capsys, argv, needle):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(_recipe("sac_leader").main, argv)
+    assert exit_info.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_json_onto_a_symlink_is_refused_and_the_link_kept(tmp_path, capsys):
+    target = tmp_path / "real.json"
+    target.write_text("{}")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(_recipe("evaluate_leader").main, ["--json", str(link), "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "is a symlink" in err
+    assert link.is_symlink() and target.read_text() == "{}"
