@@ -8,7 +8,7 @@ to ``A`` m/s², with the square-root feedback), on the same ``--episodes`` test 
 ``leader_delay = 0 … 6`` steps with every other disturbance off, and leader pose noise ``σ = 0 … 0.1 m`` (heading
 ``σ / 4`` rad per metre, the ``disturbed`` preset's ratio) without delay. One line per controller stack: FF + PD as
 received, with the ``predict`` and the ``kalman`` leader estimator (the filter is told the point's noise, as a user
-sets it from the sensor's datasheet), ``kalman`` over the leader's broadcast plan (``leader_plan``), and HM-DRL on
+sets it from the sensor's datasheet), ``predict`` and ``kalman`` over the leader's broadcast plan (``leader_plan``), and HM-DRL on
 top of ``kalman`` with and without the plan (the residual shipped for the hierarchy).
 Writes ``delay_sweep.json`` and ``delay_sweep.png`` (error on a log axis) into ``--out``.
 """
@@ -31,6 +31,7 @@ from hhypidrl.plotting.link import fig_link_sweep
 from hhypidrl.runs import write_json
 
 STACKS = {"ff+pd": ("ff+pd", "none", False), "ff+pd+predict": ("ff+pd", "predict", False),
+          "ff+pd+predict+plan": ("ff+pd", "predict", True),
           "ff+pd+kalman": ("ff+pd", "kalman", False), "ff+pd+kalman+plan": ("ff+pd", "kalman", True),
           "hm-drl+kalman": ("hm-drl", "kalman", False), "hm-drl+kalman+plan": ("hm-drl", "kalman", True)}
 DELAYS = (0, 1, 2, 3, 4, 5, 6)
