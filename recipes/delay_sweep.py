@@ -8,8 +8,9 @@ to ``A`` m/s², with the square-root feedback), on the same ``--episodes`` test 
 ``leader_delay = 0 … 6`` steps with every other disturbance off, and leader pose noise ``σ = 0 … 0.1 m`` (heading
 ``σ / 4`` rad per metre, the ``disturbed`` preset's ratio) without delay. One line per controller stack: FF + PD as
 received, with the ``predict`` and the ``kalman`` leader estimator (the filter is told the point's noise, as a user
-sets it from the sensor's datasheet), ``predict`` and ``kalman`` over the leader's broadcast plan (``leader_plan``), and HM-DRL on
-top of ``kalman`` with and without the plan (the residual shipped for the hierarchy).
+sets it from the sensor's datasheet), ``predict`` and ``kalman`` over the leader's broadcast plan
+(``leader_plan``), and HM-DRL on top of ``kalman`` with and without the plan (the residual shipped for the
+hierarchy).
 Writes ``delay_sweep.json`` and ``delay_sweep.png`` (error on a log axis) into ``--out``.
 """
 from __future__ import annotations
