@@ -194,6 +194,10 @@ CLI = [
     ("compare_hierarchies", "--out {random}", "random.pt' exists and is not a folder"),
     ("delay_sweep", "--out {flipped}", "flipped.pt' exists and is not a folder"),
     ("sb3_leader", "--json {run}/x.png", "--json: '"),
+    ("sac_followers_per", "--set init_actors={random}", "random.pt: not a readable checkpoint"),
+    ("sac_followers_per", "--set init_actors={leader}", "is a leader policy checkpoint, expected a follower"),
+    ("sac_followers_per", "--set init_actors={missing}", "missing.pt: no such checkpoint file"),
+    ("sac_followers_per", "--formation square --set init_actors={followers}", "holds 3 actors of 20 inputs"),
 ]
 
 

@@ -1,9 +1,12 @@
 import json
 
+import pytest
 import torch
 
 from hhypidrl.agents.followers import FollowerPolicy, follower_view, load_follower_policy
 from hhypidrl.agents.scripted import PursuitLeader
+from hhypidrl.checkpoints import load_checkpoint
+from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs.factory import make_formation_env
 from hhypidrl.runs import read_scalar
@@ -60,3 +63,25 @@ def test_leader_caused_ends_are_not_terminal_for_the_followers():
     assert not boot["next", "terminated"][ended].any()                 # followers: bootstrapped through
     assert torch.equal(boot["next", "terminated"], ro["next", "collision"])
     assert torch.equal(boot["next", "done"], plain["next", "done"])
+
+
+@pytest.mark.parametrize("learner", ["team", "list"])
+def test_warm_start_starts_from_the_file_actors(tmp_path, learner):
+    """``init_actors``: the run's actors are the file's, weight for weight; its first evaluation is the file's policy
+    (critic warm-up leaves the actors alone), and a mismatched file is refused before the run folder is touched."""
+    source = FollowerTrainer(tmp_path / "src", SMOKE.replace(max_frames=128), seed=1, progress=False,
+                             leader_policy=PursuitLeader())
+    source.run()
+    cfg = SMOKE.replace(learner=learner, init_actors=str(tmp_path / "src" / "best.pt"), max_frames=32,
+                        eval_every_frames=32, critic_warmup_updates=10)
+    warm = FollowerTrainer(tmp_path / "warm", cfg, seed=5, progress=False, leader_policy=PursuitLeader())
+    shipped = load_checkpoint(tmp_path / "src" / "best.pt", "followers")["actors"]
+    for mine, theirs in zip(warm.team.actor_states(), shipped):
+        assert all(torch.equal(mine[k], theirs[k]) for k in theirs)
+    warm.run()
+    for mine, theirs in zip(warm.team.actor_states(), shipped):
+        assert all(torch.equal(mine[k], theirs[k]) for k in theirs)          # warm-up trained only the critics
+    with pytest.raises(ConfigError, match="init_actors = .* holds 3 actors of 20 inputs and width 16; this run needs 4"):
+        FollowerTrainer(tmp_path / "sq", cfg, FormationEnvConfig(formation=FormationConfig(name="square")),
+                        progress=False, leader_policy=PursuitLeader())
+    assert not (tmp_path / "sq").exists()

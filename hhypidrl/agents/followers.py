@@ -171,6 +171,11 @@ class FollowerTeam(FollowerBuffers):
         """Each follower's actor weights (on the CPU), as :func:`load_follower_policy` reads them."""
         return [{k: v.detach().cpu() for k, v in a.actor.state_dict().items()} for a in self.agents]
 
+    def load_actor_states(self, states: list[dict[str, torch.Tensor]]) -> None:
+        """Set each follower's actor weights (as :meth:`actor_states` gives them)."""
+        for agent, sd in zip(self.agents, states):
+            agent.actor.load_state_dict(sd)
+
     def state_dict(self) -> dict:
         return {"agents": [a.state_dict() for a in self.agents]}
 

@@ -62,6 +62,9 @@ class FollowerSACConfig(LoopConfig):
                                          "--resume); off, a finished run folder holds only the learner state")
     threads: int = param(1, lo=0, hi=256, doc="torch threads on CPU (0 = torch's default; 1 is fastest and "
                                                 "load-proof on a small busy machine: docs/performance.md)")
+    init_actors: str = param("", doc="warm start: a follower policy file (e.g. a shipped residual) whose actors "
+                                     "start the training, verified like every checkpoint; its critics start fresh "
+                                     "(critic_warmup_updates trains them first); '' = actors from scratch")
 
     def validate(self) -> None:
         super().validate()

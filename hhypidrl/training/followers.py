@@ -17,7 +17,8 @@ from ..agents.followers import FollowerTeam, follower_policy_state
 from ..agents.leader import load_leader_policy
 from ..agents.per import BetaSchedule
 from ..agents.team import BatchedFollowerTeam
-from ..config import FormationEnvConfig
+from ..checkpoints import load_checkpoint
+from ..config import ConfigError, FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..envs.formation import FOLLOWER_REWARD_TERMS
@@ -67,6 +68,20 @@ class EpisodeTracker:
         return out
 
 
+def warm_start_actors(cfg: FollowerSACConfig, env_cfg: FormationEnvConfig) -> list[dict]:
+    """The actor weights of ``cfg.init_actors`` (a follower policy file, safe-loaded), checked against the
+    followers, observation and width of this run before anything is written; one line naming the field if not."""
+    path = cfg.init_actors
+    state = load_checkpoint(path, "followers", hint="give a follower policy file (a best.pt or a shipped one)")
+    n = int(formation_offsets(env_cfg.formation, env_cfg.follower).shape[0])
+    want = (n, follower_obs_dim(n), cfg.hidden)
+    got = (len(state["actors"]), state["obs_dim"], state["hidden"])
+    if got != want:
+        raise ConfigError(f"FollowerSACConfig.init_actors = {path!r} holds {got[0]} actors of {got[1]} inputs and "
+                          f"width {got[2]}; this run needs {want[0]} of {want[1]} and width {want[2]}")
+    return state["actors"]
+
+
 class FollowerTrainer(OffPolicyTrainer):
     """``N`` independent SAC + PER learners on ``num_envs`` batched formation worlds (``cfg.learner``: batched or a
     list; both save the same checkpoints, so a run folder of either resumes into the other)."""
@@ -74,9 +89,12 @@ class FollowerTrainer(OffPolicyTrainer):
     train_cfg_cls, env_cfg_cls, desc = FollowerSACConfig, FormationEnvConfig, "followers SAC+PER"
     best_kind = "followers"
 
-    def __init__(self, *args, leader_policy=None, **kwargs):
+    def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, leader_policy=None, resume: bool = False,
+                 **kwargs):
         self._leader = leader_policy
-        super().__init__(*args, **kwargs)
+        self._warm = None if resume or train_cfg is None or not train_cfg.init_actors else \
+            warm_start_actors(train_cfg, env_cfg if env_cfg is not None else FormationEnvConfig())
+        super().__init__(run_dir, train_cfg, env_cfg, resume=resume, **kwargs)
 
     def build_learner(self) -> None:
         c = self.cfg
@@ -94,6 +112,8 @@ class FollowerTrainer(OffPolicyTrainer):
                              terminal_key="collision" if c.bootstrap_leader_end else None, device=self.device)
         self.tracker = EpisodeTracker(c.num_envs, self.n_followers, self.env_cfg.world.max_steps, self.device)
         self.baseline: dict | None = None
+        if self._warm is not None:
+            self.team.load_actor_states(self._warm)
 
     def make_env(self, seed: int):
         self.tracker.t.zero_()
