@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import json
 
-from hhypidrl.agents.followers import link_tag, shipped_followers_path
+import pytest
+
+from hhypidrl.agents.followers import link_tag, load_follower_policy, shipped_followers_path
 from hhypidrl.config import ControlConfig
 
 from _recipes import load_recipe
@@ -38,3 +40,16 @@ def test_link_tag_names_the_stack():
     assert tag == "_kalman_plan_dob"
     assert shipped_followers_path("line", "formation-aware", "disturbed", None, tag).name == \
         "followers_line_fa_disturbed_kalman_plan_dob.pt"
+
+
+@pytest.mark.parametrize("formation", ["triangle", "line"])
+def test_the_shipped_link_residual_is_picked_and_was_trained_on_its_stack(formation):
+    out = load_recipe("evaluate_followers").main([
+        "--controller", "hm-drl", "--leader", "formation-aware", "--formation", formation, "--disturbance", "disturbed",
+        "--estimator", "kalman", "--observer", "on", "--leader-plan", "--episodes", "2", "--no-figures"])
+    assert out["episodes"] == 2
+    trained = load_follower_policy(shipped_followers_path(formation, "formation-aware", "disturbed", None,
+                                                          "_kalman_plan_dob")).env_config
+    ctl = trained["control"]
+    assert (ctl["leader_estimator"], ctl["leader_plan"], ctl["disturbance_observer"]) == ("kalman", True, True)
+    assert trained["disturbance"]["leader_delay"] == 1 and trained["formation"]["name"] == formation
