@@ -148,6 +148,30 @@ FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13
                        "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")
 
 
+def add_link_flags(p: argparse.ArgumentParser) -> None:
+    """``--estimator``, ``--observer`` and ``--leader-plan`` (issue 20, docs/link.md): the link stack of every follower
+    recipe. Defaults are ``None`` so that a recipe can tell "not given" (e.g. on ``--resume``); :func:`link_fields`
+    turns them into ``ControlConfig`` fields."""
+    p.add_argument("--estimator", choices=("none", "predict", "kalman"), default=None,
+                   help="leader state over a delayed, noisy link (control.leader_estimator; acts with leader sensing "
+                        "disturbances): as received, rolled ahead over the delay with the broadcast commands, or "
+                        "filtered by an EKF first; default none")
+    p.add_argument("--observer", choices=("off", "on"), default=None,
+                   help="the followers' disturbance observer: own gain error and drift estimated, the preset's "
+                        "actuator lag known, all inverted (control.disturbance_observer); default off")
+    p.add_argument("--leader-plan", action="store_true",
+                   help="the leader broadcasts its next k commands (k = the leader delay; control.leader_plan): the "
+                        "estimator and the intent feed-forward use them")
+
+
+def link_fields(args, disturbance) -> dict:
+    """The ``ControlConfig`` fields of :func:`add_link_flags`' flags; the observer knows the lag of ``disturbance``
+    (a ``DisturbanceConfig``)."""
+    observer = args.observer == "on"
+    return dict(leader_estimator=args.estimator or "none", leader_plan=args.leader_plan,
+                disturbance_observer=observer, observer_lag_tau=disturbance.lag_tau if observer else 0.0)
+
+
 def resume_conflicts(run_dir: Path, given: dict, budget_fields: tuple = ()) -> list[str]:
     """Differences between explicitly given settings and a run folder's saved ``config.json``.
 

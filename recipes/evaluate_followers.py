@@ -96,16 +96,7 @@ def main(argv=None) -> dict:
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the feedback of the law: the paper's PD, or the square-root controller for a finite "
                         "acceleration (default: sqrt with --follower-accel, else pd)")
-    p.add_argument("--estimator", choices=("none", "predict", "kalman"), default="none",
-                   help="leader state over a delayed, noisy link (acts with leader sensing disturbances): as "
-                        "received, rolled ahead over the delay with the broadcast commands, or filtered by an EKF "
-                        "first (docs/link.md)")
-    p.add_argument("--observer", choices=("off", "on"), default="off",
-                   help="the followers' disturbance observer (own gain error and drift, and the preset's actuator "
-                        "lag, known, inverted; docs/link.md)")
-    p.add_argument("--leader-plan", action="store_true",
-                   help="the leader broadcasts its next k commands (k = the preset's leader delay): the estimator "
-                        "and the intent feed-forward use them")
+    cli.add_link_flags(p)
     p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--json", type=cli.json_file, default=None)
@@ -126,9 +117,8 @@ def main(argv=None) -> dict:
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
-        feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"), leader_estimator=args.estimator,
-        leader_plan=args.leader_plan, disturbance_observer=args.observer == "on",
-        observer_lag_tau=disturbance_preset(args.disturbance).lag_tau if args.observer == "on" else 0.0))
+        feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"),
+        **cli.link_fields(args, disturbance_preset(args.disturbance))))
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance,

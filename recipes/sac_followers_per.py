@@ -54,13 +54,7 @@ def parse_args(argv=None):
                    help=cli.FOLLOWER_ACCEL_HELP + "; the residual then sits on --feedback")
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the base law's feedback (default: sqrt with --follower-accel, else the paper's pd)")
-    p.add_argument("--estimator", choices=("none", "predict", "kalman"), default=None,
-                   help="leader state over the link (control.leader_estimator; docs/link.md); default none")
-    p.add_argument("--observer", choices=("off", "on"), default=None,
-                   help="the followers' disturbance observer, with the preset's actuator lag known "
-                        "(control.disturbance_observer, control.observer_lag_tau); default off")
-    p.add_argument("--leader-plan", action="store_true",
-                   help="the leader broadcasts its next k commands (control.leader_plan)")
+    cli.add_link_flags(p)
     p.add_argument("--run-dir", type=cli.output_dir, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -73,14 +67,6 @@ def parse_args(argv=None):
     p.add_argument("--logger", choices=LOGGERS, default="csv",
                    help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures)")
     return p.parse_args(argv)
-
-
-def link_control(args) -> dict:
-    """The link stack's ``ControlConfig`` fields from ``--estimator``, ``--observer`` and ``--leader-plan``."""
-    observer = args.observer == "on"
-    lag = disturbance_preset(args.disturbance or "nominal").lag_tau if observer else 0.0
-    return dict(leader_estimator=args.estimator or "none", leader_plan=args.leader_plan,
-                disturbance_observer=observer, observer_lag_tau=lag)
 
 
 def test_on(env_cfg: FormationEnvConfig, policy, leader, episodes: int, device) -> dict:
@@ -112,12 +98,13 @@ def main(argv=None) -> dict:
             accel = saved.get("follower", {}).get("max_accel") or None
     if args.feedback == "sqrt" and accel is None:
         raise ConfigError("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
+    disturbance = disturbance_preset(args.disturbance or "nominal")
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
                               feasibility=leader_feasibility(leader_kind, formation=formation, follower_accel=accel),
-                              disturbance=disturbance_preset(args.disturbance or "nominal"),
+                              disturbance=disturbance,
                               follower=FollowerConfig(max_accel=accel or 0.0),
                               control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
-                                                    **link_control(args)))
+                                                    **cli.link_fields(args, disturbance)))
     env_cfg = with_overrides(base, parse_overrides(args.env_set))
     leader = make_leader_policy(leader_kind, device=args.device, formation=formation, follower_accel=accel)
     if args.resume:

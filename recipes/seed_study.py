@@ -37,6 +37,7 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--device", type=cli.device_type, default="cpu")
+    cli.add_link_flags(p)
     p.add_argument("--out", type=cli.output_dir, required=True)
     return p.parse_args(argv)
 
@@ -62,10 +63,11 @@ def main(argv=None) -> dict:
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
                               feasibility=leader_feasibility(args.leader, formation=args.formation),
                               disturbance=disturbance_preset(args.disturbance))
+    link = cli.link_fields(args, base.disturbance)
     t0, rows = time.perf_counter(), []
     for path in args.followers:
         policy = load_follower_policy(path, device=args.device)
-        cfg = base.replace(control=policy.residual_control(ControlConfig()))
+        cfg = base.replace(control=policy.residual_control(ControlConfig(**link)))
         if why := residual_mismatch(policy.env_config, cfg):
             raise SystemExit(f"error: {path}: {why}")
         hm, ref, paired, _ = evaluate_with_ff_pd(cfg, args.episodes, leader=leader, policy=policy, seed=args.seed,
