@@ -126,7 +126,10 @@ def run_episodes(env: EnvBase, policy: TensorDictModuleBase | None = None, *, se
     return out
 
 
-def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: int = 200,
+EVAL_CHUNK = 200
+
+
+def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: int = EVAL_CHUNK,
              keep_episodes: bool = False) -> tuple[dict, dict]:
     """Run ``episodes`` episodes in chunks of at most ``chunk`` parallel worlds.
 

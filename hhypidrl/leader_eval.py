@@ -8,6 +8,7 @@ from tensordict import TensorDictBase
 
 from .config import LeaderConfig, LeaderEnvConfig, WorldConfig
 from .envs.factory import make_leader_env
+from .preflight import LEADER_STEP_BYTES, check_memory, rollout_bytes
 from .rollouts import rollout_first_episodes
 from .stats import mean_ci, proportion_ci
 
@@ -38,6 +39,9 @@ def leader_rollout(policy, *, episodes: int, seed: int, config: LeaderEnvConfig 
     ends once every world has finished its first episode."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    steps = (config or LeaderEnvConfig()).world.max_steps
+    check_memory({"the rollout (episodes x world.max_steps)": rollout_bytes(episodes, steps, LEADER_STEP_BYTES)},
+                 device or "cpu", "this evaluation")
     env = make_leader_env(config, num_envs=episodes, device=device, seed=seed)
     return rollout_first_episodes(env, policy, env.base_env.config.world.max_steps)
 

@@ -198,6 +198,10 @@ CLI = [
     ("sac_followers_per", "--set init_actors={leader}", "is a leader policy checkpoint, expected a follower"),
     ("sac_followers_per", "--set init_actors={missing}", "missing.pt: no such checkpoint file"),
     ("sac_followers_per", "--formation square --set init_actors={followers}", "holds 3 actors of 20 inputs"),
+    ("sac_followers_per", "--env-set world.max_steps=1000000000", "(eval_episodes x world.max_steps)"),
+    ("sac_followers_per", "--set hidden=65536", "networks (hidden, one set per follower)"),
+    ("sac_leader", "--set buffer_size=1000000000", "replay buffer (buffer_size)"),
+    ("evaluate_leader", "--episodes 1000000", "this evaluation needs about"),
 ]
 
 

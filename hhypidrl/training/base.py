@@ -45,6 +45,7 @@ from tqdm.auto import tqdm
 from ..checkpoints import (MAGIC, UPGRADE, CheckpointError, load_checkpoint, save_checkpoint, sha256_file,
                            verify_checkpoint)
 from ..config import ConfigError
+from ..preflight import check_memory
 from ..replay_state import buffer_state, restore_buffer
 from ..runs import make_logger, truncate_logs, write_json
 
@@ -178,9 +179,10 @@ class OffPolicyTrainer(ABC):
         elif (self.run_dir / self.CHECKPOINT).exists() or (self.run_dir / "last.pt").exists():
             raise FileExistsError(f"{self.run_dir} already holds a run; pass resume=True (--resume) or pick another "
                                   "folder")
-        self.lock = RunLock(self.run_dir)
         self.cfg = train_cfg if train_cfg is not None else self.train_cfg_cls()
         self.env_cfg = env_cfg if env_cfg is not None else self.env_cfg_cls()
+        check_memory(self.memory_needs(), device)
+        self.lock = RunLock(self.run_dir)
         self.seed, self.device, self.progress = int(seed), torch.device(device), progress
         (self.run_dir / "figures").mkdir(exist_ok=True)
         if self.cfg.threads:
@@ -208,6 +210,12 @@ class OffPolicyTrainer(ABC):
         self.logger = make_logger(self.run_dir, logger)
 
     # ------------------------------------------------------------------ hooks
+    @abstractmethod
+    def memory_needs(self) -> dict[str, int]:
+        """Upper bounds of what the run allocates, ``{"part (fields)": bytes}`` (:mod:`hhypidrl.preflight`), from
+        ``self.cfg`` and ``self.env_cfg`` alone: checked against the machine before the run folder is touched."""
+        ...
+
     @abstractmethod
     def build_learner(self) -> None:
         """Create the networks, optimisers and replay buffer(s)."""

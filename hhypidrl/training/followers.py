@@ -22,10 +22,11 @@ from ..config import ConfigError, FormationEnvConfig
 from ..config.follower_sac import FollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..envs.formation import FOLLOWER_REWARD_TERMS
-from ..follower_eval import controller_config, evaluate
+from ..follower_eval import EVAL_CHUNK, controller_config, evaluate
 from ..formations import formation_offsets
 from ..metrics import episode_metrics
 from ..observations import follower_obs_dim
+from ..preflight import FLOAT, formation_step_bytes, rollout_bytes, sac_floats, transition_bytes
 from .base import OffPolicyTrainer
 
 GROUP = "followers"
@@ -95,6 +96,16 @@ class FollowerTrainer(OffPolicyTrainer):
         self._warm = None if resume or train_cfg is None or not train_cfg.init_actors else \
             warm_start_actors(train_cfg, env_cfg if env_cfg is not None else FormationEnvConfig())
         super().__init__(run_dir, train_cfg, env_cfg, resume=resume, **kwargs)
+
+    def memory_needs(self) -> dict[str, int]:
+        c = self.cfg
+        n = int(formation_offsets(self.env_cfg.formation, self.env_cfg.follower).shape[0])
+        obs, step = follower_obs_dim(n), formation_step_bytes(n)
+        return {"replay buffers (buffer_size, one per follower)": n * c.buffer_size * transition_bytes(obs, 2),
+                "networks (hidden, one set per follower)": n * sac_floats(obs, 2, c.hidden) * FLOAT,
+                "evaluation rollouts (eval_episodes x world.max_steps)":
+                    rollout_bytes(min(c.eval_episodes, EVAL_CHUNK), self.env_cfg.world.max_steps, step),
+                "collector batch (frames_per_batch)": rollout_bytes(c.frames_per_batch, 1, step)}
 
     def build_learner(self) -> None:
         c = self.cfg

@@ -18,6 +18,7 @@ from ..envs.factory import make_leader_env
 from ..envs.leader import REWARD_TERMS
 from ..leader_eval import leader_episode_stats, leader_rollout, summarize_leader
 from ..observations import leader_obs_dim
+from ..preflight import FLOAT, LEADER_STEP_BYTES, rollout_bytes, sac_floats, transition_bytes
 from .base import OffPolicyTrainer
 
 REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
@@ -47,6 +48,14 @@ class LeaderTrainer(OffPolicyTrainer):
     """One SAC learner on ``num_envs`` batched leader worlds with a uniform replay buffer."""
 
     train_cfg_cls, env_cfg_cls, desc = LeaderSACConfig, LeaderEnvConfig, "leader SAC"
+
+    def memory_needs(self) -> dict[str, int]:
+        c, obs = self.cfg, leader_obs_dim(self.env_cfg.feasibility)
+        return {"replay buffer (buffer_size)": c.buffer_size * transition_bytes(obs, 2),
+                "networks (hidden)": sac_floats(obs, 2, c.hidden) * FLOAT,
+                "evaluation rollouts (eval_episodes x world.max_steps)":
+                    rollout_bytes(c.eval_episodes, self.env_cfg.world.max_steps, LEADER_STEP_BYTES),
+                "collector batch (frames_per_batch)": rollout_bytes(c.frames_per_batch, 1, LEADER_STEP_BYTES)}
 
     def build_learner(self) -> None:
         self.agent = build_agent(self.cfg, self.device, leader_obs_dim(self.env_cfg.feasibility))
