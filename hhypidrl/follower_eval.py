@@ -7,11 +7,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
+from tqdm.auto import tqdm
 
 from .config import ControlConfig, FormationConfig, FormationEnvConfig
 from .envs import make_formation_env
 from .formations import formation_offsets
-from .rollouts import rollout_first_episodes
+from .rollouts import LONG_EVAL, rollout_first_episodes
 from .metrics import episode_metrics, formation_mean_errors, smoothness_samples, smoothness_summary, summarize
 from .stats import mean_ci
 
@@ -146,6 +147,7 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
         raise ValueError(f"chunk must be an int >= 1, got {chunk!r}")
     parts, traj, wall = [], None, 0.0
     done_eps, k = 0, 0
+    bar = tqdm(total=episodes, unit="episode", desc="evaluating", leave=False, disable=episodes <= LONG_EVAL)
     while done_eps < episodes:
         b = min(chunk, episodes - done_eps)
         res = run_episodes(env_factory(b), policy, seed=seed + k)
@@ -154,6 +156,8 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
         parts.append({key: res[key] for key in ("avg_pos_err", "avg_dist_err", "success", "steps", "reached", "collided",
                                                 "accel_samples", "jerk_samples")})
         done_eps, k = done_eps + b, k + 1
+        bar.update(b)
+    bar.close()
     merged = {key: torch.cat([p[key] for p in parts]) for key in parts[0]}
     summary = summarize(merged)
     summary.update(smoothness_summary(merged["accel_samples"], merged["jerk_samples"]))

@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from .config import LeaderConfig, LeaderEnvConfig, WorldConfig
 from .envs.factory import make_leader_env
 from .preflight import LEADER_STEP_BYTES, check_memory, rollout_bytes
-from .rollouts import rollout_first_episodes
+from .rollouts import LONG_EVAL, rollout_first_episodes
 from .stats import mean_ci, proportion_ci
 
 
@@ -43,7 +43,7 @@ def leader_rollout(policy, *, episodes: int, seed: int, config: LeaderEnvConfig 
     check_memory({"the rollout (episodes x world.max_steps)": rollout_bytes(episodes, steps, LEADER_STEP_BYTES)},
                  device or "cpu", "this evaluation")
     env = make_leader_env(config, num_envs=episodes, device=device, seed=seed)
-    return rollout_first_episodes(env, policy, env.base_env.config.world.max_steps)
+    return rollout_first_episodes(env, policy, env.base_env.config.world.max_steps, progress=episodes > LONG_EVAL)
 
 
 def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None = None) -> dict[str, torch.Tensor]:
