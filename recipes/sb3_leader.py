@@ -129,6 +129,8 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     run_dir = args.run_dir or Path("runs") / f"sb3_leader_s{args.seed}"
+    if (run_dir / "config.json").exists():
+        raise SystemExit(f"error: --run-dir: {run_dir} already holds a run (config.json); pick another folder")
     run_dir.mkdir(parents=True, exist_ok=True)
     config = LeaderEnvConfig()
     write_json({"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},

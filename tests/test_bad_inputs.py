@@ -202,6 +202,7 @@ CLI = [
     ("sac_followers_per", "--set hidden=65536", "networks (hidden, one set per follower)"),
     ("sac_leader", "--set buffer_size=1000000000", "replay buffer (buffer_size)"),
     ("evaluate_leader", "--episodes 1000000", "this evaluation needs about"),
+    ("sb3_leader", "--run-dir {run}", "already holds a run (config.json); pick another folder"),
 ]
 
 
