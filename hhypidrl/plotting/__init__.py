@@ -12,3 +12,12 @@ def save_figure(fig, path, dpi: int = 120) -> Path:
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def log_error_axes(ax, xlabel: str, title: str) -> None:
+    """The AvgPosErr panel style shared by the sweep figures: log error axis, labels, grid."""
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("AvgPosErr [m]")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)

@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from . import save_figure  # noqa: E402
+from . import log_error_axes, save_figure  # noqa: E402
 
 FAMILY_COLORS = {"paper leader + limit": "tab:blue", "formation-aware": "tab:orange"}
 CONTROLLERS = {"ff_pd": ("FF + PD (intent)", "o", "-"), "hm_drl": ("HM-DRL (formation-aware residual)", "s", "--")}
@@ -110,11 +110,7 @@ def fig_accel_sweep(rows: list[dict], path, formations: list[str]) -> Path:
         if floors:
             ax.plot(*zip(*floors), "x", color="grey", ms=9, mew=2, ls="", label="certified floor (accel-aware leader)")
         ax.set_xticks(list(xs.values()), ["∞" if a is None else f"{a:g}" for a in xs])
-        ax.set_yscale("log")
-        ax.set_xlabel("followers' acceleration limit a_f [m/s²]")
-        ax.set_ylabel("AvgPosErr [m]")
-        ax.set_title(formation)
-        ax.grid(True, which="both", alpha=0.3)
+        log_error_axes(ax, "followers' acceleration limit a_f [m/s²]", formation)
     axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()
     return save_figure(fig, path, dpi=120)

@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from . import save_figure  # noqa: E402
+from . import log_error_axes, save_figure  # noqa: E402
 
 SWEEP_AXES = {"leader_delay": "leader message delay k [steps]", "leader_pos_noise": "leader pose noise σ [m]"}
 
@@ -33,11 +33,7 @@ def fig_link_sweep(rows: list[dict], path, formations: list[str]) -> Path:
                              if r["axis"] == axis and r["formation"] == formation and r["stack"] == stack)
                 if pts:
                     ax.plot(*zip(*pts), marker=markers[k % len(markers)], label=stack)
-            ax.set_yscale("log")
-            ax.set_xlabel(SWEEP_AXES[axis])
-            ax.set_ylabel("AvgPosErr [m]")
-            ax.set_title(formation)
-            ax.grid(True, which="both", alpha=0.3)
+            log_error_axes(ax, SWEEP_AXES[axis], formation)
     axes[0][-1].legend(fontsize=8, loc="best")
     fig.tight_layout()
     return save_figure(fig, path, dpi=120)
