@@ -35,24 +35,47 @@ def write_json(obj, path: str | os.PathLike) -> None:
 LOGGERS = ("csv", "tensorboard")
 
 
+def _tensorboard_logger(log_dir: Path, exp_name: str, purge_step: int | None):
+    """TorchRL's ``TensorboardLogger`` whose writer, on resume, tells TensorBoard to drop the events at and after
+    ``purge_step`` that the interrupted process wrote after its last checkpoint (``SummaryWriter(purge_step=...)``)."""
+    from torch.utils.tensorboard import SummaryWriter
+    from torchrl.record.loggers import TensorboardLogger
+
+    class PurgingTensorboardLogger(TensorboardLogger):
+        def _create_experiment(self) -> SummaryWriter:
+            return SummaryWriter(log_dir=os.path.join(self.log_dir, self.exp_name), purge_step=purge_step)
+
+    return PurgingTensorboardLogger(exp_name=exp_name, log_dir=str(log_dir))
+
+
+EPISODE_NAMESPACE = "episode/"
+
+
 class RunLogger:
     """A run's logger: TorchRL's ``CSVLogger`` writing ``run_dir/logs/scalars/<namespace>/<name>.csv`` (rows
     ``step,value``; the figures and resume read it) and, with ``kind="tensorboard"``, TorchRL's
-    ``TensorboardLogger`` in ``run_dir/logs/tensorboard`` fed the same scalars and the run's figures as images."""
+    ``TensorboardLogger`` fed the same scalars and the run's figures as images: ``run_dir/logs/tensorboard`` for
+    what is logged against frames (``train/``, ``eval/``, ``figures/``) and ``run_dir/logs/tensorboard/episodes``
+    for ``episode/`` (logged against the episode count). Two writers, because a resumed run (``resume_at``: the
+    checkpoint's ``{"frames": F, "episodes": E}``) purges each axis from its own step: TensorBoard then shows
+    every step once, as the truncated CSV logs do."""
 
-    def __init__(self, run_dir: str | os.PathLike, kind: str = "csv"):
+    def __init__(self, run_dir: str | os.PathLike, kind: str = "csv", resume_at: dict | None = None):
         if kind not in LOGGERS:
             raise ValueError(f"logger must be one of {LOGGERS}, got {kind!r}")
         self.csv = CSVLogger(exp_name="logs", log_dir=str(run_dir))
-        self.tensorboard = None
+        self.tensorboard = self.tensorboard_episodes = None
         if kind == "tensorboard":
-            from torchrl.record.loggers import TensorboardLogger
-            self.tensorboard = TensorboardLogger(exp_name="tensorboard", log_dir=str(Path(run_dir) / "logs"))
+            purge = (lambda axis: None) if resume_at is None else (lambda axis: int(resume_at[axis]) + 1)
+            logs = Path(run_dir) / "logs"
+            self.tensorboard = _tensorboard_logger(logs, "tensorboard", purge("frames"))
+            self.tensorboard_episodes = _tensorboard_logger(logs, "tensorboard/episodes", purge("episodes"))
 
     def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
         self.csv.log_scalar(name, value, step=step)
         if self.tensorboard is not None:
-            self.tensorboard.log_scalar(name, value, step=step)
+            writer = self.tensorboard_episodes if name.startswith(EPISODE_NAMESPACE) else self.tensorboard
+            writer.log_scalar(name, value, step=step)
 
     def log_image(self, name: str, png_path: str | os.PathLike, step: int | None = None) -> None:
         """A figure (a PNG, already in the run folder) as a TensorBoard image; nothing for CSV."""
@@ -62,13 +85,14 @@ class RunLogger:
             self.tensorboard.experiment.add_image(name, image, global_step=step, dataformats="HWC")
 
     def flush(self) -> None:
-        if self.tensorboard is not None:
-            self.tensorboard.experiment.flush()
+        for writer in (self.tensorboard, self.tensorboard_episodes):
+            if writer is not None:
+                writer.experiment.flush()
 
 
-def make_logger(run_dir: str | os.PathLike, kind: str = "csv") -> RunLogger:
-    """The run's :class:`RunLogger` (``kind``: one of :data:`LOGGERS`)."""
-    return RunLogger(run_dir, kind)
+def make_logger(run_dir: str | os.PathLike, kind: str = "csv", resume_at: dict | None = None) -> RunLogger:
+    """The run's :class:`RunLogger` (``kind``: one of :data:`LOGGERS`; ``resume_at``: see there)."""
+    return RunLogger(run_dir, kind, resume_at)
 
 
 def scalar_path(run_dir, name: str) -> Path:

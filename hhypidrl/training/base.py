@@ -7,11 +7,13 @@ A run folder holds ``config.json``, ``logs/`` (TorchRL ``CSVLogger``; with ``log
 TorchRL's ``TensorboardLogger``, the same scalars plus the figures as images), ``best.pt`` (the kept policy),
 ``evals.pt`` (per-evaluation summaries and trajectories, for the figures), ``figures/`` and the
 checkpoint. A checkpoint is one unit: generation ``g`` writes ``ckpt/<g>/state.pt`` (learner, counters,
-random states, evaluations) and ``ckpt/<g>/buffer.pt`` (the filled part of every replay buffer), then
+random states, evaluations, the episodes in flight) and ``ckpt/<g>/buffer.pt`` (the filled part of every replay buffer), then
 ``checkpoint.json`` (the generation, every file's SHA-256) last, by atomic rename: a kill at any moment
 leaves the previous generation whole, and resuming reads only what ``checkpoint.json`` names. The kept
 ``best.pt`` is part of the generation, so it can never be newer than the state it came from. The
-trainer holds an exclusive lock on ``.lock`` for its life: a second trainer on the folder is refused.
+trainer holds an exclusive lock on ``.lock`` for its life: a second trainer on the folder is refused. Resuming
+restores the collector's carrier, the env's generator and every process generator too, so a run killed anywhere and
+resumed is the same run, bit for bit on the same machine (``tests/test_resume_identical.py``).
 
 Budgets are frames, episodes or consecutive evaluations on target; ``max_minutes`` is a safety cap whose
 use is reported (the result then depends on the machine's speed). Non-finite losses or weights stop the
@@ -29,6 +31,7 @@ import fcntl
 import json
 import math
 import os
+import random
 import shutil
 import signal
 import sys
@@ -153,6 +156,16 @@ def trainer_state(run_dir) -> dict:
     return load_checkpoint(Path(run_dir) / record["files"]["state"], "trainer")
 
 
+def _cuda_rng(device: torch.device):
+    """The CUDA generators' states when training on a GPU (``None`` on CPU)."""
+    return torch.cuda.get_rng_state_all() if device.type == "cuda" else None
+
+
+def _base_env(env):
+    """The batched env under a transformed one (its generator draws the episodes)."""
+    return getattr(env, "base_env", env)
+
+
 def _finite(values) -> bool:
     return all(math.isfinite(float(v)) for v in values)
 
@@ -189,6 +202,7 @@ class OffPolicyTrainer(ABC):
             torch.set_num_threads(self.cfg.threads)
         torch.manual_seed(self.seed)
         np.random.seed(self.seed)        # TorchRL's prioritised sampler draws with numpy's global generator
+        random.seed(self.seed)           # unused by the loop today; seeded and checkpointed so nothing can leak in
         self.build_learner()
         self.frames = self.episodes = self.updates = self.generation = self.target_streak = 0
         self.wall = 0.0
@@ -198,6 +212,9 @@ class OffPolicyTrainer(ABC):
         self.evals: list[dict] = []
         self._best_pending: dict | None = None
         self._best_file: str | None = None
+        self._collector: Collector | None = None
+        self._resume_rng: dict | None = None
+        self._resume_rollout: dict | None = None
         if resume:
             try:
                 self._load(record)
@@ -207,7 +224,8 @@ class OffPolicyTrainer(ABC):
         else:
             write_json({"train": self.cfg.to_dict(), "env": self.env_cfg.to_dict(), "seed": self.seed,
                         "device": str(device), "command": " ".join(sys.argv)}, self.run_dir / "config.json")
-        self.logger = make_logger(self.run_dir, logger)
+        self.logger = make_logger(self.run_dir, logger,
+                                  {"frames": self.frames, "episodes": self.episodes} if resume else None)
 
     # ------------------------------------------------------------------ hooks
     @abstractmethod
@@ -284,6 +302,14 @@ class OffPolicyTrainer(ABC):
         """The replay buffers by name (saved and restored with every checkpoint)."""
         ...
 
+    def in_flight_state(self) -> dict:
+        """The trainer's own records of the episodes in flight (tensors), saved with every checkpoint so a resumed
+        run scores them as the uninterrupted one does; none by default."""
+        return {}
+
+    def load_in_flight_state(self, state: dict) -> None:
+        """Restore :meth:`in_flight_state`'s output (called after :meth:`make_env` on resume)."""
+
     def parameters(self):
         """Every learned tensor (checked for NaN/inf before each checkpoint)."""
         state = self.learner_state()
@@ -335,7 +361,10 @@ class OffPolicyTrainer(ABC):
                  "updates": self.updates, "wall": self.wall, "cpu": self.cpu, "best_score": self.best_score,
                  "evals": self.evals,
                  "target_streak": self.target_streak, "stopped_by": self.stopped_by,
-                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state()}
+                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
+                 "python_rng": random.getstate(), "cuda_rng": _cuda_rng(self.device)}
+        if self._collector is not None:
+            state["rollout"] = self._rollout_state(self._collector)
         save_checkpoint(state, self.run_dir / files["state"], "trainer")
         self._at("state")
         finished = self.stopped_by is not None
@@ -383,6 +412,40 @@ class OffPolicyTrainer(ABC):
             if old.name not in keep:
                 shutil.rmtree(old) if old.is_dir() else old.unlink()
 
+    def _rollout_state(self, collector: Collector) -> dict:
+        """What decides the next batches besides the learner and the buffers: the collector's carrier (the
+        in-flight episodes, as the env and its transforms left them), the env's generator (the next episodes'
+        starts and noise) and the trainer's :meth:`in_flight_state`."""
+        return {"carrier": collector._carrier.clone(), "env_rng": _base_env(collector.env).rng.get_state(),
+                "trainer": self.in_flight_state()}
+
+    def _restore_rollout(self, collector: Collector, saved: dict) -> None:
+        """Put the saved in-flight episodes into a fresh collector (same keys and shapes, or a clear error)."""
+        carrier, saved_carrier = collector._carrier, saved["carrier"]
+        missing = sorted(map(str, set(carrier.keys(True, True)) - set(saved_carrier.keys(True, True))))
+        if missing:
+            raise CheckpointError(f"{self.run_dir}: the checkpoint's in-flight episodes lack {missing}, which this "
+                                  "trainer's env holds: the run folder was written by another version; start a new run")
+        for key, value in saved_carrier.items(True, True):     # the last step's policy outputs too, as they were
+            old = carrier.get(key, None)
+            if old is not None and (value.shape != old.shape or value.dtype != old.dtype):
+                raise CheckpointError(f"{self.run_dir}: in-flight entry {key!r} is {tuple(value.shape)} "
+                                      f"{value.dtype}, this env's is {tuple(old.shape)} {old.dtype}")
+            carrier.set(key, value.to(carrier.device if old is None else old.device))
+        _base_env(collector.env).rng.set_state(saved["env_rng"])
+        self.load_in_flight_state(saved["trainer"])
+
+    @staticmethod
+    def _set_rng(saved: dict) -> None:
+        """Restore the process's generators (torch, NumPy, Python, CUDA) from a checkpoint."""
+        torch.set_rng_state(saved["torch_rng"])
+        np.random.set_state(saved["numpy_rng"])
+        if saved.get("python_rng") is not None:
+            version, internal, gauss = saved["python_rng"]
+            random.setstate((version, tuple(internal), gauss))
+        if saved.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(saved["cuda_rng"])
+
     def _load(self, record: dict) -> None:
         state = load_checkpoint(self.run_dir / record["files"]["state"], "trainer")
         self.load_learner_state(state["learner"])
@@ -391,8 +454,9 @@ class OffPolicyTrainer(ABC):
         self.cpu = state.get("cpu", 0.0)                 # checkpoints from before it was kept
         self.target_streak, self.stopped_by = state["target_streak"], state["stopped_by"]
         self.generation = record["generation"]
-        torch.set_rng_state(state["torch_rng"])
-        np.random.set_state(state["numpy_rng"])
+        self._resume_rng = {k: state.get(k) for k in ("torch_rng", "numpy_rng", "python_rng", "cuda_rng")}
+        self._resume_rollout = state.get("rollout")     # absent in checkpoints from before it was kept
+        self._set_rng(self._resume_rng)
         self._best_file = record["files"].get("best")
         if self._best_file:             # published as best.pt below: whole and of this trainer's kind
             verify_checkpoint(self.run_dir / self._best_file, self.best_kind)
@@ -546,6 +610,12 @@ class OffPolicyTrainer(ABC):
         collector = Collector(env, self.policy, frames_per_batch=c.frames_per_batch, total_frames=-1,
                               init_random_frames=max(0, c.init_random_frames - self.frames), device=self.device,
                               auto_register_policy_transforms=False, track_traj_ids=False)
+        if self._resume_rollout is not None:    # the same run: the episodes in flight at the checkpoint go on
+            self._restore_rollout(collector, self._resume_rollout)
+        if self._resume_rng is not None:        # after the collector's own reset, which draws from them
+            self._set_rng(self._resume_rng)
+        self._resume_rollout = self._resume_rng = None
+        self._collector = collector
         last_eval = self.frames if self.evals else -c.eval_every_frames
         bar = tqdm(total=c.max_frames or None, initial=self.frames, unit="frame", disable=not self.progress,
                    dynamic_ncols=True, desc=self.desc)
@@ -596,6 +666,7 @@ class OffPolicyTrainer(ABC):
                 if not budget_left:
                     break
         finally:
+            self._collector = None
             collector.shutdown()
             bar.close()
             self.logger.flush()

@@ -192,6 +192,15 @@ class FollowerTrainer(OffPolicyTrainer):
     def replay_buffers(self) -> dict:
         return {f"f{i}": rb for i, rb in enumerate(self.team.buffers)}
 
+    def in_flight_state(self) -> dict:
+        t = self.tracker
+        return {"pos": t.pos.cpu().clone(), "spacing": t.spacing.cpu().clone(), "reward": t.reward.cpu().clone(),
+                "t": t.t.cpu().clone()}
+
+    def load_in_flight_state(self, state: dict) -> None:
+        for name in ("pos", "spacing", "reward", "t"):
+            getattr(self.tracker, name).copy_(state[name])
+
     def postfix(self, summary: dict) -> dict:
         return {"pos_err": f"{summary['avg_pos_err']:.3f}", "ff+pd": f"{summary['ff_pd_avg_pos_err']:.3f}",
                 "success": f"{summary['success_rate']:.2f}", "upd": self.updates}
