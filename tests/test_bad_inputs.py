@@ -15,11 +15,19 @@ from hhypidrl.config import (ConfigError, ControlConfig, FollowerConfig, Formati
                              LeaderConfig, LeaderEnvConfig, LeaderSACConfig, WorldConfig)
 from hhypidrl.config.base import with_overrides
 from hhypidrl.config.follower_sac import FollowerSACConfig
-from hhypidrl.envs import AckermannNavEnv, make_formation_env
+from hhypidrl.envs import AckermannNavEnv, make_formation_env, make_leader_env
 from hhypidrl.follower_eval import evaluate
 from hhypidrl.leader_eval import evaluate_leader
 from hhypidrl.training.base import RunFolderBusy
 from hhypidrl.training.leader import LeaderTrainer
+
+A3_LEADER = SHIPPED_LEADER.parent / "leader_triangle_a3.pt"
+
+
+def load_leader_policy_env(path) -> dict:
+    from hhypidrl.agents.leader import load_leader_env_config
+    return load_leader_env_config(path).to_dict()
+
 
 TINY = ["max_frames=64", "eval_every_frames=64", "eval_episodes=2", "init_random_frames=32", "num_envs=4",
         "frames_per_batch=32", "hidden=16", "buffer_size=1000", "batch_size=16"]
@@ -250,6 +258,12 @@ API = [
     (lambda f: LeaderTrainer(f["new"] + "_s", seed=-1), ValueError, "seed must be in [0, 2**32 - 1], got -1"),
     (lambda f: AckermannNavEnv(FormationEnvConfig()), TypeError, "config must be a LeaderEnvConfig"),
     (lambda f: LeaderSACConfig(stop_success=1.5), ConfigError, "LeaderSACConfig.stop_success = 1.5 is outside"),
+    (lambda f: make_leader_env(num_envs=2).rollout(2, load_leader_policy(A3_LEADER)), ValueError,
+     "leader_triangle_a3.pt reads an observation of 15 values (feasibility.enabled = True, observe = True"),
+    (lambda f: make_formation_env(num_envs=2, leader_policy=load_leader_policy(A3_LEADER)).rollout(2), ValueError,
+     "this env gives 8: build the env with the policy's own config"),
+    (lambda f: make_leader_env(LeaderEnvConfig.from_dict(load_leader_policy_env(A3_LEADER)), num_envs=2).rollout(
+        2, load_leader_policy(SHIPPED_LEADER)), ValueError, "leader.pt reads an observation of 8 values"),
 ]
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 from ..checkpoints import CheckpointError, load_checkpoint
@@ -39,7 +40,27 @@ def load_leader_policy(path: str | Path | None = None, device=None) -> Probabili
     feasibility = LeaderEnvConfig.from_dict(state["env_config"]).feasibility
     actor = make_actor(leader_obs_dim(feasibility), LEADER_ACT_DIM, state["hidden"], device=device)
     actor.load_state_dict(state["actor"])
+    check_observation_width(actor, path if path is not None else SHIPPED_LEADER, feasibility)
     return actor.eval()
+
+
+def check_observation_width(actor: nn.Module, path, feasibility: FeasibilityConfig) -> None:
+    """Make ``actor`` refuse, in one line naming the file and the config it needs, an observation of another width
+    (a leader trained with ``feasibility.observe`` in an env without it, or the reverse), instead of a matrix-shape
+    error from inside the network. A forward pre-hook on the first layer: the weights and their keys are untouched."""
+    first = next(m for m in actor.modules() if isinstance(m, nn.Linear))
+    want = first.in_features
+
+    def check(module, args):
+        got = args[0].shape[-1]
+        if got != want:
+            raise ValueError(
+                f"the leader policy {path} reads an observation of {want} values (feasibility.enabled = "
+                f"{feasibility.enabled}, observe = {feasibility.observe}, follower_max_accel = "
+                f"{feasibility.follower_max_accel}), this env gives {got}: build the env with the policy's own config "
+                f"(hhypidrl.agents.leader.load_leader_env_config(path)), or pass the recipe's --formation / "
+                f"--follower-accel that it was trained for")
+    first.register_forward_pre_hook(check)
 
 
 def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:
