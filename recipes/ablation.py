@@ -1,13 +1,14 @@
 """Ablation and robustness study (paper Table 7; SPEC §8, §9) as a resumable sweep of Ray tasks.
 
     python recipes/ablation.py --study docs/results/ablation/study --out docs/results/ablation   # the full study (hours of CPU)
-    python recipes/ablation.py --seeds 1 --minutes-per-run 0.2 --episodes 20 --study runs/ablation_smoke
+    python recipes/ablation.py --seeds 1 --frames-per-run 2048 --episodes 20 --study runs/ablation_smoke
     python recipes/ablation.py --address auto                               # on a running Ray cluster
     python recipes/ablation.py --report-only                                # table and figure from finished runs
 
 For every formation (triangle, line) and condition (nominal, disturbed: hhypidrl.config.DISTURBANCE_PRESETS)
 it trains cases 1 RL only, 2 FF+RL, 3 PD+RL, 4 FF+PD+RL for each seed (FollowerTrainer, quick preset,
-``--minutes-per-run`` of training each), and tests every kept policy (``best.pt``) and the non-learning
+``--frames-per-run`` env frames of training each, ``--minutes-per-run`` only a safety cap whose use is
+reported), and tests every kept policy (``best.pt``) and the non-learning
 FF+PD and PD on ``--episodes`` episodes from seed ``--test-seed``. Each run is one Ray task in
 ``<study>/<run>/`` (``result.json`` when finished, ``train/`` the run folder): rerunning the command
 skips finished runs and resumes interrupted ones from their checkpoint. Writes ``ablation.json``
@@ -54,6 +55,9 @@ LEARNED = ("rl", "ff+rl", "pd+rl", "ff+pd+rl")
 # paper Table 7 (triangle, nominal, one run of 20 episodes): AvgPosErr [m], success, AvgDistErr [m]
 PAPER_TABLE7 = {"rl": (1.399, 0.90, 0.626), "ff+rl": (0.312, 1.00, 0.160), "pd+rl": (0.600, 0.95, 0.145),
                 "ff+pd+rl": (0.191, 1.00, 0.203)}
+# the budget of a learned run: what 10 minutes of one core gave the published study (74 880 - 118 848 frames, median
+# about 115 000), fixed in frames so that the study does not depend on the machine's speed
+FRAMES_PER_RUN = 115_200
 METRICS = (("avg_pos_err", "AvgPosErr [m]", 1.0), ("success_rate", "success [%]", 100.0),
            ("avg_dist_err", "AvgDistErr [m]", 1.0))
 
@@ -66,8 +70,10 @@ def parse_args(argv=None):
     p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=sorted(DISTURBANCE_PRESETS))
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--seeds", type=cli.int_in(1, 1000), default=3, help="training seeds 0..S-1 per learned case")
-    p.add_argument("--minutes-per-run", type=cli.float_in(0.01, 1e4), default=10.0,
-                   help="training wall budget per learned run")
+    p.add_argument("--frames-per-run", type=cli.int_in(1, 10**10), default=FRAMES_PER_RUN,
+                   help="training budget per learned run in env frames (the same result on a slow or busy machine)")
+    p.add_argument("--minutes-per-run", type=cli.float_in(0.0, 1e4), default=60.0,
+                   help="safety cap on a run's training wall time (0 = none); a run it stops is named in the report")
     p.add_argument("--set", nargs="*", action="extend", default=[], metavar="FIELD=VALUE", help="override FollowerSACConfig fields")
     p.add_argument("--episodes", type=cli.episodes_type, default=200, help="test episodes per run")
     p.add_argument("--test-seed", type=cli.seed_type, default=0)
@@ -80,7 +86,8 @@ def parse_args(argv=None):
 def study_runs(args) -> list[Run]:
     """The non-learning baselines once (first: they take seconds), then every learned case of every
     formation and condition for seed 0, then for seed 1, ..."""
-    train = {"max_minutes": args.minutes_per_run, "threads": 1, **parse_overrides(args.set)}
+    train = {"max_frames": args.frames_per_run, "max_minutes": args.minutes_per_run, "threads": 1,
+             **parse_overrides(args.set)}
     FOLLOWER_PRESETS["quick"].replace(**train)
     formations = [(f, {"formation": f}) for f in args.formations]
     conditions = [(c, {"condition": c}) for c in args.conditions]
@@ -113,7 +120,7 @@ def _train(env_cfg: FormationEnvConfig, params: dict, train_dir: Path, leader) -
         if resume:
             trainer.extend_budget(**{k: v for k, v in params["train"].items() if k in trainer.BUDGET_FIELDS})
         res = trainer.run()
-        write_json({k: res[k] for k in ("frames", "episodes", "updates", "wall_s", "best_score")}, marker)
+        write_json({k: res[k] for k in ("frames", "episodes", "updates", "wall_s", "best_score", "stopped_by")}, marker)
     try:                                              # JSON only: nothing in a study folder is unpickled
         trained = json.loads(marker.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -271,7 +278,9 @@ def main(argv=None) -> dict:
         results = {r.name: res for r in runs if (res := read_result(args.study / r.name)) is not None}
         failed, wall = {}, 0.0
     else:
-        print(f"study {args.study}: {len(runs)} runs ({args.seeds} seed(s), {args.minutes_per_run} min training each)")
+        cap = f", cap {args.minutes_per_run:g} min" if args.minutes_per_run else ""
+        print(f"study {args.study}: {len(runs)} runs ({args.seeds} seed(s), {args.frames_per_run} frames of training "
+              f"each{cap})")
         outcome = run_study(args.study, runs, train_and_test, address=args.address, num_cpus=args.num_cpus,
                             on_result=lambda name, res: print(f"done {name}: AvgPosErr {res['test']['avg_pos_err']:.3f} m, "
                                                               f"success {100 * res['test']['success_rate']:.1f} %",
@@ -282,9 +291,13 @@ def main(argv=None) -> dict:
             print(f"FAILED {name}:\n{err}", file=sys.stderr)
     rows = aggregate(results)
     table = markdown_table(rows, args)
+    capped = sorted(name for name, res in results.items() if res.get("train", {}).get("stopped_by") == "max_minutes")
+    if capped:
+        print(f"warning: the wall-time cap (--minutes-per-run) stopped {len(capped)} run(s) before their frame budget, "
+              f"so their results depend on this machine's speed: {', '.join(capped)}")
     report = {"command": "python recipes/ablation.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "runs_expected": len(runs), "runs_finished": len(results), "failed": sorted(failed),
-              "wall_s_this_call": wall, "rows": rows, "runs": results}
+              "stopped_by_wall_cap": capped, "wall_s_this_call": wall, "rows": rows, "runs": results}
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(report, out_dir / "ablation.json")
     (out_dir / "ablation.md").write_text(table)

@@ -15,7 +15,7 @@ def _recipe():
 def test_ablation_smoke_study_runs_and_resumes(tmp_path):
     abl = _recipe()
     argv = ["--study", str(tmp_path / "study"), "--formations", "triangle", "--conditions", "disturbed",
-            "--cases", "ff+pd+rl", "ff+pd", "--seeds", "1", "--minutes-per-run", "0.02", "--episodes", "4",
+            "--cases", "ff+pd+rl", "ff+pd", "--seeds", "1", "--frames-per-run", "96", "--episodes", "4",
             "--num-cpus", "1", "--set", "num_envs=4", "frames_per_batch=8", "batch_size=8", "hidden=16",
             "eval_episodes=2"]
     report = abl.main(argv)
@@ -24,6 +24,8 @@ def test_ablation_smoke_study_runs_and_resumes(tmp_path):
     assert (run / "train" / "best.pt").exists() and (run / "train" / "trained.json").exists()
     res = json.loads((run / "result.json").read_text())
     assert res["test"]["episodes"] == 4 and res["train"]["updates"] > 0
+    assert res["train"]["frames"] == 96 and res["train"]["stopped_by"] == "max_frames"     # a frame budget
+    assert report["stopped_by_wall_cap"] == []
     assert [r["case"] for r in report["rows"]] == ["ff+pd+rl", "ff+pd"]
     table = (tmp_path / "study" / "ablation.md").read_text()
     assert "FF + PD + RL" in table and (tmp_path / "study" / "ablation.png").exists()
