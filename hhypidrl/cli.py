@@ -143,6 +143,16 @@ figure_file = output_file(".png", ".pdf", ".svg")
 seed_type = int_in(0, SEED_MAX)
 episodes_type = int_in(1, 1_000_000)
 threads_type = int_in(1, 256)
+def formation_type(text: str):
+    """``--formation``: a name, a JSON object of ``FormationConfig`` fields, or a JSON file holding one
+    (``FormationConfig.from_arg``), checked at parse time: a bad value is one argparse line."""
+    from .config import FormationConfig
+    try:
+        return FormationConfig.from_arg(text)
+    except (ConfigError, OSError, UnicodeDecodeError) as err:
+        raise argparse.ArgumentTypeError(str(err).splitlines()[0]) from None
+
+
 follower_accel_type = float_in(0.0, 1000.0, lo_open=True)
 FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13; default: none, the paper's instant "
                        "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")

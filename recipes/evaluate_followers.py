@@ -6,6 +6,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware   # intent FF
     python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
     python recipes/evaluate_followers.py --controller hm-drl --formation triangle --leader formation-aware --follower-accel 3
+    python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}' --leader formation-aware --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -21,7 +22,8 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import link_tag
-from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_feasibility,
+                                   make_leader_policy)
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
@@ -48,22 +50,35 @@ def load_residual_policy(path: Path | None, formation: str, leader: str, device,
     return load_follower_policy(path, device=device)
 
 
-def feasibility_from_args(args) -> FeasibilityConfig:
-    """``--kappa``: the limit for this formation and follower speed limit (keeping a leader checkpoint's
-    ``observe``); without it, the limit the trained leader (``--leader-checkpoint``, or the formation-aware leader
-    shipped for ``--formation``) was trained with, else none."""
-    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation, args.follower_accel)
+def resolve_leader(args) -> tuple[Path | None, FeasibilityConfig]:
+    """The leader file and the limit it drives under. ``--leader formation-aware`` without ``--leader-checkpoint``
+    takes the leader shipped for ``--formation``, or for a formation without one (explicit offsets, or a name with
+    none shipped) the triangle's under that formation's own limit, said in one line; else the limit the trained
+    leader was trained with (none for the paper leader and the scripted ones)."""
+    if args.leader == "formation-aware" and args.leader_checkpoint is None:
+        path, trained, note = formation_aware_leader_for(args.formation, args.follower_accel)
+        if note:
+            print(note)
+        return path, trained
+    return args.leader_checkpoint, leader_feasibility(args.leader, args.leader_checkpoint, args.formation.name,
+                                                      args.follower_accel)
+
+
+def feasibility_from_args(args, trained: FeasibilityConfig) -> FeasibilityConfig:
+    """``--kappa``: the limit for this formation and follower speed limit (keeping the leader's ``observe``);
+    without it, ``trained`` (:func:`resolve_leader`)."""
     if args.kappa is None:
         return trained
     return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.max_speed,
-                             formation=FormationConfig(name=args.formation), gives_way=args.gives_way,
-                             observe=trained.observe)
+                             formation=args.formation, gives_way=args.gives_way, observe=trained.observe)
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controller", choices=sorted(CONTROLLERS), default="ff+pd")
-    p.add_argument("--formation", default="triangle", help="named formation (triangle, line, square, ...)")
+    p.add_argument("--formation", type=cli.formation_type, default=FormationConfig(),
+                   help="a named formation (triangle, line, square, ...), a JSON object of FormationConfig fields "
+                        "('{\"offsets\": [[X1, Y1], ...]}') or the path of a JSON file holding one")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--leader", choices=LEADER_KINDS, default="shipped",
@@ -119,19 +134,21 @@ def main(argv=None) -> dict:
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
         feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"),
         **cli.link_fields(args, disturbance_preset(args.disturbance))))
+    label = formation_label(args.formation)
     policy = None
     if args.controller == "hm-drl":
-        policy = load_residual_policy(args.followers, args.formation, args.leader, args.device, args.disturbance,
+        policy = load_residual_policy(args.followers, label, args.leader, args.device, args.disturbance,
                                       args.follower_accel, link_tag(control))
         control = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback
-    config = FormationEnvConfig(formation=FormationConfig(name=args.formation), control=control,
+    leader_path, trained = resolve_leader(args)
+    config = FormationEnvConfig(formation=args.formation, control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,
                                                         max_accel=args.follower_accel or 0.0),
-                                feasibility=feasibility_from_args(args),
+                                feasibility=feasibility_from_args(args, trained),
                                 disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := residual_mismatch(policy.env_config, config)):
         raise SystemExit(f"error: {why}")
-    leader = make_leader_policy(args.leader, args.leader_checkpoint, args.device, formation=args.formation,
+    leader = make_leader_policy(args.leader, leader_path, args.device, formation=label,
                                 follower_accel=args.follower_accel)
     t0 = time.perf_counter()
     if args.paired:
@@ -144,11 +161,11 @@ def main(argv=None) -> dict:
         summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device,
                                                               leader_policy=leader),
                                  args.episodes, policy=policy, seed=args.seed)
-    summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=args.formation,
+    summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=label,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
                    follower_accel=args.follower_accel)
     limit = f" / a_f = {args.follower_accel:g} m/s^2, {control.feedback} feedback" if args.follower_accel else ""
-    print(f"{args.controller} / {args.formation} / leader={args.leader} / {args.disturbance}{limit}: "
+    print(f"{args.controller} / {label} / leader={args.leader} / {args.disturbance}{limit}: "
           f"{summary['episodes']} episodes, seed {args.seed}")
     print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")
     print(f"  AvgDistErr {summary['avg_dist_err']:.3f} +- {summary['avg_dist_err_ci95']:.3f} m")
@@ -166,8 +183,8 @@ def main(argv=None) -> dict:
     out = args.out or (args.json.parent if args.json else None)
     if out is not None and not args.no_figures:
         from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
-        stem = f"{args.controller}_{args.formation}".replace("+", "")
-        title = f"{args.controller}, {args.formation}, leader={args.leader}"
+        stem = f"{args.controller}_{label}".replace("+", "")
+        title = f"{args.controller}, {label}, leader={args.leader}"
         summary["figure"] = str(fig_formation_trajectory(traj, Path(out) / f"{stem}.png", title=title))
         summary["animation"] = str(animate_formation(traj, Path(out) / f"{stem}.gif", title=title))
     if args.json:

@@ -70,9 +70,26 @@ def test_evaluate_followers_runs_the_formation_leader_under_its_limit(assets):
         feas = out["config"]["feasibility"]
         assert feas["enabled"] and feas["kappa"] == kappa and feas["formation"]["name"] == formation
         assert feas["observe"] and out["leader"] == "formation-aware"
-    with pytest.raises(CheckpointError, match="formation 'square'"):
-        evaluate_followers.main(["--leader", "formation-aware", "--formation", "square", "--episodes", "2",
-                                 "--no-figures"])
+
+
+CUSTOM = '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}'
+
+
+@pytest.mark.parametrize("formation, label, offsets", [
+    ("square", "square", ()), (CUSTOM, "custom", ((-2.0, 2.0), (-2.0, -2.0), (-4.0, 0.0)))])
+def test_evaluate_followers_takes_any_formation_behind_the_triangles_leader(assets, capsys, formation, label,
+                                                                            offsets):
+    """A formation with no shipped leader (a name without one, or the JSON form of ``FormationConfig.from_arg``):
+    the triangle's leader under that formation's own limit, said in one line; the JSON keeps its keys."""
+    out = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", formation,
+                                              "--episodes", "2", "--no-figures", "--paired"])
+    said = [line for line in capsys.readouterr().out.splitlines() if line.startswith("no formation-aware leader")]
+    assert len(said) == 1 and "leader_triangle.pt" in said[0] and "own limit" in said[0]
+    feas = out["config"]["feasibility"]
+    assert feas["enabled"] and feas["kappa"] == KAPPA["triangle"] and feas["observe"]       # the leader's margin
+    assert feas["formation"] == out["config"]["formation"]                                  # this formation's slots
+    assert out["config"]["formation"]["offsets"] == offsets and out["formation"] == label
+    assert {"avg_pos_err", "success_rate", "paired_vs_ff_pd", "ff_pd"} <= set(out)
 
 
 def test_evaluate_leader_leader_and_formation_flags(assets):

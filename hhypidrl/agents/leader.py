@@ -7,7 +7,7 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 from ..checkpoints import CheckpointError, load_checkpoint
-from ..config import FeasibilityConfig, LeaderEnvConfig
+from ..config import FeasibilityConfig, FormationConfig, LeaderEnvConfig
 from ..observations import leader_obs_dim
 from .sac import make_actor
 
@@ -90,6 +90,30 @@ def formation_aware_leader_path(formation: str, follower_accel: float | None = N
                               f"{', '.join(have) or 'none'}); train one with recipes/sac_leader.py {flags} "
                               "--observe-limit and pass its best.pt as the leader checkpoint")
     return path
+
+
+def formation_label(formation: FormationConfig) -> str:
+    """A formation's name for files and tables: its ``name``, or ``custom`` when explicit ``offsets`` override it."""
+    return "custom" if formation.offsets else formation.name
+
+
+def formation_aware_leader_for(formation: FormationConfig, follower_accel: float | None = None
+                               ) -> tuple[Path, FeasibilityConfig, str | None]:
+    """The formation-aware leader to drive ``formation``: ``(policy file, the limit the env must apply, note)``.
+
+    A named formation with a shipped leader gets it, with the limit it was trained under (``note`` is ``None``). Any
+    other formation (explicit offsets, or a name with no leader shipped) gets the triangle's leader under this
+    formation's *own* limit: the leader observes its feasible steering interval, so it drives the slots it is given;
+    ``note`` says so in one line."""
+    if not formation.offsets and (ASSETS / f"leader_{formation.name}{accel_tag(follower_accel)}.pt").exists():
+        path = formation_aware_leader_path(formation.name, follower_accel)
+        return path, load_leader_env_config(path).feasibility, None
+    path = formation_aware_leader_path("triangle", follower_accel)
+    trained = load_leader_env_config(path).feasibility
+    what = "this formation" if formation.offsets else f"formation {formation.name!r}"
+    note = (f"no formation-aware leader is shipped for {what}: driving with the triangle's ({path.name}) under "
+            f"{what}'s own limit (kappa {trained.kappa:g}, v_f,max {trained.follower_max_speed:g} m/s)")
+    return path, trained.replace(formation=formation), note
 
 
 def leader_checkpoint_path(kind: str, checkpoint: str | Path | None = None, formation: str | None = None,
