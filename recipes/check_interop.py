@@ -17,6 +17,7 @@ import warnings
 import gymnasium as gym
 from gymnasium.utils.env_checker import check_env
 
+from hhypidrl import cli
 from hhypidrl.gym import FORMATION_ID, LEADER_NAV_ID
 
 
@@ -41,7 +42,7 @@ def run_check(name: str, fn) -> bool:
 
 def main(argv=None) -> bool:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cycles", type=int, default=1000, help="PettingZoo test cycles")
+    p.add_argument("--cycles", type=cli.int_in(1, 10 ** 6), default=1000, help="PettingZoo test cycles")
     args = p.parse_args(argv)
     from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 

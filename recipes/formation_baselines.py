@@ -16,11 +16,13 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.agents.leader import LEADER_KINDS, leader_checkpoint_path, leader_feasibility, make_leader_policy
 from hhypidrl.config import FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
 from hhypidrl.follower_eval import controller_config, evaluate
 
+FORMATIONS = FormationConfig.__dataclass_fields__["name"].metadata["choices"]
+CONTROLLERS = ("ff+pd", "pd", "ff")   # no learning: hm-drl needs a residual (recipes/evaluate_followers.py runs it)
 
 
 def main(argv=None) -> list[dict]:
@@ -29,11 +31,15 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit", "pursuit-slow"], choices=LEADER_KINDS,
                    help="formation-aware: the leader shipped for each formation, under the limit it was trained with")
-    p.add_argument("--formations", nargs="+", default=["triangle", "line"])
-    p.add_argument("--controllers", nargs="+", default=["ff+pd", "pd", "ff"])
+    p.add_argument("--formations", nargs="+", default=["triangle", "line"], choices=FORMATIONS)
+    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS,
+                   help="the no-learning controllers (hm-drl and its residual: recipes/evaluate_followers.py)")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
+    for leader_kind in args.leaders:             # a formation with no shipped leader: refused now, not after hours
+        for formation in args.formations:
+            leader_checkpoint_path(leader_kind, formation=formation)
     torch.set_num_threads(args.threads)
     rows, t_all = [], time.perf_counter()
     for leader_kind in args.leaders:

@@ -19,10 +19,14 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import make_leader_policy
+from hhypidrl.agents.leader import LEADER_KINDS, make_leader_policy
 from hhypidrl.config import ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import FormationEnv
 from hhypidrl.follower_eval import controller_config, evaluate
+
+FORMATIONS = FormationConfig.__dataclass_fields__["name"].metadata["choices"]
+kappa_type = cli.float_in(0.0, 1.0, lo_open=True)             # FeasibilityConfig.kappa
+spawn_radius_type = cli.float_in(0.0, 1e6)                     # FollowerConfig.spawn_radius
 
 KEYS = ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "avg_dist_err_ci95", "success_rate",
         "success_rate_ci95_low", "success_rate_ci95_high", "reached_rate", "collided_rate", "steps", "steps_ci95")
@@ -68,25 +72,29 @@ def markdown(rows: list[dict], sweep: list[dict], command: str, wall: float, epi
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit"])
-    p.add_argument("--formations", nargs="+", default=["triangle", "line"])
-    p.add_argument("--kappa", type=float, default=0.9)
+    p.add_argument("--episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--leaders", nargs="+", default=["shipped", "pursuit"], choices=LEADER_KINDS)
+    p.add_argument("--formations", nargs="+", default=["triangle", "line"], choices=FORMATIONS)
+    p.add_argument("--kappa", type=kappa_type, default=0.9, help="the leader's feasibility margin, in (0, 1]")
     p.add_argument("--gives-way", nargs="+", default=["speed", "steering"], choices=("speed", "steering"))
-    p.add_argument("--sweep", type=float, nargs="*", default=[0.6, 0.7, 0.8, 1.0],
+    p.add_argument("--sweep", type=kappa_type, nargs="*", default=[0.6, 0.7, 0.8, 1.0],
                    help="further kappa values, FF + PD with both feed-forwards, the first --gives-way")
-    p.add_argument("--pursuit-floor", type=float, default=None,
+    p.add_argument("--pursuit-floor", type=cli.float_in(0.0, 1.0), default=None,
                    help="PursuitLeader(turn_slowdown_floor=...) for the 'pursuit' leader (default: none)")
     p.add_argument("--ff-sources", nargs="+", default=["backward", "intent"], choices=("backward", "intent"))
     p.add_argument("--sweep-only", action="store_true", help="only the kappa sweep (--sweep holds every kappa)")
-    p.add_argument("--spawn-radius", type=float, default=FollowerConfig().spawn_radius,
+    p.add_argument("--spawn-radius", type=spawn_radius_type, default=FollowerConfig().spawn_radius,
                    help="followers spawn within this distance of their slots [m] (0: on them)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("error: --episodes must be >= 1")
+    if "formation-aware" in args.leaders:
+        p.error("argument --leaders: 'formation-aware' is not run here: that leader drives under the limit it was "
+                "trained with, and this table sets the leader's limit itself (--kappa, --gives-way, --sweep); "
+                "recipes/formation_baselines.py --leaders formation-aware runs it")
+    if args.pursuit_floor is not None and "pursuit" not in args.leaders:
+        p.error("argument --pursuit-floor: acts on the 'pursuit' leader only; add it to --leaders")
     torch.set_num_threads(args.threads)
     t_all = time.perf_counter()
     rows, sweep = [], []
@@ -116,4 +124,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)                    # a bad input is one "error:" line, exit code 2

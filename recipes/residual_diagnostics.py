@@ -34,16 +34,89 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from hhypidrl import cli
 from hhypidrl.agents.followers import FollowerTeam, load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import FormationConfig, FormationEnvConfig
+from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig, LeaderEnvConfig
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
-from hhypidrl.follower_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
+from hhypidrl.follower_eval import DampingResidual, ZeroResidual, evaluate, paired_difference, residual_mismatch
+from hhypidrl.formations import formation_offsets
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
 from hhypidrl.training.base import committed_checkpoint, trainer_state
 
 VALIDATION = (100, 12345)
 PROBE = (100, 7)
+GAIN_MAX = 1e6          # ControlConfig's bound on kp and kd (and --damping's on c)
+
+
+def pair_type(first: str, second: str):
+    """An argparse ``type`` for ``FIRST:SECOND``: two finite numbers in ``[0, GAIN_MAX]`` (ControlConfig's range of
+    K_p and K_d; a linear residual's k and c add to and take from them), as a ``(float, float)``."""
+    number = cli.float_in(0.0, GAIN_MAX)
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(":")
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"expected {first}:{second}, two numbers, got {text!r}")
+        values = []
+        for name, part in zip((first, second), parts):
+            try:
+                values.append(number(part))
+            except argparse.ArgumentTypeError as err:
+                raise argparse.ArgumentTypeError(f"{first}:{second} {text!r}: {name} {err}") from None
+        return tuple(values)
+    parse.__name__ = f"{first}:{second} pair"
+    return parse
+
+
+def existing_file(text: str) -> Path:
+    """An argparse ``type``: a path that exists (what it holds is checked by its loader, which names it: a run
+    folder, say, is told to pass its best.pt)."""
+    path = Path(text)
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty; give a file")
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{text!r} does not exist")
+    return path
+
+
+def check_critic_run(path: Path) -> None:
+    """Refuse, in one line naming ``path``, a ``--critic`` folder that is not a checkpointed follower training run of
+    3 followers (recipes/sac_followers_per.py; part 2 probes the triangle)."""
+    what = "give a follower training run folder of recipes/sac_followers_per.py"
+    if not path.is_dir():
+        why = ("is a file, not a run folder" if path.exists()
+               else "does not exist, so is not a run folder (no config.json)")
+        raise ConfigError(f"--critic {path}: {why}; {what}")
+    config = path / "config.json"
+    if not config.is_file():
+        raise ConfigError(f"--critic {path}: not a run folder (no config.json); {what}")
+    try:
+        saved = json.loads(config.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as err:
+        raise ConfigError(f"--critic {path}: its config.json is not readable JSON ({err}); {what}") from None
+    if not (isinstance(saved, dict) and isinstance(saved.get("train"), dict) and isinstance(saved.get("env"), dict)):
+        kind = "a Stable-Baselines3 run (recipes/sb3_leader.py)" if isinstance(saved, dict) and "args" in saved \
+            else "not a training run's config.json"
+        raise ConfigError(f"--critic {path}: its config.json is {kind}; {what}")
+    try:
+        env = FormationEnvConfig.from_dict(saved["env"])
+        FollowerSACConfig.from_dict(saved["train"])
+    except (ConfigError, TypeError, ValueError):
+        try:
+            LeaderEnvConfig.from_dict(saved["env"])
+            kind = "a leader training run (recipes/sac_leader.py)"
+        except (ConfigError, TypeError, ValueError):
+            kind = "not a follower training run this version reads"
+        raise ConfigError(f"--critic {path}: is {kind}; {what}") from None
+    followers = len(formation_offsets(env.formation, env.follower))
+    if followers != 3:
+        raise ConfigError(f"--critic {path}: its run trained {followers} followers (formation "
+                          f"{env.formation.name if not env.formation.offsets else 'custom'}); part 2 probes the "
+                          "triangle's 3 followers")
+    if not (path / "checkpoint.json").exists() and not (path / "last.pt").exists():
+        raise ConfigError(f"--critic {path}: holds no checkpoint yet (the run stopped before its first evaluation); "
+                          "train it further first")
+    committed_checkpoint(path)                   # every file it names, checked against its SHA-256
 
 
 def _cfg(formation: str, **control) -> FormationEnvConfig:
@@ -51,28 +124,25 @@ def _cfg(formation: str, **control) -> FormationEnvConfig:
     return cfg.replace(control=cfg.control.replace(**control)) if control else cfg
 
 
-def controllers(args) -> list[tuple[str, dict, object]]:
-    """(label, ControlConfig overrides, policy) for every row of part 1."""
+def controllers(args, learned=None) -> list[tuple[str, dict, object]]:
+    """(label, ControlConfig overrides, policy) for every row of part 1 (``learned``: the loaded ``--followers``)."""
     rows = [("FF + PD", {"use_rl": False}, None)]
-    if args.followers is not None and args.followers.exists():
-        policy = load_follower_policy(args.followers)
-        rows.append((f"FF + PD + learned residual ({args.followers.name})", policy.residual_fields(), policy))
+    if learned is not None:
+        rows.append((f"FF + PD + learned residual ({args.followers.name})", learned.residual_fields(), learned))
     rows += [(f"FF + PD + damping residual c = {c:g}", {}, DampingResidual(c)) for c in args.damping]
-    for pair in args.linear:
-        k, c = (float(x) for x in pair.split(":"))
+    for k, c in args.linear:
         rows.append((f"FF + PD + linear residual k = {k:g}, c = {c:g}", {}, DampingResidual(c, k=k)))
-    for pair in args.gains:
-        kp, kd = (float(x) for x in pair.split(":"))
+    for kp, kd in args.gains:
         rows.append((f"FF + PD, K_p = {kp:g}, K_d = {kd:g}", {"use_rl": False, "kp": kp, "kd": kd}, None))
     return rows
 
 
-def part1(args, leader) -> list[dict]:
+def part1(args, leader, learned=None) -> list[dict]:
     """Every controller on both episode sets, with its paired difference to FF + PD on the test episodes."""
     out = []
     for formation in ("triangle", "line"):
         base = None
-        for label, control, policy in controllers(args):
+        for label, control, policy in controllers(args, learned):
             cfg = _cfg(formation, **control)
             row = {"formation": formation, "controller": label}
             for tag, (n, seed) in (("test", (args.episodes, args.seed)), ("validation", VALIDATION)):
@@ -189,24 +259,32 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--damping", type=cli.float_in(0.0, 1e6), nargs="+", default=[1.0, 0.5], help="c of the damping residual rows")
-    p.add_argument("--linear", nargs="*", default=["5:1.5"], metavar="K:C",
+    p.add_argument("--linear", type=pair_type("K", "C"), nargs="*", default=[(5.0, 1.5)], metavar="K:C",
                    help="rows with the residual a = clip(k e - c e_dot): K_p + k, K_d - c within its authority")
-    p.add_argument("--gains", nargs="*", default=["5:0.5", "7.5:1.5", "7.5:0.5", "10:0"], metavar="KP:KD")
+    p.add_argument("--gains", type=pair_type("KP", "KD"), nargs="*",
+                   default=[(5.0, 0.5), (7.5, 1.5), (7.5, 0.5), (10.0, 0.0)], metavar="KP:KD")
     p.add_argument("--critic", type=Path, nargs="*", default=[],
-                   help="follower run folders whose checkpointed critics to probe")
-    p.add_argument("--followers", type=Path, default=shipped_followers_path(),
+                   help="follower run folders (recipes/sac_followers_per.py, triangle) whose checkpointed critics "
+                        "to probe")
+    p.add_argument("--followers", type=existing_file, default=None,
                    help="a learned residual to test beside the others (default: the shipped one, if any)")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    if args.followers is None and shipped_followers_path().exists():
+        args.followers = shipped_followers_path()
     for path in args.critic:                     # refuse a bad run folder now, not after minutes of evaluation
-        committed_checkpoint(path)
+        check_critic_run(path)
+    learned = None if args.followers is None else load_follower_policy(args.followers)
+    for formation in ("triangle", "line") if learned is not None else ():
+        if why := residual_mismatch(learned.env_config, _cfg(formation)):
+            raise ConfigError(f"--followers {args.followers}: {why}")
+    torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     leader = load_leader_policy()
     report = {"command": "python recipes/residual_diagnostics.py " + " ".join(sys.argv[1:] if argv is None else argv),
               "episodes": args.episodes, "seed": args.seed, "threads": args.threads,
-              "controllers": part1(args, leader)}
+              "controllers": part1(args, leader, learned)}
     ro0, valid0 = probe_rollout(leader, None)
     ro1, valid1 = probe_rollout(leader, DampingResidual(args.damping[0]))
     report["returns"] = {"FF + PD": returns(ro0, valid0),

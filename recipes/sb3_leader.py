@@ -44,41 +44,69 @@ from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
 
 
+def ent_coef_type(text: str):
+    """``--ent-coef``: ``auto``, ``auto_<init>`` (learned, from a positive finite ``init``) or a fixed positive finite
+    value, checked at parse time (SB3 itself reads ``auto<anything>`` as ``auto`` and fails on the rest only when the
+    model is built, after the run folder is written)."""
+    number = cli.float_in(0.0, 1e6, lo_open=True)
+    if text == "auto":
+        return text
+    if text.startswith("auto_"):
+        try:
+            number(text[len("auto_"):])
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"must be 'auto', 'auto_<init>' with init a finite number in "
+                                             f"(0.0, 1000000.0], or such a number, got {text!r}") from None
+        return text
+    try:
+        return number(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'auto', 'auto_<init>' or a finite number in (0.0, 1000000.0], "
+                                         f"got {text!r}") from None
+
+
+ent_coef_type.__name__ = "entropy coefficient"
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--timesteps", type=int, default=60_000, help="env timesteps of training (all copies together)")
-    p.add_argument("--n-envs", type=int, default=8, help="gymnasium.make copies in SB3's DummyVecEnv")
-    p.add_argument("--learning-rate", type=float, default=1e-3)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--buffer-size", type=int, default=300_000)
-    p.add_argument("--learning-starts", type=int, default=2048, help="uniform-random timesteps before learning")
-    p.add_argument("--train-freq", type=int, default=1, help="vec-env steps between gradient phases")
-    p.add_argument("--gradient-steps", type=int, default=1, help="gradient steps per phase")
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--tau", type=float, default=0.005)
-    p.add_argument("--ent-coef", default="auto", help="'auto', 'auto_<init>' or a fixed value")
-    p.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
-    p.add_argument("--eval-every", type=int, default=8192, help="validation period [timesteps] (0 = only at the end)")
-    p.add_argument("--eval-episodes", type=int, default=200)
-    p.add_argument("--eval-seed", type=int, default=12345)
-    p.add_argument("--test-episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--timesteps", type=cli.int_in(1, 10 ** 9), default=60_000,
+                   help="env timesteps of training (all copies together)")
+    p.add_argument("--n-envs", type=cli.int_in(1, 1024), default=8, help="gymnasium.make copies in SB3's DummyVecEnv")
+    p.add_argument("--learning-rate", type=cli.float_in(0.0, 1.0, lo_open=True), default=1e-3)
+    p.add_argument("--batch-size", type=cli.int_in(1, 10 ** 6), default=256, help="at most --buffer-size")
+    p.add_argument("--buffer-size", type=cli.int_in(1, 10 ** 7), default=300_000)
+    p.add_argument("--learning-starts", type=cli.int_in(0, 10 ** 9), default=2048,
+                   help="uniform-random timesteps before learning")
+    p.add_argument("--train-freq", type=cli.int_in(1, 10 ** 6), default=1, help="vec-env steps between gradient phases")
+    p.add_argument("--gradient-steps", type=cli.int_in(1, 10 ** 4), default=1, help="gradient steps per phase")
+    p.add_argument("--gamma", type=cli.float_in(0.0, 1.0, lo_open=True), default=0.99)
+    p.add_argument("--tau", type=cli.float_in(0.0, 1.0, lo_open=True), default=0.005)
+    p.add_argument("--ent-coef", type=ent_coef_type, default="auto",
+                   help="'auto', 'auto_<init>' (learned from init > 0) or a fixed value > 0")
+    p.add_argument("--net-arch", type=cli.int_in(1, 4096), nargs="+", default=[256, 256],
+                   help="hidden layer widths")
+    p.add_argument("--eval-every", type=cli.int_in(0, 10 ** 9), default=8192,
+                   help="validation period [timesteps] (0 = only at the end)")
+    p.add_argument("--eval-episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--eval-seed", type=cli.seed_type, default=12345)
+    p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
+    p.add_argument("--seed", type=cli.seed_type, default=0)
+    p.add_argument("--threads", type=cli.threads_type, default=1, help="torch threads")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
     p.add_argument("--run-dir", type=cli.output_dir, default=None, help="default runs/sb3_leader_s<seed>")
     p.add_argument("--json", type=cli.json_file, default=None, help="also write the test summary here")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    for name in ("timesteps", "n_envs", "batch_size", "buffer_size", "train_freq", "gradient_steps",
-                 "eval_episodes", "test_episodes", "threads"):
-        if getattr(args, name) < 1:
-            raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
+    if args.batch_size > args.buffer_size:       # SB3 would sample the same few transitions over and over
+        p.error(f"argument --batch-size: {args.batch_size} is larger than --buffer-size {args.buffer_size}")
     return args
 
 
-def ent_coef(value: str):
-    return value if value.startswith("auto") else float(value)
+def ent_coef(value):
+    """SB3's ``ent_coef`` of a parsed ``--ent-coef`` (a string ``auto...`` or a number)."""
+    return value if isinstance(value, str) else float(value)
 
 
 class ValidationCallback(BaseCallback):

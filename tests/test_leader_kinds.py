@@ -82,7 +82,8 @@ def test_evaluate_followers_takes_any_formation_behind_the_triangles_leader(asse
     """A formation with no shipped leader (a name without one, or the JSON form of ``FormationConfig.from_arg``):
     the triangle's leader under that formation's own limit, said in one line; the JSON keeps its keys."""
     out = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", formation,
-                                              "--episodes", "2", "--no-figures", "--paired"])
+                                              "--episodes", "2", "--no-figures", "--paired",
+                                              "--controller", "pd"])
     said = [line for line in capsys.readouterr().out.splitlines() if line.startswith("no formation-aware leader")]
     assert len(said) == 1 and "leader_triangle.pt" in said[0] and "own limit" in said[0]
     feas = out["config"]["feasibility"]
