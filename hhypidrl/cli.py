@@ -138,6 +138,18 @@ def output_dir(text: str) -> Path:
 
 
 output_dir.__name__ = "folder"
+
+
+def input_path(text: str) -> Path:
+    """An argparse ``type`` for a file a recipe reads (``--checkpoint``, ``--followers``): not empty (``""`` is
+    the current folder, which would be refused later without naming the flag). Whether it exists and what it holds
+    is checked by its loader, which names the file."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty; give a file")
+    return Path(text)
+
+
+input_path.__name__ = "file"
 json_file = output_file(".json")
 figure_file = output_file(".png", ".pdf", ".svg")
 seed_type = int_in(0, SEED_MAX)

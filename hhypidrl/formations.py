@@ -63,13 +63,14 @@ def validate_offsets(offsets, follower: FollowerConfig | None = None) -> torch.T
     if bad.numel():
         i = int(bad[0])
         raise FormationError(f"formation slot {i} {r[i].tolist()} is {float(to_leader[i]):.3f} m from the leader, "
-                             f"inside the follower-leader collision distance {follower.collide_leader} m")
+                             f"inside the follower-leader collision distance FollowerConfig.collide_leader = "
+                             f"{follower.collide_leader} m")
     gap = pairwise_distances(r) + torch.eye(r.shape[0]) * 1e9
     min_sep = 2 * follower.radius
     if (gap < min_sep).any():
         i, j = (gap < min_sep).nonzero()[0].tolist()
         raise FormationError(f"formation slots {i} and {j} are {float(gap[i, j]):.3f} m apart, closer than two "
-                             f"follower radii ({min_sep} m)")
+                             f"follower radii (2 x FollowerConfig.radius = {min_sep} m)")
     return r
 
 

@@ -41,6 +41,7 @@ from hhypidrl.stats import mean_ci
 from hhypidrl.sweeps import Run, grid, read_result, run_study
 from hhypidrl.training.followers import FollowerTrainer
 
+FORMATION_NAMES = FormationConfig.__dataclass_fields__["name"].metadata["choices"]
 # case -> (paper label, controllers, ControlConfig switches). RL only gets a residual scale of
 # v_f,max: at the paper's 1 m/s it could not keep up with a leader driving at 3 m/s at all.
 CASES = {
@@ -66,7 +67,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--study", type=cli.output_dir, default=Path("runs/ablation"), help="study folder (one folder per run)")
     p.add_argument("--out", type=cli.output_dir, default=None, help="where ablation.{json,md,png} go (default: --study)")
-    p.add_argument("--formations", nargs="+", default=["triangle", "line"])
+    p.add_argument("--formations", nargs="+", default=["triangle", "line"], choices=FORMATION_NAMES)
     p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=sorted(DISTURBANCE_PRESETS))
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--seeds", type=cli.int_in(1, 1000), default=3, help="training seeds 0..S-1 per learned case")
@@ -80,7 +81,25 @@ def parse_args(argv=None):
     p.add_argument("--num-cpus", type=cli.int_in(1, 4096), default=None, help="local Ray CPUs = runs at once (default: all cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--report-only", action="store_true", help="only aggregate the runs that have finished")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.report_only and args.address is not None:
+        p.error("--address is the Ray cluster that runs the study; --report-only runs nothing (give one of them)")
+    return args
+
+
+def check_study_folder(study: Path, runs: list[Run]) -> None:
+    """``--report-only`` reads a study: a folder holding some of its run folders. A training run folder (its
+    ``config.json``) or a folder with none of the expected runs is refused, naming ``--study``, rather than
+    reported as a study with no finished runs."""
+    if not study.is_dir():
+        raise SystemExit(f"error: --study {study} does not exist (nothing to report)")
+    if (study / "config.json").exists():
+        raise SystemExit(f"error: --study {study} is a training run folder (it holds config.json), not an ablation "
+                         "study (a folder of run folders such as triangle_nominal_ff+pd)")
+    if not any((study / r.name).is_dir() for r in runs):
+        raise SystemExit(f"error: --study {study} holds none of this study's {len(runs)} run folders (e.g. "
+                         f"{runs[0].name}): not an ablation study, or one of other --formations / --conditions / "
+                         "--cases / --seeds")
 
 
 def study_runs(args) -> list[Run]:
@@ -273,8 +292,7 @@ def main(argv=None) -> dict:
     runs = study_runs(args)
     out_dir = args.out or args.study
     if args.report_only:
-        if not args.study.is_dir():
-            raise SystemExit(f"error: --study {args.study} does not exist (nothing to report)")
+        check_study_folder(args.study, runs)
         results = {r.name: res for r in runs if (res := read_result(args.study / r.name)) is not None}
         failed, wall = {}, 0.0
     else:

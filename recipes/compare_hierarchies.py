@@ -59,6 +59,7 @@ LINK_HIERARCHY = "link-aware"
 LINK_TAG = "_kalman_plan_dob"
 ALL_HIERARCHIES = (*HIERARCHIES, ACCEL_HIERARCHY, LINK_HIERARCHY)
 CONTROLLERS = ("ff+pd", "hm-drl")
+FORMATIONS = ("triangle", "line")
 
 
 def residual_arg(text: str) -> tuple[str, Path]:
@@ -72,7 +73,7 @@ def residual_arg(text: str) -> tuple[str, Path]:
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--formations", nargs="+", default=["triangle", "line"], choices=["triangle", "line"])
+    p.add_argument("--formations", nargs="+", default=list(FORMATIONS), choices=FORMATIONS)
     p.add_argument("--conditions", nargs="+", default=["nominal", "disturbed"], choices=["nominal", "disturbed", "harsh"])
     p.add_argument("--link", action="store_true",
                    help="add the link-aware hierarchy to the nominal/disturbed/harsh cells (issue 20, docs/link.md)")
@@ -95,6 +96,31 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.accel_sweep and not args.follower_accel:
         p.error("--accel-sweep needs --follower-accel (the accel-aware stack it sweeps)")
+    if args.episodes < 2:
+        p.error("--episodes must be >= 2 here: every cell is paired (the 95 % interval of a paired difference over "
+                "one episode is undefined)")
+    if args.conditions_only and not args.follower_accel:
+        p.error("--conditions-only skips the --conditions cells and keeps only the --follower-accel ones: give "
+                "--follower-accel (without it nothing is evaluated)")
+    if args.link and args.conditions_only:
+        p.error("--link adds the link-aware hierarchy to the --conditions cells, which --conditions-only skips")
+    for flag, given in (("--link-residual", args.link_residual), ("--disturbed-residual", args.disturbed_residual)):
+        seen = set()
+        for formation, path in given:
+            if formation not in FORMATIONS:
+                p.error(f"{flag} {formation}:{path}: unknown formation {formation!r} (choose from "
+                        f"{', '.join(FORMATIONS)})")
+            if formation not in args.formations:
+                p.error(f"{flag} {formation}:{path}: {formation} is not in --formations "
+                        f"({' '.join(args.formations)}), so this residual would never be used")
+            if formation in seen:
+                p.error(f"{flag} gives formation {formation} twice; give one residual per formation")
+            seen.add(formation)
+    if args.link_residual and not args.link:
+        p.error("--link-residual is the residual of the link-aware hierarchy, which only --link adds: give --link")
+    if args.disturbed_residual and ("disturbed" not in args.conditions or args.conditions_only):
+        p.error("--disturbed-residual is the formation-aware residual of the disturbed condition: give --conditions "
+                "with disturbed (and no --conditions-only)")
     return args
 
 

@@ -43,7 +43,12 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, required=True)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.leader_plan and args.estimator == "none" and args.ff_source != "intent":
+        p.error("--leader-plan broadcasts the leader's next commands for the estimator and the intent feed-forward; "
+                "with --estimator none and --ff-source backward nothing uses them: give --estimator predict or "
+                "kalman, or --ff-source intent")
+    return args
 
 
 def parts(preset: DisturbanceConfig) -> dict[str, DisturbanceConfig]:

@@ -6,7 +6,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware   # intent FF
     python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
     python recipes/evaluate_followers.py --controller hm-drl --formation triangle --leader formation-aware --follower-accel 3
-    python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}' --leader formation-aware --paired
+    python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}' --leader formation-aware --controller pd --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -70,7 +70,8 @@ def feasibility_from_args(args, trained: FeasibilityConfig) -> FeasibilityConfig
     if args.kappa is None:
         return trained
     return FeasibilityConfig(enabled=True, kappa=args.kappa, follower_max_speed=args.max_speed,
-                             formation=args.formation, gives_way=args.gives_way, observe=trained.observe)
+                             formation=args.formation, gives_way=args.gives_way or FeasibilityConfig().gives_way,
+                             observe=trained.observe)
 
 
 def main(argv=None) -> dict:
@@ -85,8 +86,9 @@ def main(argv=None) -> dict:
                    help="the shipped paper leader, the formation-aware leader shipped for --formation (trained "
                         "with its feasibility limit, which the env then applies), the SPEC §10 pursuit leader, or "
                         "the pursuit leader that slows while turning (reproduces SPEC §10's figures)")
-    p.add_argument("--leader-checkpoint", type=Path, default=None)
-    p.add_argument("--followers", type=Path, default=None,
+    p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
+                   help="the leader's policy file (--leader shipped or formation-aware; default: the shipped one)")
+    p.add_argument("--followers", type=cli.input_path, default=None,
                    help="follower checkpoint for hm-drl (default: the paper leader's triangle residual; with "
                         "--leader formation-aware the residual shipped for --formation behind that leader)")
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
@@ -102,8 +104,9 @@ def main(argv=None) -> dict:
     p.add_argument("--kappa", type=float, default=None,
                    help="limit the leader so that every slot stays <= kappa * --max-speed (default: no limit, or "
                         "the one --leader-checkpoint was trained with)")
-    p.add_argument("--gives-way", choices=("speed", "steering"), default=FeasibilityConfig().gives_way,
-                   help="what yields when the leader's command is infeasible (with --kappa)")
+    p.add_argument("--gives-way", choices=("speed", "steering"), default=None,
+                   help="what yields when the leader's command is infeasible (with --kappa; default "
+                        f"{FeasibilityConfig().gives_way})")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal",
                    help="disturbance preset of the test episodes (docs/disturbances.md)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -129,6 +132,17 @@ def main(argv=None) -> dict:
                 "undefined)")
     if args.feedback == "sqrt" and args.follower_accel is None:
         p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
+    if args.gives_way is not None and args.kappa is None:
+        p.error("--gives-way says what yields under the limit that --kappa sets: give --kappa (without it the "
+                "leader keeps the limit it was trained with)")
+    if args.out is not None and args.no_figures:
+        p.error("--out is the folder of the figure and GIF, which --no-figures turns off: give one of them")
+    if args.leader_checkpoint is not None and args.leader in ("pursuit", "pursuit-slow"):
+        p.error(f"--leader-checkpoint is the policy of a learned leader; --leader {args.leader} is scripted and "
+                "has none (use --leader shipped or formation-aware)")
+    if args.paired and args.controller == "ff+pd":
+        p.error("--paired compares --controller with FF + PD on the same episodes; --controller ff+pd would be "
+                "paired with itself (give another --controller)")
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import torch
 
@@ -47,7 +46,7 @@ def main(argv=None) -> dict:
                    help="with --leader formation-aware: the leader shipped for this follower acceleration limit "
                         "[m/s^2] (assets/leader_<formation>_a<A_F>.pt); with --leader paper --formation F: drive the "
                         "paper leader under F's acceleration limit too")
-    p.add_argument("--checkpoint", type=Path, default=None, help="policy file (default: the --leader's shipped one)")
+    p.add_argument("--checkpoint", type=cli.input_path, default=None, help="policy file (default: the --leader's shipped one)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",

@@ -69,6 +69,35 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
+#: the ``FormationEnvConfig`` fields each flag sets: an ``--env-set`` that changes one of them contradicts the flag
+FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
+               "--follower-accel": ("follower.max_accel",), "--leader": ("feasibility.enabled",),
+               "--estimator": ("control.leader_estimator",), "--observer": ("control.disturbance_observer",),
+               "--leader-plan": ("control.leader_plan",)}
+
+
+def _get(cfg, dotted: str):
+    for part in dotted.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def refuse_env_set_conflicts(args, base: FormationEnvConfig, env_cfg: FormationEnvConfig, overrides: dict) -> None:
+    """An ``--env-set`` that changes what an explicitly given flag set (``--feedback sqrt --env-set
+    control.feedback=pd``) is refused naming both: one of them would be silently dropped."""
+    for flag, fields in FLAG_FIELDS.items():
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if value is None or value is False:
+            continue
+        for key in overrides:
+            for f in fields:
+                if (key == f or f.startswith(key + ".")) and _get(env_cfg, f) != _get(base, f):
+                    shown = "" if value is True else f" {value}"
+                    given = next((pair for pair in args.env_set if pair.partition("=")[0] == key), key)
+                    raise ConfigError(f"--env-set {given} contradicts {flag}{shown} (which sets {f} = "
+                                      f"{_get(base, f)!r}); give the setting once")
+
+
 def test_on(env_cfg: FormationEnvConfig, policy, leader, episodes: int, device) -> dict:
     """HM-DRL and FF + PD on the same ``episodes`` test episodes (seed 0)."""
     out = {}
@@ -105,7 +134,18 @@ def main(argv=None) -> dict:
                               follower=FollowerConfig(max_accel=accel or 0.0),
                               control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
                                                     **cli.link_fields(args, disturbance)))
-    env_cfg = with_overrides(base, parse_overrides(args.env_set))
+    env_overrides = parse_overrides(args.env_set)
+    env_cfg = with_overrides(base, env_overrides)
+    refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
+    for key, off, what in (("control.use_rl", not env_cfg.control.use_rl,
+                            "ControlConfig.use_rl = False leaves the learned residual v_rl out of the control law"),
+                           ("control.a_scaling", env_cfg.control.a_scaling == 0,
+                            "ControlConfig.a_scaling = 0 scales the learned residual v_rl to zero")):
+        if off:
+            given = next((pair for pair in args.env_set if pair.partition("=")[0] == key), key)
+            raise ConfigError(f"--env-set {given}: {what}, so this recipe would train a residual that is never "
+                              "applied (a no-learning controller needs no training: recipes/evaluate_followers.py "
+                              "--controller)")
     leader = make_leader_policy(leader_kind, device=args.device, formation=formation, follower_accel=accel)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}

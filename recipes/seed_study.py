@@ -29,7 +29,8 @@ METRICS = ("avg_pos_err", "avg_dist_err", "success_rate")
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--followers", type=Path, nargs="+", required=True, help="one best.pt per training seed")
+    p.add_argument("--followers", type=cli.input_path, nargs="+", required=True,
+                   help="one best.pt per training seed (each file once)")
     p.add_argument("--formation", default="triangle")
     p.add_argument("--leader", choices=LEADER_KINDS, default="formation-aware")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
@@ -39,7 +40,19 @@ def parse_args(argv=None):
     p.add_argument("--device", type=cli.device_type, default="cpu")
     cli.add_link_flags(p)
     p.add_argument("--out", type=cli.output_dir, required=True)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.episodes < 2:
+        p.error("--episodes must be >= 2 here: every checkpoint is paired with FF + PD (the 95 % interval of a "
+                "paired difference over one episode is undefined)")
+    seen: dict[Path, Path] = {}
+    for path in args.followers:
+        real = path.resolve()
+        if real in seen:
+            same = "" if str(seen[real]) == str(path) else f" (as {seen[real]})"
+            p.error(f"--followers gives {path} twice{same}: each checkpoint once (a repeated one would count as "
+                    "another training seed)")
+        seen[real] = path
+    return args
 
 
 def over_seeds(rows: list[dict]) -> dict:

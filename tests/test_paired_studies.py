@@ -9,7 +9,9 @@ ASSETS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets"
 
 def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exact(tmp_path):
     ckpt = ASSETS / "followers_line_fa.pt"
-    out = _recipe("seed_study").main(["--followers", str(ckpt), str(ckpt), "--formation", "line",
+    twin = tmp_path / "same_seed_again.pt"           # the same file twice would be refused: a copy stands for it
+    twin.write_bytes(ckpt.read_bytes())
+    out = _recipe("seed_study").main(["--followers", str(ckpt), str(twin), "--formation", "line",
                                       "--disturbance", "disturbed", "--episodes", "6", "--out", str(tmp_path)])
     ref = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "line", "--controller",
                                               "hm-drl", "--followers", str(ckpt), "--disturbance", "disturbed",

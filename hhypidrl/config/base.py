@@ -88,6 +88,12 @@ class Config:
     def validate(self) -> None:
         """Cross-field checks; subclasses override and raise ``ConfigError``."""
 
+    @classmethod
+    def check_given(cls, name: str, value: Any) -> None:
+        """Refuse a value that is valid as a field but not as something a user gives (``--env-set``, a formation
+        argument): e.g. an explicitly empty ``FormationConfig.offsets``, which would silently mean "the named
+        formation". Subclasses override and raise ``ConfigError``; saved configs (``from_dict``) are not checked."""
+
     def replace(self, **changes: Any) -> "Config":
         """A validated copy with some fields changed; unknown names raise ``ConfigError``."""
         names = {f.name for f in dataclasses.fields(self)}
@@ -129,6 +135,10 @@ class LoopConfig(Config):
                               f"of num_envs = {self.num_envs}")
         if self.max_frames == 0 and self.max_episodes == 0 and self.max_minutes == 0:
             raise ConfigError(f"{name}: set at least one of max_frames, max_episodes, max_minutes")
+        batch, buffer = getattr(self, "batch_size", None), getattr(self, "buffer_size", None)
+        if batch is not None and buffer is not None and batch > buffer:
+            raise ConfigError(f"{name}.batch_size = {batch} must be <= {name}.buffer_size = {buffer} (every "
+                              "minibatch is drawn from the replay buffer)")
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -148,19 +158,22 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
-def with_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+def with_overrides(cfg: Config, overrides: dict[str, Any], _prefix: str = "") -> Config:
     """Apply dotted overrides to a nested config: ``{"control.ff_signs": "paper", "world.dt": 0.05}``.
 
-    Every level is validated as it is rebuilt; an unknown name raises ``ConfigError``.
+    Every level is validated as it is rebuilt; an unknown name raises ``ConfigError`` naming the whole dotted key
+    the user gave; a value the user may not give (:meth:`Config.check_given`) too.
     """
     for dotted, value in overrides.items():
         head, _, rest = dotted.partition(".")
         if rest:
             child = getattr(cfg, head, None)
             if not isinstance(child, Config):
-                raise ConfigError(f"{type(cfg).__name__} has no nested config {head!r} (in override {dotted!r})")
-            cfg = cfg.replace(**{head: with_overrides(child, {rest: value})})
+                raise ConfigError(f"{type(cfg).__name__} has no nested config {head!r} (in override "
+                                  f"{_prefix + dotted!r})")
+            cfg = cfg.replace(**{head: with_overrides(child, {rest: value}, f"{_prefix}{head}.")})
         else:
+            type(cfg).check_given(head, value)
             cfg = cfg.replace(**{head: value})
     return cfg
 

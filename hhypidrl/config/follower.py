@@ -155,8 +155,31 @@ class FormationEnvConfig(Config):
         if self.control.feedback == "sqrt" and not (self.control.law_accel > 0 or self.follower.accel_limited):
             raise ConfigError("ControlConfig.feedback = 'sqrt' needs an acceleration to plan with: set "
                               "follower.max_accel > 0 or control.law_accel > 0")
+        check_slots_fit(self.formation, self.world)
 
     @property
     def omega_norm(self) -> float:
         """Leader angular-rate normaliser ``v_max tan(phi_max) / L_d`` [rad/s] (SPEC §6)."""
         return self.leader.max_speed * math.tan(self.leader.max_steer) / self.leader.wheelbase
+
+
+def check_slots_fit(formation: FormationConfig, world: WorldConfig) -> None:
+    """Every slot must be closer to the leader than half the world's diagonal, ``sqrt(W^2 + H^2) / 2``: a slot
+    farther away lies outside the world at every heading of a leader at its centre, and tracking it measures only
+    how far off the world it is (``{"spacing": 1000}`` gave an AvgPosErr of 2 km). Every named formation at its
+    default spacing (slots at most 6 m away) fits the default 20 x 20 m world (14.1 m) with room to spare."""
+    reach = math.hypot(world.width, world.height) / 2
+    try:
+        slots = [(float(x), float(y)) for x, y in formation.slots()]
+    except (TypeError, ValueError):                  # malformed offsets: validate_offsets names them
+        return
+    for i, (x, y) in enumerate(slots):
+        d = math.hypot(x, y)
+        if math.isfinite(d) and d >= reach:
+            where = (f"FormationConfig.offsets[{i}] = ({x:g}, {y:g}) is" if formation.offsets else
+                     f"FormationConfig.spacing = {formation.spacing:g} puts slot {i} of the {formation.name} "
+                     f"({x:.4g}, {y:.4g})")
+            fix = "" if formation.offsets else "lower FormationConfig.spacing or "
+            raise ConfigError(f"{where} {d:.4g} m from the leader: the formation cannot fit in the world, every "
+                              f"slot must be closer to the leader than half the diagonal of the {world.width:g} x "
+                              f"{world.height:g} m world ({reach:.3g} m); {fix}enlarge WorldConfig.width / height")

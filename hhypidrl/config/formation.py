@@ -27,13 +27,40 @@ class FormationConfig(Config):
                 raise ConfigError(f"FormationConfig.offsets[{k}] must be an (X, Y) pair, got {o!r}")
 
     @classmethod
+    def check_given(cls, name: str, value) -> None:
+        """An explicitly given empty ``offsets`` is refused: the default ``()`` means "the slots of ``name``", so
+        an empty list given on purpose would silently become the named formation."""
+        if name == "offsets" and isinstance(value, (list, tuple)) and len(value) == 0:
+            raise ConfigError("FormationConfig.offsets is empty: give at least one (X, Y) slot, or leave offsets "
+                              "out to use the named formation (FormationConfig.name)")
+
+    def slots(self) -> list:
+        """The slots ``[(X, Y), ...]`` as given: the explicit ``offsets``, else those of ``name`` at ``spacing``
+        (unchecked: :func:`hhypidrl.formations.validate_offsets` checks them)."""
+        if self.offsets:
+            return list(self.offsets)
+        from ..formations import named_offsets
+        return named_offsets(self.name, self.spacing)
+
+    @classmethod
     def from_arg(cls, text: str) -> "FormationConfig":
         """A formation from a command-line value: a name (``triangle``), a JSON object of fields
-        (``'{"offsets": [[-2, 0], [-4, 1]]}'``), or the path of a JSON file holding one."""
+        (``'{"offsets": [[-2, 0], [-4, 1]]}'``), or the path of a JSON file holding one. Text that starts with
+        ``{`` is JSON (never looked up as a file: a long one is no file name the system accepts)."""
         choices = dict(cls.__dataclass_fields__["name"].metadata)["choices"]
         if text in choices:
             return cls(name=text)
-        source = Path(text).read_text() if Path(text).is_file() else text
+        source = text
+        if not text.lstrip().startswith("{"):
+            try:
+                is_file = Path(text).is_file()
+            except (OSError, ValueError):              # a name too long for the system, a NUL byte
+                is_file = False
+            if is_file:
+                try:
+                    source = Path(text).read_text()
+                except (OSError, UnicodeDecodeError) as err:
+                    raise ConfigError(f"formation file {text!r} cannot be read: {err}") from None
         try:
             data = json.loads(source)
         except json.JSONDecodeError:
@@ -41,8 +68,9 @@ class FormationConfig(Config):
                               "nor a JSON file") from None
         if not isinstance(data, dict):
             raise ConfigError(f"formation {text!r}: the JSON must be an object of FormationConfig fields")
+        for key, value in data.items():
+            cls.check_given(key, value)
         return cls.from_dict(data)
-
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,11 @@ class LeaderEnvConfig(Config):
 
     def validate(self) -> None:
         check_spawn(self.world, self.robot)
+        if self.feasibility.enabled:     # the limit's slots must be a formation the followers' env would accept
+            from ..formations import formation_offsets
+            from .follower import check_slots_fit
+            formation_offsets(self.feasibility.formation)
+            check_slots_fit(self.feasibility.formation, self.world)
 
 
 MIN_SPAWN_ACCEPTANCE = 0.01
