@@ -95,7 +95,7 @@ def main(argv=None) -> dict:
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
     p.add_argument("--ff-centripetal-scale", type=cli.float_in(0.0, 2.0), default=ControlConfig().ff_centripetal_scale)
     p.add_argument("--kd", type=cli.float_in(0.0, 1e6), default=ControlConfig().kd)
-    p.add_argument("--max-speed", type=cli.float_in(1e-6, 1e6), default=FollowerConfig().max_speed,
+    p.add_argument("--max-speed", type=cli.float_in(1e-3, 1e6), default=FollowerConfig().max_speed,
                    help="follower speed limit [m/s]")
     p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
     p.add_argument("--ff-source", choices=("backward", "intent"), default=None,

@@ -121,7 +121,7 @@ CLI = [
     ("evaluate_followers", "--controller hm-drl --followers {flipped}", "flipped.pt: "),
     ("evaluate_followers", "--disturbance windy", "--disturbance: invalid choice: 'windy'"),
     ("evaluate_followers", "--max-speed inf", "--max-speed: must be a finite number"),
-    ("evaluate_followers", "--max-speed 0", "--max-speed: must be a finite number in [1e-06, 1000000.0]"),
+    ("evaluate_followers", "--max-speed 0", "--max-speed: must be a finite number in [0.001, 1000000.0]"),
     ("evaluate_followers", "--kd -1", "--kd: must be a finite number in [0.0, 1000000.0], got -1"),
     ("evaluate_followers", "--threads 0", "--threads: must be in [1, 256], got 0"),
     ("evaluate_followers", "--leader-checkpoint {followers}",

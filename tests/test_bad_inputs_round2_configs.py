@@ -54,6 +54,9 @@ CLI = [
     ("evaluate_followers", f"--controller hm-drl --formation '{_braced(LONG_VALID)}'", "has 40"),
     ("sac_leader", f"--formation '{{{{\"spacing\":1000}}}}' {TINY_LEADER} buffer_size=1000 batch_size=16 --run-dir "
                    "{tmp}/run", "FormationConfig.spacing = 1000 puts slot 0"),
+    ("sac_followers_per", f"--env-set leader.max_speed=1e-300 {TINY_FOLLOWERS}",
+     "LeaderConfig.max_speed = 1e-300 is outside the allowed range [0.001"),
+    ("evaluate_followers", "--max-speed 1e-5 --episodes 2", "--max-speed: must be"),
     # H: an explicitly empty offsets list is an error, not the named triangle
     ("evaluate_followers", "--formation '{{\"offsets\": []}}' --episodes 2 --no-figures",
      "argument --formation: FormationConfig.offsets is empty"),

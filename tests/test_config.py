@@ -36,7 +36,7 @@ def test_type_errors_and_nan():
     for bad in (float("nan"), float("inf"), -float("inf")):
         with pytest.raises(ConfigError, match="LeaderConfig.max_speed must be a finite number"):
             LeaderConfig(max_speed=bad)
-    with pytest.raises(ConfigError, match=r"LeaderConfig.max_speed = 1e\+30 is outside the allowed range \(0.0, 1000000.0\]"):
+    with pytest.raises(ConfigError, match=r"LeaderConfig.max_speed = 1e\+30 is outside the allowed range \[0.001, 1000000.0\]"):
         LeaderConfig(max_speed=1e30)
     with pytest.raises(ConfigError, match="must be a bool"):
         LeaderSACConfig(learn_alpha="yes")

@@ -22,6 +22,9 @@ class ConfigError(ValueError):
 MAX_MAGNITUDE = 1e6
 """Bound on every float field that declares no bound of its own: no quantity here (metres, seconds, gains,
 rates, rewards) means anything beyond it, and values like ``1e30`` only overflow into NaN metrics."""
+# the least speed, acceleration or length a robot parameter may take: observation normalisers and yaw rates divide
+# by them, and 1e-300 m/s overflowed the replay sampler (issue 22)
+MIN_PHYSICAL = 1e-3
 
 
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .base import Config, ConfigError, param
+from .base import MIN_PHYSICAL, Config, ConfigError, param
 from .disturbance import DisturbanceConfig
 from .formation import FeasibilityConfig, FormationConfig
 from .leader import LeaderConfig, WorldConfig, check_spawn
@@ -18,7 +18,7 @@ class FollowerConfig(Config):
     radius: float = param(0.24, lo=0.0, lo_open=True, doc="body radius [m]")
     wheel_radius: float = param(0.06, lo=0.0, lo_open=True, doc="wheel radius [m]")
     wheel_to_centre: float = param(0.192, lo=0.0, lo_open=True, doc="wheel-to-centre distance [m]")
-    max_speed: float = param(5.4, lo=0.0, lo_open=True, doc="max speed v_f,max [m/s]")
+    max_speed: float = param(5.4, lo=MIN_PHYSICAL, doc="max speed v_f,max [m/s]")
     saturation: str = param("speed", choices=("speed", "wheels"),
                             doc="'speed': scale the world velocity to max_speed; 'wheels': scale so no wheel "
                                 "exceeds max_wheel_speed")

@@ -5,7 +5,7 @@ import functools
 import math
 from dataclasses import dataclass, field
 
-from .base import Config, ConfigError, LoopConfig, param
+from .base import MIN_PHYSICAL, Config, ConfigError, LoopConfig, param
 from .formation import FeasibilityConfig
 
 
@@ -25,12 +25,12 @@ class LeaderConfig(Config):
 
     length: float = param(0.7, lo=0.0, lo_open=True, doc="body length [m]")
     body_width: float = param(0.4, lo=0.0, lo_open=True, doc="body width [m]")
-    wheelbase: float = param(0.5, lo=0.0, lo_open=True, doc="wheelbase L_d [m] (chosen)")
+    wheelbase: float = param(0.5, lo=MIN_PHYSICAL, doc="wheelbase L_d [m] (chosen)")
     max_steer: float = param(math.pi / 6, lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
                              doc="max steering angle phi_max [rad]")
     max_steer_rate: float = param(math.pi / 3, lo=0.0, lo_open=True, doc="max steering rate [rad/s]")
-    max_speed: float = param(3.0, lo=0.0, lo_open=True, doc="max speed v_max [m/s]")
-    max_accel: float = param(2.0, lo=0.0, lo_open=True, doc="max acceleration a_max [m/s^2] (chosen)")
+    max_speed: float = param(3.0, lo=MIN_PHYSICAL, doc="max speed v_max [m/s]")
+    max_accel: float = param(2.0, lo=MIN_PHYSICAL, doc="max acceleration a_max [m/s^2] (chosen)")
     collision_radius: float = param(0.403, lo=0.0, lo_open=True, doc="collision circle radius [m]")
     target_radius: float = param(0.5, lo=0.0, lo_open=True, doc="target reached when D < this [m]")
     spawn_margin: float = param(2.0, lo=0.0, doc="start/target drawn in [margin, W - margin] [m]")
