@@ -1,6 +1,11 @@
-"""Import a recipe script (``recipes/<name>.py``) as a module, so tests call its ``main(argv)``."""
+"""Import a recipe script (``recipes/<name>.py``) as a module, so tests call its ``main(argv)``; and the check the
+bad-input tables share: a run ends in one clear ``error`` line."""
 import importlib.util
 from pathlib import Path
+
+import pytest
+
+from hhypidrl import cli
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
@@ -10,3 +15,18 @@ def load_recipe(name: str):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def one_error_line(mod, argv: list[str], capsys, exit_code: int | None = None) -> str:
+    """Run ``mod.main(argv)`` through ``cli.run``; assert it exits non-zero (``exit_code`` if given) with exactly one
+    line holding ``error`` and no traceback; return that line (the caller checks what it names)."""
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(mod.main, argv)
+    captured = capsys.readouterr()
+    code = exit_info.value.code
+    text = code if isinstance(code, str) else captured.err
+    assert code != 0 if exit_code is None else code == exit_code, text
+    assert "Traceback" not in text + captured.err
+    lines = [line for line in text.splitlines() if "error" in line]
+    assert len(lines) == 1, text
+    return lines[0]

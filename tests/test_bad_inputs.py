@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 import torch
-from _recipes import RECIPES, load_recipe as _recipe
+from _recipes import RECIPES, load_recipe as _recipe, one_error_line
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
@@ -216,16 +216,8 @@ CLI = [
 
 @pytest.mark.parametrize("recipe, argv, needle", CLI, ids=[f"{r}:{a}" for r, a, _ in CLI])
 def test_cli_bad_input_gives_one_clear_line(files, capsys, recipe, argv, needle):
-    mod = _recipe(recipe)
-    with pytest.raises(SystemExit) as exit_info:
-        cli.run(mod.main, argv.format(**files).split())
-    captured = capsys.readouterr()
-    code = exit_info.value.code
-    text = code if isinstance(code, str) else captured.err
-    assert code != 0
-    assert "Traceback" not in text + captured.err
-    lines = [line for line in text.splitlines() if "error" in line]
-    assert len(lines) == 1 and needle in lines[0], text
+    line = one_error_line(_recipe(recipe), argv.format(**files).split(), capsys)
+    assert needle in line, line
 
 
 def _env_factory(b):

@@ -7,7 +7,7 @@ import shlex
 from pathlib import Path
 
 import pytest
-from _recipes import load_recipe as _recipe
+from _recipes import load_recipe as _recipe, one_error_line
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import shipped_followers_path
@@ -132,16 +132,8 @@ CLI = [
 
 @pytest.mark.parametrize("recipe, argv, needle", CLI, ids=[f"{r}:{a[:80]}" for r, a, _ in CLI])
 def test_cli_bad_input_gives_one_clear_line_before_any_output(files, capsys, recipe, argv, needle):
-    mod = _recipe(recipe)
-    with pytest.raises(SystemExit) as exit_info:
-        cli.run(mod.main, shlex.split(argv.format(**files)))
-    captured = capsys.readouterr()
-    code = exit_info.value.code
-    text = code if isinstance(code, str) else captured.err
-    assert code == cli.EXIT_BAD_INPUT
-    assert "Traceback" not in text + captured.err
-    lines = [line for line in text.splitlines() if "error" in line]
-    assert len(lines) == 1 and needle in lines[0], text
+    line = one_error_line(_recipe(recipe), shlex.split(argv.format(**files)), capsys, cli.EXIT_BAD_INPUT)
+    assert needle in line, line
     tmp = Path(files["tmp"])
     assert not (tmp / "run").exists() and not (tmp / "o").exists() and not (tmp / "rep").exists()
 

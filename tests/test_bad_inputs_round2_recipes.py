@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
-from _recipes import load_recipe as _recipe
+from _recipes import load_recipe as _recipe, one_error_line
 from test_bad_inputs import files  # noqa: F401  (the module fixture: a tiny leader run, damaged checkpoints)
 
 from hhypidrl import cli
@@ -113,16 +113,8 @@ def _case_id(recipe: str, argv: str) -> str:
 
 @pytest.mark.parametrize("recipe, argv, needle", CLI, ids=[_case_id(r, a) for r, a, _ in CLI])
 def test_cli_bad_input_gives_one_clear_line(paths, capsys, recipe, argv, needle):
-    mod = _recipe(recipe)
-    with pytest.raises(SystemExit) as exit_info:
-        cli.run(mod.main, argv.format(**paths).split())
-    captured = capsys.readouterr()
-    code = exit_info.value.code
-    text = code if isinstance(code, str) else captured.err
-    assert code == cli.EXIT_BAD_INPUT
-    assert "Traceback" not in text + captured.err
-    lines = [line for line in text.splitlines() if "error" in line]
-    assert len(lines) == 1 and needle.format(**paths) in lines[0], text
+    line = one_error_line(_recipe(recipe), argv.format(**paths).split(), capsys, cli.EXIT_BAD_INPUT)
+    assert needle.format(**paths) in line, line
     assert not Path(paths["fresh"]).exists(), "refused, but only after it wrote into its output folder"
 
 
