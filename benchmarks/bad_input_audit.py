@@ -135,10 +135,15 @@ def main(argv=None) -> dict:
     report = {"repo": str(args.repo), "cases": len(rows), "counts": dict(counts),
               "clear_share": counts["clear"] / len(rows), "timeout_s": args.timeout,
               "wall_s": time.perf_counter() - t0, "rows": rows}
-    print(json.dumps({k: report[k] for k in ("cases", "counts", "clear_share", "wall_s")}, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2))
+    return finish(report, ("cases", "counts", "clear_share", "wall_s"), args.json)
+
+
+def finish(report: dict, summary_keys: tuple, json_path: Path | None) -> dict:
+    """Print the report's summary keys and write the whole report to ``json_path`` (if given)."""
+    print(json.dumps({k: report[k] for k in summary_keys}, indent=2))
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(report, indent=2))
     return report
 
 

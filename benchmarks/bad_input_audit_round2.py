@@ -307,11 +307,7 @@ def main(argv=None) -> dict:
     for r in rows:
         if r["class"] != "clear":
             print(f"{r['class']:9s} [{r['index']:3d}] {r['recipe']} {r['argv']}\n          -> {r['error_line']}")
-    print(json.dumps({k: report[k] for k in ("cases", "counts", "hangs", "clear_share", "wall_s")}, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2))
-    return report
+    return round1.finish(report, ("cases", "counts", "hangs", "clear_share", "wall_s"), args.json)
 
 
 if __name__ == "__main__":
