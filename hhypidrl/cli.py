@@ -186,6 +186,23 @@ def add_link_flags(p: argparse.ArgumentParser) -> None:
                         "estimator and the intent feed-forward use them")
 
 
+def add_gain_flags(p: argparse.ArgumentParser) -> None:
+    """``--gains {paper,deadbeat}``: the named PD gains of the follower law (``control.GAINS``, docs/gains.md);
+    default ``None`` = not given (the paper's, or a residual's own)."""
+    p.add_argument("--gains", choices=("paper", "deadbeat"), default=None,
+                   help="the feedback gains: the paper's K_p = 5, K_d = 1.5 (default), or deadbeat K_p = 1/dt, K_d = 0 "
+                        "(lands on the slot in one step where the speed limit allows; docs/gains.md)")
+
+
+def gain_fields(args, dt: float) -> dict:
+    """The ``ControlConfig`` fields ``kp``, ``kd`` of ``--gains`` (empty when it is not given)."""
+    from .control import GAINS
+    if args.gains is None:
+        return {}
+    kp, kd = GAINS[args.gains](dt)
+    return {"kp": kp, "kd": kd}
+
+
 def link_fields(args, disturbance) -> dict:
     """The ``ControlConfig`` fields of :func:`add_link_flags`' flags; the observer knows the lag of ``disturbance``
     (a ``DisturbanceConfig``)."""

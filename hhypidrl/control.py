@@ -116,6 +116,17 @@ def pd_velocity(e: torch.Tensor, e_rate: torch.Tensor, kp: float, kd: float) -> 
     return kp * e + kd * e_rate
 
 
+#: named PD gains ``(K_p, K_d)`` as a function of the step ``dt``: the paper's (SPEC §3), and deadbeat
+GAINS = {"paper": lambda dt: (5.0, 1.5), "deadbeat": lambda dt: (1.0 / dt, 0.0)}
+
+
+def deadbeat_gains(dt: float) -> tuple[float, float]:
+    """``K_p = 1 / dt``, ``K_d = 0``: the proportional law of a velocity-commanded point that lands on its slot in one
+    step, ``e_{t+1} = (1 - dt K_p) e_t = 0`` (the error row of :func:`pd_closed_loop_matrix` is zero), as far as the
+    speed limit allows; no derivative, so no noise is differentiated (docs/gains.md)."""
+    return GAINS["deadbeat"](dt)
+
+
 def sqrt_feedback(e: torch.Tensor, kp: float, accel: torch.Tensor | float, dt: float) -> torch.Tensor:
     """The square-root controller (ArduPilot AP_Math/control.cpp ``sqrt_controller``) on the error ``e [..., 2]``:
     speed ``K_p |e|`` toward the slot within ``|e| <= a / K_p^2`` and ``sqrt(2 a (|e| - a / (2 K_p^2)))`` beyond

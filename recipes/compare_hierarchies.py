@@ -45,19 +45,12 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
-from hhypidrl.agents.leader import formation_aware_leader_path, leader_feasibility, make_leader_policy
-from hhypidrl.config import ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate, evaluate_with_ff_pd, paired_difference
+from hhypidrl.hierarchies import ACCEL_HIERARCHY, ALL_HIERARCHIES, HIERARCHIES, LINK_HIERARCHY, stack
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 
-HIERARCHIES = ("paper", "formation-aware")
-ACCEL_HIERARCHY = "accel-aware"
-LINK_HIERARCHY = "link-aware"
-LINK_TAG = "_kalman_plan_dob"
-ALL_HIERARCHIES = (*HIERARCHIES, ACCEL_HIERARCHY, LINK_HIERARCHY)
 CONTROLLERS = ("ff+pd", "hm-drl")
 FORMATIONS = ("triangle", "line")
 
@@ -130,40 +123,6 @@ def paired_steps(a: dict, b: dict) -> tuple[float, float, int]:
     ea, eb = a["per_episode"], b["per_episode"]
     both = [sa - sb for sa, sb, ra, rb in zip(ea["steps"], eb["steps"], ea["reached"], eb["reached"]) if ra and rb]
     return (*mean_ci(both), len(both)) if both else (float("nan"), float("nan"), 0)
-
-
-def stack(formation: str, hierarchy: str, condition: str, follower_accel: float | None, stack_accel: float | None,
-          device, residual: Path | None = None) -> tuple:
-    """``(leader, config, residual)`` of one hierarchy: its leader, its HM-DRL env config (the residual's control
-    fields applied) under ``condition`` and the followers' limit ``follower_accel`` (``None``: unlimited), and its
-    residual (``residual`` overrides its own). The accel-aware hierarchy is the stack shipped for ``stack_accel``."""
-    kind = "shipped" if hierarchy == "paper" else "formation-aware"
-    leader_accel = stack_accel if hierarchy == ACCEL_HIERARCHY else None
-    disturbance = condition if condition in ("nominal", "disturbed", "harsh") else "nominal"
-    trained_under = "disturbed" if disturbance == "harsh" else disturbance          # none is trained on harsh
-    link = hierarchy == LINK_HIERARCHY
-    if residual is not None:
-        pass
-    elif hierarchy == "paper":
-        residual = shipped_followers_path("triangle")
-    elif link:
-        residual = shipped_followers_path(formation, "formation-aware", "disturbed", None, LINK_TAG)
-    else:
-        residual = shipped_followers_path(formation, "formation-aware", trained_under, leader_accel)
-    policy = load_follower_policy(residual, device=device)
-    control = ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent")
-    if link:
-        control = control.replace(leader_estimator="kalman", leader_plan=True, disturbance_observer=True,
-                                  observer_lag_tau=disturbance_preset(disturbance).lag_tau)
-    control = policy.residual_control(control)
-    if hierarchy == ACCEL_HIERARCHY:
-        control = control.replace(feedback="sqrt", law_accel=0.0 if follower_accel else stack_accel)
-    base = FormationEnvConfig(formation=FormationConfig(name=formation),
-                              feasibility=leader_feasibility(kind, formation=formation, follower_accel=leader_accel),
-                              disturbance=disturbance_preset(disturbance),
-                              follower=FollowerConfig(max_accel=follower_accel or 0.0))
-    leader = make_leader_policy(kind, device=device, formation=formation, follower_accel=leader_accel)
-    return leader, base.replace(control=control), policy, residual
 
 
 def run_cell(formation: str, condition: str, hierarchy: str, args, residual: Path | None = None,

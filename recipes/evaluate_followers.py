@@ -6,6 +6,7 @@
     python recipes/evaluate_followers.py --controller ff+pd --formation line --leader formation-aware   # intent FF
     python recipes/evaluate_followers.py --controller hm-drl --followers runs/x/best.pt --disturbance disturbed --paired
     python recipes/evaluate_followers.py --controller hm-drl --formation triangle --leader formation-aware --follower-accel 3
+    python recipes/evaluate_followers.py --controller ff+pd --formation triangle --leader formation-aware --gains deadbeat
     python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}' --leader formation-aware --controller pd --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
@@ -21,7 +22,7 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.followers import link_tag
+from hhypidrl.agents.followers import gains_tag, link_tag
 from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_feasibility,
                                    make_leader_policy)
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
@@ -94,7 +95,9 @@ def main(argv=None) -> dict:
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
     p.add_argument("--ff-centripetal-scale", type=cli.float_in(0.0, 2.0), default=ControlConfig().ff_centripetal_scale)
-    p.add_argument("--kd", type=cli.float_in(0.0, 1e6), default=ControlConfig().kd)
+    p.add_argument("--kd", type=cli.float_in(0.0, 1e6), default=None,
+                   help=f"derivative gain K_d (default {ControlConfig().kd:g}, the paper's)")
+    cli.add_gain_flags(p)
     p.add_argument("--max-speed", type=cli.float_in(1e-3, 1e6), default=FollowerConfig().max_speed,
                    help="follower speed limit [m/s]")
     p.add_argument("--saturation", choices=("speed", "wheels"), default="speed")
@@ -143,17 +146,26 @@ def main(argv=None) -> dict:
     if args.paired and args.controller == "ff+pd":
         p.error("--paired compares --controller with FF + PD on the same episodes; --controller ff+pd would be "
                 "paired with itself (give another --controller)")
+    if args.gains is not None and args.kd is not None:
+        p.error(f"--kd sets one gain of the law and --gains {args.gains} both: give one of them")
+    gains = cli.gain_fields(args, FormationEnvConfig().world.dt) or ({} if args.kd is None else {"kd": args.kd})
     control = controller_config(args.controller, ControlConfig(
-        derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, kd=args.kd,
+        derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, **gains,
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
         feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"),
         **cli.link_fields(args, disturbance_preset(args.disturbance))))
-    label = formation_label(args.formation)
+    label, config_dt = formation_label(args.formation), FormationEnvConfig().world.dt
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, label, args.leader, args.device, args.disturbance,
-                                      args.follower_accel, link_tag(control))
-        control = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback
+                                      args.follower_accel, link_tag(control) + gains_tag(control, config_dt))
+        trained = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback, gains
+        if gains and (trained.kp, trained.kd) != (control.kp, control.kd):
+            given = f"--gains {args.gains}" if args.gains else f"--kd {args.kd:g}"
+            raise SystemExit(f"error: {given} asks for K_p = {control.kp:g}, K_d = {control.kd:g}, but this residual was "
+                             f"trained on K_p = {trained.kp:g}, K_d = {trained.kd:g} (a residual only means what it was "
+                             "trained on top of): drop the flag or give a residual trained with it")
+        control = trained
     leader_path, trained = resolve_leader(args)
     config = FormationEnvConfig(formation=args.formation, control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,

@@ -55,6 +55,7 @@ def parse_args(argv=None):
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the base law's feedback (default: sqrt with --follower-accel, else the paper's pd)")
     cli.add_link_flags(p)
+    cli.add_gain_flags(p)
     p.add_argument("--run-dir", type=cli.output_dir, default=None, help="default runs/followers_<preset>_<formation>_s<seed>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--seed", type=cli.seed_type, default=None, help="default: 0")
@@ -73,7 +74,7 @@ def parse_args(argv=None):
 FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
                "--follower-accel": ("follower.max_accel",), "--leader": ("feasibility.enabled",),
                "--estimator": ("control.leader_estimator",), "--observer": ("control.disturbance_observer",),
-               "--leader-plan": ("control.leader_plan",)}
+               "--leader-plan": ("control.leader_plan",), "--gains": ("control.kp", "control.kd")}
 
 
 def _get(cfg, dotted: str):
@@ -133,7 +134,8 @@ def main(argv=None) -> dict:
                               disturbance=disturbance,
                               follower=FollowerConfig(max_accel=accel or 0.0),
                               control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
-                                                    **cli.link_fields(args, disturbance)))
+                                                    **cli.link_fields(args, disturbance),
+                                                    **cli.gain_fields(args, FormationEnvConfig().world.dt)))
     env_overrides = parse_overrides(args.env_set)
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
@@ -152,7 +154,8 @@ def main(argv=None) -> dict:
         if args.preset is not None:
             given["train"] = train_cfg.to_dict()
         if (args.formation is not None or args.env_set or args.disturbance is not None or accel is not None
-                or args.estimator is not None or args.observer is not None or args.leader_plan):
+                or args.estimator is not None or args.observer is not None or args.leader_plan
+                or args.gains is not None):
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,

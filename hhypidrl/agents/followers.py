@@ -50,7 +50,8 @@ class FollowerPolicy(TensorDictModuleBase):
     means what it was trained to mean at that config's ``control.a_scaling`` and ``control.residual_hold``.
     """
 
-    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share", "brake_floor")
+    RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share", "brake_floor",
+                       "kp", "kd")
 
     def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()
@@ -202,6 +203,16 @@ def link_tag(control) -> str:
     parts = ([] if control.leader_estimator == "none" else [control.leader_estimator])
     parts += (["plan"] if control.leader_plan else []) + (["dob"] if control.disturbance_observer else [])
     return "".join(f"_{p}" for p in parts)
+
+
+def gains_tag(control, dt: float) -> str:
+    """The feedback gains of a ``ControlConfig`` as a file-name suffix: ``""`` for the paper's, ``"_deadbeat"`` for
+    :func:`~hhypidrl.control.deadbeat_gains`, else ``"_kp<K_p>_kd<K_d>"`` (docs/gains.md)."""
+    from ..control import GAINS
+    for name, gains in GAINS.items():
+        if (control.kp, control.kd) == gains(dt):
+            return "" if name == "paper" else f"_{name}"
+    return f"_kp{control.kp:g}_kd{control.kd:g}"
 
 
 def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal",
