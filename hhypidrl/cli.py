@@ -165,6 +165,25 @@ def formation_type(text: str):
         raise argparse.ArgumentTypeError(str(err).splitlines()[0]) from None
 
 
+def config_json(cls) -> Callable[[str], object]:
+    """An argparse ``type``: a JSON object of ``cls``'s fields (a :class:`~hhypidrl.config.Config`), validated at
+    parse time; a bad value is one argparse line naming the field."""
+    def parse(text: str):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise argparse.ArgumentTypeError(f"must be a JSON object of {cls.__name__} fields: {err}") from None
+        if not isinstance(data, dict):
+            raise argparse.ArgumentTypeError(f"must be a JSON object of {cls.__name__} fields, got {text!r}")
+        try:
+            return cls.from_dict(data)
+        except ConfigError as err:
+            raise argparse.ArgumentTypeError(str(err).splitlines()[0]) from None
+
+    parse.__name__ = cls.__name__
+    return parse
+
+
 follower_accel_type = float_in(0.0, 1000.0, lo_open=True)
 FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13; default: none, the paper's instant "
                        "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")

@@ -77,9 +77,7 @@ def validate_offsets(offsets, follower: FollowerConfig | None = None) -> torch.T
 def formation_offsets(formation: FormationConfig | None = None,
                       follower: FollowerConfig | None = None) -> torch.Tensor:
     """The validated slots ``[N, 2]`` of a formation config (explicit ``offsets`` win over ``name``)."""
-    formation = formation or FormationConfig()
-    raw = formation.offsets if formation.offsets else named_offsets(formation.name, formation.spacing)
-    return validate_offsets(raw, follower)
+    return validate_offsets((formation or FormationConfig()).slots(), follower)
 
 
 def desired_positions(leader_pos: torch.Tensor, leader_theta: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:

@@ -5,10 +5,10 @@ from .leader import (LEADER_PRESETS, LeaderConfig, LeaderEnvConfig, LeaderReward
 
 __all__ = ["Config", "ConfigError", "describe", "param", "WorldConfig", "LeaderConfig", "LeaderRewardConfig",
            "LeaderEnvConfig", "LeaderSACConfig", "LEADER_PRESETS"]
-from .formation import FeasibilityConfig, FormationConfig
+from .formation import FeasibilityConfig, FormationConfig, RandomFormationConfig
 from .follower import ControlConfig, FollowerConfig, FollowerRewardConfig, FormationEnvConfig
 
-__all__ += ["FollowerConfig", "FormationConfig", "FeasibilityConfig", "ControlConfig", "FollowerRewardConfig",
+__all__ += ["FollowerConfig", "FormationConfig", "RandomFormationConfig", "FeasibilityConfig", "ControlConfig", "FollowerRewardConfig",
             "FormationEnvConfig"]
 from .disturbance import DISTURBANCE_PRESETS, DisturbanceConfig, disturbance_preset
 

@@ -74,6 +74,34 @@ class FormationConfig(Config):
 
 
 @dataclass(frozen=True)
+class RandomFormationConfig(Config):
+    """Random formations for training and testing formation-general followers (issue 21;
+    :mod:`hhypidrl.formation_sampler`).
+
+    ``N`` uniform in ``[n_min, n_max]``; each slot uniform in area over the sector ``min_distance`` to
+    ``max_distance`` behind the leader, within ``max_bearing_deg`` of straight behind; slots at least
+    ``min_separation`` apart. The defaults are at the scale of the named formations: their slots are 2–6 m from the
+    leader, at most 45 deg off straight behind and at least 2 m apart.
+    """
+
+    n_min: int = param(2, lo=1, hi=16, doc="fewest followers")
+    n_max: int = param(6, lo=1, hi=16, doc="most followers")
+    min_separation: float = param(2.0, lo=0.0, lo_open=True, hi=20.0, doc="least distance between two slots [m]")
+    min_distance: float = param(2.0, lo=0.0, lo_open=True, hi=20.0, doc="least slot distance from the leader [m]")
+    max_distance: float = param(6.0, lo=0.0, lo_open=True, hi=20.0, doc="largest slot distance from the leader [m]")
+    max_bearing_deg: float = param(90.0, lo=0.0, hi=180.0,
+                                   doc="largest angle between a slot and straight behind the leader [deg]")
+    tries: int = param(1000, lo=1, hi=1_000_000, doc="rejection-sampling draws per slot before giving up")
+
+    def validate(self) -> None:
+        if self.n_min > self.n_max:
+            raise ConfigError(f"RandomFormationConfig.n_min = {self.n_min} is above n_max = {self.n_max}")
+        if self.min_distance > self.max_distance:
+            raise ConfigError(f"RandomFormationConfig.min_distance = {self.min_distance} is above max_distance = "
+                              f"{self.max_distance}")
+
+
+@dataclass(frozen=True)
 class FeasibilityConfig(Config):
     """The leader drives only what its followers can follow (an option beyond the paper; off by default).
 

@@ -25,18 +25,26 @@ def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1,
 
 
 def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,
-                       leader_policy=None, compile_step: bool = False) -> RowMergeTransformedEnv:
-    """``FormationEnv`` with the SPEC §6 follower observation under ``("followers", "observation")``.
+                       leader_policy=None, compile_step: bool = False,
+                       observation: str = "paper") -> RowMergeTransformedEnv:
+    """``FormationEnv`` with the follower observation under ``("followers", "observation")``.
 
-    ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by :class:`ErrorHistory`,
-    :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`; with
-    ``control.residual_hold > 1`` also :class:`ResidualHold`. ``compile_step``: see :class:`FormationEnv`.
+    ``observation = "paper"``: SPEC §6's ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by
+    :class:`ErrorHistory`, :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`; ``"general"``: the
+    formation-general ``[B, N, 11]`` of :class:`GeneralFollowerObservation`, the same width for any ``N`` (issue 21).
+    With ``control.residual_hold > 1`` also :class:`ResidualHold`. ``compile_step``: see :class:`FormationEnv`.
     """
-    from ..transforms import ErrorHistory, FollowerObservationNorm, FormationErrorFeature, ResidualHold
+    from ..transforms import (ErrorHistory, FollowerObservationNorm, FormationErrorFeature, GeneralFollowerObservation,
+                              ResidualHold)
     from .formation import FormationEnv
+    if observation not in ("paper", "general"):
+        raise ValueError(f"make_formation_env: observation must be 'paper' or 'general', got {observation!r}")
     base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy,
                         compile_step=compile_step)
-    transforms = [ErrorHistory(), FormationErrorFeature(), FollowerObservationNorm(base.config, base.n_followers)]
+    if observation == "general":
+        transforms = [GeneralFollowerObservation(base.config, base.offsets)]
+    else:
+        transforms = [ErrorHistory(), FormationErrorFeature(), FollowerObservationNorm(base.config, base.n_followers)]
     if base.config.control.use_rl and base.config.control.residual_hold > 1:
         transforms.append(ResidualHold(base.config.control.residual_hold))
     return RowMergeTransformedEnv(base, Compose(*transforms))

@@ -113,6 +113,34 @@ class FollowerObservationNorm(Transform):
         return observation_spec
 
 
+class GeneralFollowerObservation(Transform):
+    """The formation-general follower observation ``out_key [B, N, 11]``
+    (:func:`hhypidrl.observations.general_follower_observation`): own slot, own error and velocity error, the
+    leader's speed and yaw rate, the peers pooled; the same width for any ``N`` (issue 21), so one actor can serve
+    every follower of every formation. ``offsets [N, 2]`` are the env's slots (``FormationEnv.offsets``)."""
+
+    def __init__(self, config: FormationEnvConfig, offsets: torch.Tensor,
+                 in_keys=((G, "error"), (G, "rel_velocity"), (G, "leader_state")), out_key=(G, "observation")):
+        super().__init__(in_keys=list(in_keys), out_keys=[out_key])
+        self.register_buffer("offsets", torch.as_tensor(offsets, dtype=torch.float32).clone())
+        self.scales = (config.formation.r_norm, config.follower.max_speed, config.omega_norm)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        from ..observations import general_follower_observation
+        e, u, lead = (next_tensordict.get(k) for k in self.in_keys)
+        next_tensordict.set(self.out_keys[0], general_follower_observation(e, u, lead, self.offsets, *self.scales))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        from ..observations import GENERAL_FOLLOWER_OBS_NAMES
+        observation_spec[self.out_keys[0]] = _unbounded_like(observation_spec[self.in_keys[0]],
+                                                             len(GENERAL_FOLLOWER_OBS_NAMES))
+        return observation_spec
+
+
 def decision_steps(step_count: torch.Tensor, period: int) -> torch.Tensor:
     """Where a held residual is chosen anew: ``step_count % period == 0`` (so at every episode start)."""
     return step_count % period == 0
