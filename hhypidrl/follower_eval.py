@@ -168,6 +168,15 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     return summary, traj
 
 
+def evaluate_config(config: FormationEnvConfig, episodes: int, *, leader, policy=None, seed: int = 0,
+                    device="cpu") -> dict:
+    """:func:`evaluate` on ``config``'s env behind ``leader``, keeping ``per_episode`` for paired comparisons
+    (:func:`paired_difference`); the summary only (no trajectory)."""
+    summary, _ = evaluate(lambda b: make_formation_env(config, num_envs=b, device=device, leader_policy=leader),
+                          episodes, policy=policy, seed=seed, keep_episodes=True)
+    return summary
+
+
 def evaluate_with_ff_pd(config: FormationEnvConfig, episodes: int, *, leader, policy=None, seed: int = 0,
                         device="cpu") -> tuple[dict, dict, dict, dict]:
     """``config``'s controller and FF + PD with the same feed-forward (``controller_config("ff+pd",

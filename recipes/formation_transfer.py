@@ -31,8 +31,7 @@ from hhypidrl.agents.followers import load_follower_policy, shipped_followers_pa
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
 from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig, RandomFormationConfig
 from hhypidrl.control import GAINS
-from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import controller_config, evaluate, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference, residual_mismatch
 from hhypidrl.formation_sampler import random_formations
 from hhypidrl.runs import write_json
 
@@ -64,9 +63,7 @@ def parse_args(argv=None):
 
 
 def _run(cfg, leader, args, policy=None) -> dict:
-    summary, _ = evaluate(lambda b: make_formation_env(cfg, num_envs=b, device=args.device, leader_policy=leader),
-                          args.episodes, policy=policy, seed=args.seed, keep_episodes=True)
-    return summary
+    return evaluate_config(cfg, args.episodes, leader=leader, policy=policy, seed=args.seed, device=args.device)
 
 
 def formation_row(formation: FormationConfig, label: str, args, general) -> dict:

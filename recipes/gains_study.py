@@ -25,8 +25,7 @@ from tqdm import tqdm
 
 from hhypidrl import cli
 from hhypidrl.control import GAINS
-from hhypidrl.follower_eval import controller_config, evaluate, paired_difference
-from hhypidrl.envs import make_formation_env
+from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference
 from hhypidrl.hierarchies import ACCEL_HIERARCHY, LINK_HIERARCHY, stack
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
@@ -70,12 +69,6 @@ def _with_gains(cfg, kp: float, kd: float):
     return cfg.replace(control=controller_config("ff+pd", cfg.control).replace(kp=kp, kd=kd))
 
 
-def _run(cfg, leader, episodes: int, seed: int, device, policy=None) -> dict:
-    summary, _ = evaluate(lambda b: make_formation_env(cfg, num_envs=b, device=device, leader_policy=leader),
-                          episodes, policy=policy, seed=seed, keep_episodes=True)
-    return summary
-
-
 def _brief(s: dict) -> dict:
     return {k: v for k, v in s.items() if k != "per_episode"}
 
@@ -87,7 +80,8 @@ def grid(args, bar) -> list[dict]:
             leader, hm, _, _ = stack(formation, hierarchy, condition, None, None, args.device)
             for kp in args.kp:
                 for kd in args.kd:
-                    s = _run(_with_gains(hm, kp, kd), leader, args.episodes, args.grid_seed, args.device)
+                    s = evaluate_config(_with_gains(hm, kp, kd), args.episodes, leader=leader, seed=args.grid_seed,
+                                        device=args.device)
                     rows.append({"formation": formation, "hierarchy": hierarchy, "condition": condition, "kp": kp,
                                  "kd": kd, **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err",
                                                                 "success_rate")}})
@@ -104,10 +98,10 @@ def floor(formation: str, args, leader, feasibility) -> list[float]:
 def test_cell(formation: str, hierarchy: str, condition: str, a_f, args) -> dict:
     leader, hm, policy, residual = stack(formation, hierarchy, condition, a_f, a_f, args.device)
     dt = hm.world.dt
-    runs = {"paper PD": _run(_with_gains(hm, *GAINS["paper"](dt)), leader, args.episodes, args.seed, args.device),
-            "deadbeat P": _run(_with_gains(hm, *GAINS["deadbeat"](dt)), leader, args.episodes, args.seed,
-                               args.device),
-            "hm-drl": _run(hm, leader, args.episodes, args.seed, args.device, policy)}
+    run = dict(leader=leader, seed=args.seed, device=args.device)
+    runs = {"paper PD": evaluate_config(_with_gains(hm, *GAINS["paper"](dt)), args.episodes, **run),
+            "deadbeat P": evaluate_config(_with_gains(hm, *GAINS["deadbeat"](dt)), args.episodes, **run),
+            "hm-drl": evaluate_config(hm, args.episodes, policy=policy, **run)}
     cell = {"formation": formation, "hierarchy": hierarchy, "condition": condition, "follower_accel": a_f,
             "residual": str(residual), "feedback": hm.control.feedback, "residual_gains": [hm.control.kp, hm.control.kd],
             **{c: _brief(r) for c, r in runs.items()}}
