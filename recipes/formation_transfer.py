@@ -12,7 +12,9 @@ leader observes its feasible steering interval; ``agents.leader.formation_aware_
 - the leader: success and mean steps;
 - FF + PD on the paper's gains (the intent feed-forward: the formation-aware hierarchy's law), the baseline;
 - FF + P on deadbeat gains (``--gains deadbeat``, docs/gains.md);
-- the specialist residual where one is shipped for the formation behind its leader (``followers_<F>_fa.pt``);
+- the specialist residual where one is shipped for the formation behind its leader (``followers_<F>_fa.pt``), and on
+  the other formations of 3 followers the triangle's deployed as it is (what a user without a residual of their own
+  would try);
 - a formation-general residual where given (``--followers-general``).
 
 Each is paired with FF + PD on the same episodes (95 % intervals). Writes ``transfer.json``, ``transfer.md`` and
@@ -75,7 +77,10 @@ def formation_row(formation: FormationConfig, label: str, args, general) -> dict
             "deadbeat": _run(ff_pd.replace(control=ff_pd.control.replace(**dict(zip(("kp", "kd"), GAINS["deadbeat"](
                 base.world.dt))))), leader, args)}
     specialist = shipped_followers_path(formation.name, "formation-aware")
-    residuals = {"specialist": specialist if not formation.offsets and specialist.exists() else None,
+    own = not formation.offsets and specialist.exists()
+    triangle = shipped_followers_path("triangle", "formation-aware")
+    residuals = {"specialist": specialist if own else None,
+                 "triangle residual": triangle if len(formation.slots()) == 3 and not own else None,
                  "general": general}
     for name, file in residuals.items():
         if file is None:
@@ -117,7 +122,7 @@ def main(argv=None) -> dict:
 
 def table(s: dict) -> str:
     rows = s["rows"]
-    extra = [c for c in ("specialist", "general") if any(c in r for r in rows)]
+    extra = [c for c in ("specialist", "triangle residual", "general") if any(c in r for r in rows)]
     out = [f"{s['episodes']} test episodes from seed {s['seed']} per formation, behind the formation-aware leader "
            f"(shipped for the formation, else the triangle's under the formation's own limit). AvgPosErr [m]; paired "
            f"differences vs FF + PD (paper gains, intent feed-forward) with 95 % intervals. Wall {s['wall_s']:.0f} s.\n",

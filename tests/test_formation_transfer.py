@@ -13,6 +13,7 @@ def test_transfer_rows_pair_every_controller_with_ff_pd(tmp_path):
     for row, formation in zip(rand, held):
         assert row["offsets"] == [list(o) for o in formation.offsets] and row["n"] == len(formation.offsets)
         assert "specialist" not in row and "own limit" in row["leader_note"]
+        assert ("triangle residual" in row) == (row["n"] == 3)
         assert row["deadbeat"]["paired_vs_ff_pd"]["avg_pos_err"][0] < 0     # deadbeat beats the paper's gains
     assert {p.name for p in tmp_path.iterdir()} >= {"transfer.json", "transfer.md", "transfer.png"}
     assert (tmp_path / "transfer.md").read_text().count("| random ") == 2

@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from . import save_figure  # noqa: E402
 
 STYLE = {"deadbeat": ("tab:orange", "deadbeat FF + P"), "specialist": ("tab:green", "specialist residual"),
-         "general": ("tab:purple", "general residual")}
+         "triangle residual": ("tab:red", "triangle's residual deployed"), "general": ("tab:purple", "general residual")}
 
 
 def fig_formation_transfer(rows: list[dict], path) -> Path:
