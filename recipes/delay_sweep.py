@@ -9,8 +9,8 @@ to ``A`` m/s², with the square-root feedback), on the same ``--episodes`` test 
 ``σ / 4`` rad per metre, the ``disturbed`` preset's ratio) without delay. One line per controller stack: FF + PD as
 received, with the ``predict`` and the ``kalman`` leader estimator (the filter is told the point's noise, as a user
 sets it from the sensor's datasheet), ``predict`` and ``kalman`` over the leader's broadcast plan
-(``leader_plan``), and HM-DRL on top of ``kalman`` with and without the plan (the residual shipped for the
-hierarchy).
+(``leader_plan``), HM-DRL on top of ``kalman`` with and without the plan (the residual shipped for the
+hierarchy), and FF + P on deadbeat gains over ``kalman`` and the plan (docs/gains.md).
 Writes ``delay_sweep.json`` and ``delay_sweep.png`` (error on a log axis) into ``--out``.
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ from tqdm import tqdm
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
+from hhypidrl.control import GAINS
 from hhypidrl.config import ControlConfig, DisturbanceConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import controller_config, evaluate
@@ -34,7 +35,10 @@ from hhypidrl.runs import write_json
 STACKS = {"ff+pd": ("ff+pd", "none", False), "ff+pd+predict": ("ff+pd", "predict", False),
           "ff+pd+predict+plan": ("ff+pd", "predict", True),
           "ff+pd+kalman": ("ff+pd", "kalman", False), "ff+pd+kalman+plan": ("ff+pd", "kalman", True),
-          "hm-drl+kalman": ("hm-drl", "kalman", False), "hm-drl+kalman+plan": ("hm-drl", "kalman", True)}
+          "hm-drl+kalman": ("hm-drl", "kalman", False), "hm-drl+kalman+plan": ("hm-drl", "kalman", True),
+          "ff+p-deadbeat+kalman+plan": ("ff+pd", "kalman", True)}
+#: stacks on other than the paper's gains (``hhypidrl.control.GAINS``; docs/gains.md)
+STACK_GAINS = {"ff+p-deadbeat+kalman+plan": "deadbeat"}
 DELAYS = (0, 1, 2, 3, 4, 5, 6)
 NOISES = (0.0, 0.01, 0.02, 0.05, 0.1)
 HEADING_PER_METRE = 0.25
@@ -42,7 +46,8 @@ HEADING_PER_METRE = 0.25
 
 def label(stack: str) -> str:
     """``"FF + PD + kalman"`` for ``"ff+pd+kalman"``: the line's name in the figure and the table."""
-    return " + ".join(p.upper() if p in ("ff", "pd", "hm-drl") else p for p in stack.split("+"))
+    names = {"ff": "FF", "pd": "PD", "hm-drl": "HM-DRL", "p-deadbeat": "P (deadbeat)"}
+    return " + ".join(names.get(p, p) for p in stack.split("+"))
 
 
 def link_points(delays, noises) -> list[tuple[str, float, DisturbanceConfig]]:
@@ -90,6 +95,7 @@ def main(argv=None) -> dict:
             leaders[formation] = make_leader_policy("formation-aware", device=args.device, formation=formation,
                                                     follower_accel=a_f)
         controller, estimator, plan = STACKS[stack]
+        gains = dict(zip(("kp", "kd"), GAINS[STACK_GAINS.get(stack, "paper")](FormationEnvConfig().world.dt)))
         residual = None
         if controller == "hm-drl":
             if formation not in residuals:
@@ -98,7 +104,7 @@ def main(argv=None) -> dict:
             residual = residuals[formation]
         config = FormationEnvConfig(
             formation=FormationConfig(name=formation), disturbance=disturbance,
-            control=stack_control(controller, estimator, plan, disturbance, base, residual),
+            control=stack_control(controller, estimator, plan, disturbance, base.replace(**gains), residual),
             follower=FollowerConfig(max_accel=a_f or 0.0),
             feasibility=leader_feasibility("formation-aware", formation=formation, follower_accel=a_f))
         summary, _ = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device,

@@ -13,14 +13,18 @@ from _recipes import load_recipe
 
 def test_delay_sweep_writes_rows_and_the_plan_removes_the_delay(tmp_path):
     out = load_recipe("delay_sweep").main(["--formations", "triangle", "--stacks", "ff+pd", "ff+pd+kalman+plan",
-                                           "--delays", "0", "3", "--noises", "0.05", "--episodes", "4",
-                                           "--no-progress", "--out", str(tmp_path)])
+                                           "ff+p-deadbeat+kalman+plan", "--delays", "0", "3", "--noises", "0.05",
+                                           "--episodes", "4", "--no-progress", "--out", str(tmp_path)])
     rows = json.loads((tmp_path / "delay_sweep.json").read_text())["rows"]
-    assert len(rows) == len(out["rows"]) == 2 * 3
+    assert len(rows) == len(out["rows"]) == 3 * 3
     assert (tmp_path / "delay_sweep.png").stat().st_size > 10_000
     err = {(r["stack"], r["axis"], r["value"]): r["avg_pos_err"] for r in rows}
     assert err[("FF + PD + kalman + plan", "leader_delay", 3)] < 0.5 * err[("FF + PD", "leader_delay", 3)]
     assert abs(err[("FF + PD + kalman + plan", "leader_delay", 0)] - err[("FF + PD", "leader_delay", 0)]) < 1e-4
+    # deadbeat gains on the same stack: at the floor without delay (docs/gains.md), still below the paper's at k = 3
+    deadbeat = "FF + P (deadbeat) + kalman + plan"
+    assert err[(deadbeat, "leader_delay", 0)] < 0.2 * err[("FF + PD", "leader_delay", 0)]
+    assert err[(deadbeat, "leader_delay", 3)] < err[("FF + PD + kalman + plan", "leader_delay", 3)]
 
 
 def test_compare_hierarchies_link_column(tmp_path):
