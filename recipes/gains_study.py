@@ -24,6 +24,7 @@ import torch
 from tqdm import tqdm
 
 from hhypidrl import cli
+from hhypidrl.agents.leader import make_leader_policy
 from hhypidrl.control import GAINS
 from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference
 from hhypidrl.hierarchies import ACCEL_HIERARCHY, LINK_HIERARCHY, stack
@@ -89,8 +90,10 @@ def grid(args, bar) -> list[dict]:
     return rows
 
 
-def floor(formation: str, args, leader, feasibility) -> list[float]:
-    """Per-episode certified floor (lower bound) behind ``leader`` on the test episodes."""
+def floor(formation: str, args, feasibility) -> list[float]:
+    """Per-episode certified floor (lower bound) behind the formation-aware leader on the test episodes (a float64
+    solve on the CPU, whatever ``--device``)."""
+    leader = make_leader_policy("formation-aware", device="cpu", formation=formation)
     ep = floor_episodes(floor_config(formation, feasibility, ff_source="intent"), args.episodes, args.seed, leader)
     return per_episode_mean(error_sum_bounds(ep, iters=args.floor_iters)["lower"], ep["valid"]).tolist()
 
@@ -108,7 +111,7 @@ def test_cell(formation: str, hierarchy: str, condition: str, a_f, args) -> dict
     cell["paired"] = {f"deadbeat P - {c}": {k: list(paired_difference(runs["deadbeat P"], runs[c], k))
                                             for k in ("avg_pos_err", "avg_dist_err")} for c in ("paper PD", "hm-drl")}
     if hierarchy == "formation-aware" and condition == "nominal":
-        lower = floor(formation, args, leader, hm.feasibility)
+        lower = floor(formation, args, hm.feasibility)
         law = runs["deadbeat P"]["per_episode"]["avg_pos_err"]
         cell["floor"] = {"lower": sum(lower) / len(lower), "iters": args.floor_iters,
                          "deadbeat P above the floor": list(mean_ci([x - y for x, y in zip(law, lower)]))}
