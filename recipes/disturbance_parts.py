@@ -5,6 +5,8 @@
         --out docs/results/disturbance_parts/formation_aware
     python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
         --estimator kalman --leader-plan --observer on --out docs/results/disturbance_parts/link
+    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
+        --estimator kalman --leader-plan --observer on --gains deadbeat --out docs/results/disturbance_parts/link_deadbeat
 
 For each formation and controller, on the same ``--episodes`` test episodes from ``--seed``: nominal, each non-zero
 part of ``--preset`` alone at its preset value, the whole preset, and the whole preset without its leader delay.
@@ -38,6 +40,7 @@ def parse_args(argv=None):
     p.add_argument("--leader-plan", action="store_true", help="the leader broadcasts its next k commands")
     p.add_argument("--observer", choices=("off", "on"), default="off",
                    help="the followers' disturbance observer, each part's actuator lag known")
+    cli.add_gain_flags(p)
     p.add_argument("--preset", choices=sorted(set(DISTURBANCE_PRESETS) - {"nominal"}), default="disturbed")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
@@ -73,7 +76,7 @@ def main(argv=None) -> dict:
         for controller in args.controllers:
             control = controller_config(controller, ControlConfig(
                 ff_source=args.ff_source, leader_estimator=args.estimator, leader_plan=args.leader_plan,
-                disturbance_observer=args.observer == "on"))
+                disturbance_observer=args.observer == "on", **cli.gain_fields(args, base.world.dt)))
             for part, dist in parts(disturbance_preset(args.preset)).items():
                 cfg = base.replace(control=control.replace(observer_lag_tau=dist.lag_tau if args.observer == "on"
                                                            else 0.0), disturbance=dist)
@@ -82,7 +85,8 @@ def main(argv=None) -> dict:
                 rows.append({"formation": formation, "controller": controller, "part": part,
                              **{k: s[k] for k in ("avg_pos_err", "avg_dist_err", "success_rate")}})
     summary = {"leader": args.leader, "ff_source": args.ff_source, "estimator": args.estimator,
-               "leader_plan": args.leader_plan, "observer": args.observer, "preset": args.preset, "episodes": args.episodes,
+               "leader_plan": args.leader_plan, "observer": args.observer, "gains": args.gains or "paper",
+               "preset": args.preset, "episodes": args.episodes,
                "seed": args.seed, "rows": rows, "wall_s": time.perf_counter() - t0}
     write_json(summary, args.out / "parts.json")
     (args.out / "parts.md").write_text(table(summary))
@@ -93,7 +97,7 @@ def main(argv=None) -> dict:
 def table(s: dict) -> str:
     cols = list(dict.fromkeys((r["formation"], r["controller"]) for r in s["rows"]))
     link = (f", estimator {s.get('estimator', 'none')}{' over the plan' if s.get('leader_plan') else ''}, observer "
-            f"{s.get('observer', 'off')}")
+            f"{s.get('observer', 'off')}" + (f", {s['gains']} gains" if s.get("gains", "paper") != "paper" else ""))
     head = (f"Leader {s['leader']}, {s['ff_source']} feed-forward{link}, parts of `{s['preset']}`; {s['episodes']} test "
             f"episodes from seed {s['seed']}; AvgPosErr / AvgDistErr [m] / success. Wall {s['wall_s']:.0f} s.\n\n"
             "| part | " + " | ".join(f"{f} {c}" for f, c in cols) + " |\n|---|" + "---|" * len(cols) + "\n")

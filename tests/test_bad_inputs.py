@@ -128,6 +128,7 @@ CLI = [
     ("sac_followers_per", "--gains deadbeat --env-set control.kp=3",
      "--env-set control.kp=3 contradicts --gains deadbeat (which sets control.kp = 10.0)"),
     ("gains_study", "--out {new} --seed 7 --grid-seed 7", "--grid-seed 7 is --seed"),
+    ("disturbance_parts", "--out {new} --gains fast", "--gains: invalid choice: 'fast'"),
     ("gains_study", "--out {new} --kp 20", "--kp: must be a finite number in (0.0, 19.0], got 20"),
     ("evaluate_followers", "--threads 0", "--threads: must be in [1, 256], got 0"),
     ("evaluate_followers", "--leader-checkpoint {followers}",
