@@ -21,6 +21,11 @@ def test_deadbeat_gains_close_any_error_in_one_step():
     paper = pd_closed_loop_matrix(*GAINS["paper"](0.1), 0.1)
     # 1 - dt K_p - K_d (1 - b) with b = filter_tau / (filter_tau + dt) = 0.5: the derivative term overshoots
     assert paper[0, 0] == pytest.approx(1 - 0.5 - 1.5 * 0.5)
+    # its characteristic polynomial, by hand from the matrix: z (z^2 - 0.25 z - 0.5) for these gains, so the slow
+    # mode keeps (0.25 + sqrt(0.0625 + 2)) / 2 = 0.843 of the error per step and the other flips its sign
+    eig = sorted(torch.linalg.eigvals(paper).real.tolist())
+    slow, fast = (0.25 + (0.0625 + 2) ** 0.5) / 2, (0.25 - (0.0625 + 2) ** 0.5) / 2
+    assert eig == pytest.approx([fast, 0.0, slow], abs=1e-9)
     assert GAINS["paper"](0.1) == (ControlConfig().kp, ControlConfig().kd)
 
 
