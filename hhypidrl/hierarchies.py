@@ -22,24 +22,28 @@ LINK_TAG = "_kalman_plan_dob"
 ALL_HIERARCHIES = (*HIERARCHIES, ACCEL_HIERARCHY, LINK_HIERARCHY)
 
 
+def shipped_residual(formation: str, hierarchy: str, trained_under: str, leader_accel: float | None) -> Path:
+    """The residual shipped for ``hierarchy`` on ``formation``: the paper's triangle residual (deployed on any
+    formation of 3), the link stack's, or the formation-aware one trained under ``trained_under`` (and
+    ``leader_accel``)."""
+    if hierarchy == "paper":
+        return shipped_followers_path("triangle")
+    if hierarchy == LINK_HIERARCHY:
+        return shipped_followers_path(formation, "formation-aware", "disturbed", None, LINK_TAG)
+    return shipped_followers_path(formation, "formation-aware", trained_under, leader_accel)
+
+
 def stack(formation: str, hierarchy: str, condition: str, follower_accel: float | None, stack_accel: float | None,
           device, residual: Path | None = None) -> tuple:
-    """``(leader, config, residual)`` of one hierarchy: its leader, its HM-DRL env config (the residual's control
-    fields applied) under ``condition`` and the followers' limit ``follower_accel`` (``None``: unlimited), and its
-    residual (``residual`` overrides its own). The accel-aware hierarchy is the stack shipped for ``stack_accel``."""
+    """``(leader, config, policy, residual file)`` of one hierarchy: its leader, its HM-DRL env config (the
+    residual's control fields applied) under ``condition`` and the followers' limit ``follower_accel`` (``None``:
+    unlimited), its residual policy and the file it came from (``residual`` overrides its own). The accel-aware hierarchy is the stack shipped for ``stack_accel``."""
     kind = "shipped" if hierarchy == "paper" else "formation-aware"
     leader_accel = stack_accel if hierarchy == ACCEL_HIERARCHY else None
     disturbance = condition if condition in ("nominal", "disturbed", "harsh") else "nominal"
     trained_under = "disturbed" if disturbance == "harsh" else disturbance          # none is trained on harsh
     link = hierarchy == LINK_HIERARCHY
-    if residual is not None:
-        pass
-    elif hierarchy == "paper":
-        residual = shipped_followers_path("triangle")
-    elif link:
-        residual = shipped_followers_path(formation, "formation-aware", "disturbed", None, LINK_TAG)
-    else:
-        residual = shipped_followers_path(formation, "formation-aware", trained_under, leader_accel)
+    residual = residual or shipped_residual(formation, hierarchy, trained_under, leader_accel)
     policy = load_follower_policy(residual, device=device)
     control = ControlConfig(ff_source="backward" if hierarchy == "paper" else "intent")
     if link:
