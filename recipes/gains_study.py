@@ -98,7 +98,7 @@ def floor(formation: str, args, feasibility) -> list[float]:
     return per_episode_mean(error_sum_bounds(ep, iters=args.floor_iters)["lower"], ep["valid"]).tolist()
 
 
-def test_cell(formation: str, hierarchy: str, condition: str, a_f, args) -> dict:
+def measure_cell(formation: str, hierarchy: str, condition: str, a_f, args) -> dict:
     leader, hm, policy, residual = stack(formation, hierarchy, condition, a_f, a_f, args.device)
     dt = hm.world.dt
     run = dict(leader=leader, seed=args.seed, device=args.device)
@@ -129,7 +129,7 @@ def main(argv=None) -> dict:
         cells = []
         for formation in args.formations:
             for hierarchy, condition, a_f in (c for c in CELLS if f"{c[0]}:{c[1]}" in args.cells):
-                cells.append(test_cell(formation, hierarchy, condition, a_f, args))
+                cells.append(measure_cell(formation, hierarchy, condition, a_f, args))
                 bar.update()
     summary = {"episodes": args.episodes, "seed": args.seed, "grid_seed": args.grid_seed, "grid": rows,
                "best_on_grid": best(rows), "cells": cells, "grid_wall_s": grid_s,
