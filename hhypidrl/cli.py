@@ -189,6 +189,15 @@ FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13
                        "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")
 
 
+def add_episode_flags(p: argparse.ArgumentParser) -> None:
+    """``--episodes`` (200), ``--seed`` (0), ``--threads`` (1), ``--device`` (cpu): the test episodes of an
+    evaluation recipe and where it runs."""
+    p.add_argument("--episodes", type=episodes_type, default=200)
+    p.add_argument("--seed", type=seed_type, default=0)
+    p.add_argument("--threads", type=threads_type, default=1)
+    p.add_argument("--device", type=device_type, default="cpu")
+
+
 def add_link_flags(p: argparse.ArgumentParser) -> None:
     """``--estimator``, ``--observer`` and ``--leader-plan`` (issue 20, docs/link.md): the link stack of every follower
     recipe. Defaults are ``None`` so that a recipe can tell "not given" (e.g. on ``--resume``); :func:`link_fields`
@@ -215,11 +224,8 @@ def add_gain_flags(p: argparse.ArgumentParser) -> None:
 
 def gain_fields(args, dt: float) -> dict:
     """The ``ControlConfig`` fields ``kp``, ``kd`` of ``--gains`` (empty when it is not given)."""
-    from .control import GAINS
-    if args.gains is None:
-        return {}
-    kp, kd = GAINS[args.gains](dt)
-    return {"kp": kp, "kd": kd}
+    from .control import gain_fields as named
+    return {} if args.gains is None else named(args.gains, dt)
 
 
 def link_fields(args, disturbance) -> dict:

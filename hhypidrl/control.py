@@ -120,6 +120,17 @@ def pd_velocity(e: torch.Tensor, e_rate: torch.Tensor, kp: float, kd: float) -> 
 GAINS = {"paper": lambda dt: (5.0, 1.5), "deadbeat": lambda dt: (1.0 / dt, 0.0)}
 
 
+def gain_fields(name: str, dt: float) -> dict:
+    """The ``ControlConfig`` fields ``{"kp", "kd"}`` of the named gains :data:`GAINS` at step ``dt``."""
+    kp, kd = GAINS[name](dt)
+    return {"kp": kp, "kd": kd}
+
+
+def gains_name(kp: float, kd: float, dt: float) -> str | None:
+    """The name in :data:`GAINS` of ``(kp, kd)`` at step ``dt``, or ``None`` for gains of no name."""
+    return next((name for name, gains in GAINS.items() if (kp, kd) == gains(dt)), None)
+
+
 def deadbeat_gains(dt: float) -> tuple[float, float]:
     """``K_p = 1 / dt``, ``K_d = 0``: the proportional law of a velocity-commanded point that lands on its slot in one
     step, ``e_{t+1} = (1 - dt K_p) e_t = 0`` (the error row of :func:`pd_closed_loop_matrix` is zero), as far as the

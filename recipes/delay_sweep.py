@@ -25,7 +25,7 @@ from tqdm import tqdm
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
-from hhypidrl.control import GAINS
+from hhypidrl.control import gain_fields
 from hhypidrl.config import ControlConfig, DisturbanceConfig, FollowerConfig, FormationConfig, FormationEnvConfig
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import controller_config, evaluate
@@ -76,10 +76,7 @@ def main(argv=None) -> dict:
     p.add_argument("--noises", nargs="+", type=cli.float_in(0.0, 10.0), default=list(NOISES))
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
-    p.add_argument("--episodes", type=cli.episodes_type, default=200)
-    p.add_argument("--seed", type=cli.seed_type, default=0)
-    p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--device", type=cli.device_type, default="cpu")
+    cli.add_episode_flags(p)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
@@ -95,7 +92,7 @@ def main(argv=None) -> dict:
             leaders[formation] = make_leader_policy("formation-aware", device=args.device, formation=formation,
                                                     follower_accel=a_f)
         controller, estimator, plan = STACKS[stack]
-        gains = dict(zip(("kp", "kd"), GAINS[STACK_GAINS.get(stack, "paper")](FormationEnvConfig().world.dt)))
+        gains = gain_fields(STACK_GAINS.get(stack, "paper"), FormationEnvConfig().world.dt)
         residual = None
         if controller == "hm-drl":
             if formation not in residuals:

@@ -148,17 +148,18 @@ def main(argv=None) -> dict:
                 "paired with itself (give another --controller)")
     if args.gains is not None and args.kd is not None:
         p.error(f"--kd sets one gain of the law and --gains {args.gains} both: give one of them")
-    gains = cli.gain_fields(args, FormationEnvConfig().world.dt) or ({} if args.kd is None else {"kd": args.kd})
+    dt = FormationEnvConfig().world.dt
+    gains = cli.gain_fields(args, dt) or ({} if args.kd is None else {"kd": args.kd})
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, **gains,
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
         feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"),
         **cli.link_fields(args, disturbance_preset(args.disturbance))))
-    label, config_dt = formation_label(args.formation), FormationEnvConfig().world.dt
+    label = formation_label(args.formation)
     policy = None
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, label, args.leader, args.device, args.disturbance,
-                                      args.follower_accel, link_tag(control) + gains_tag(control, config_dt))
+                                      args.follower_accel, link_tag(control) + gains_tag(control, dt))
         trained = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback, gains
         if gains and (trained.kp, trained.kd) != (control.kp, control.kd):
             given = f"--gains {args.gains}" if args.gains else f"--kd {args.kd:g}"

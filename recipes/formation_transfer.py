@@ -32,7 +32,7 @@ from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
 from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig, RandomFormationConfig
-from hhypidrl.control import GAINS
+from hhypidrl.control import gain_fields
 from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference, residual_mismatch
 from hhypidrl.formation_sampler import random_formations
 from hhypidrl.runs import write_json
@@ -50,10 +50,7 @@ def parse_args(argv=None):
                    metavar="JSON", help="RandomFormationConfig fields of the random formations, e.g. '{\"n_max\": 4}'")
     p.add_argument("--followers-general", type=cli.input_path, default=None,
                    help="a formation-general residual to test beside the specialists")
-    p.add_argument("--episodes", type=cli.episodes_type, default=200)
-    p.add_argument("--seed", type=cli.seed_type, default=0)
-    p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--device", type=cli.device_type, default="cpu")
+    cli.add_episode_flags(p)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
@@ -74,8 +71,8 @@ def formation_row(formation: FormationConfig, label: str, args, general) -> dict
     base = FormationEnvConfig(formation=formation, feasibility=feasibility, control=ControlConfig(ff_source="intent"))
     ff_pd = base.replace(control=controller_config("ff+pd", base.control))
     runs = {"ff+pd": _run(ff_pd, leader, args),
-            "deadbeat": _run(ff_pd.replace(control=ff_pd.control.replace(**dict(zip(("kp", "kd"), GAINS["deadbeat"](
-                base.world.dt))))), leader, args)}
+            "deadbeat": _run(ff_pd.replace(control=ff_pd.control.replace(**gain_fields("deadbeat", base.world.dt))),
+                             leader, args)}
     specialist = shipped_followers_path(formation.name, "formation-aware")
     own = not formation.offsets and specialist.exists()
     triangle = shipped_followers_path("triangle", "formation-aware")

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from hhypidrl import cli
 from hhypidrl.agents.leader import make_leader_policy
-from hhypidrl.control import GAINS
+from hhypidrl.control import gain_fields
 from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference
 from hhypidrl.hierarchies import ACCEL_HIERARCHY, LINK_HIERARCHY, stack
 from hhypidrl.runs import write_json
@@ -53,11 +53,8 @@ def parse_args(argv=None):
                    help="the grid's proportional gains [1/s] (below 2/dt = 20, where P alone is unstable)")
     p.add_argument("--kd", type=cli.float_in(0.0, 10.0), nargs="+", default=[0.0, 0.5, 1.5])
     p.add_argument("--grid-seed", type=cli.seed_type, default=1000)
-    p.add_argument("--episodes", type=cli.episodes_type, default=200)
-    p.add_argument("--seed", type=cli.seed_type, default=0)
+    cli.add_episode_flags(p)
     p.add_argument("--floor-iters", type=cli.int_in(1, 100000), default=4000)
-    p.add_argument("--threads", type=cli.threads_type, default=1)
-    p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", type=cli.output_dir, required=True)
     args = p.parse_args(argv)
@@ -67,6 +64,7 @@ def parse_args(argv=None):
 
 
 def _with_gains(cfg, kp: float, kd: float):
+    """FF + feedback of ``cfg`` (no residual) on gains ``K_p = kp, K_d = kd``."""
     return cfg.replace(control=controller_config("ff+pd", cfg.control).replace(kp=kp, kd=kd))
 
 
@@ -102,8 +100,8 @@ def measure_cell(formation: str, hierarchy: str, condition: str, a_f, args) -> d
     leader, hm, policy, residual = stack(formation, hierarchy, condition, a_f, a_f, args.device)
     dt = hm.world.dt
     run = dict(leader=leader, seed=args.seed, device=args.device)
-    runs = {"paper PD": evaluate_config(_with_gains(hm, *GAINS["paper"](dt)), args.episodes, **run),
-            "deadbeat P": evaluate_config(_with_gains(hm, *GAINS["deadbeat"](dt)), args.episodes, **run),
+    runs = {"paper PD": evaluate_config(_with_gains(hm, **gain_fields("paper", dt)), args.episodes, **run),
+            "deadbeat P": evaluate_config(_with_gains(hm, **gain_fields("deadbeat", dt)), args.episodes, **run),
             "hm-drl": evaluate_config(hm, args.episodes, policy=policy, **run)}
     cell = {"formation": formation, "hierarchy": hierarchy, "condition": condition, "follower_accel": a_f,
             "residual": str(residual), "feedback": hm.control.feedback, "residual_gains": [hm.control.kp, hm.control.kd],

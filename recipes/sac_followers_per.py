@@ -77,6 +77,11 @@ FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedba
                "--leader-plan": ("control.leader_plan",), "--gains": ("control.kp", "control.kd")}
 
 
+def _given(args, key: str) -> str:
+    """The ``--env-set`` pair the user typed for ``key`` (``key`` itself if none)."""
+    return next((pair for pair in args.env_set if pair.partition("=")[0] == key), key)
+
+
 def _get(cfg, dotted: str):
     for part in dotted.split("."):
         cfg = getattr(cfg, part)
@@ -94,7 +99,7 @@ def refuse_env_set_conflicts(args, base: FormationEnvConfig, env_cfg: FormationE
             for f in fields:
                 if (key == f or f.startswith(key + ".")) and _get(env_cfg, f) != _get(base, f):
                     shown = "" if value is True else f" {value}"
-                    given = next((pair for pair in args.env_set if pair.partition("=")[0] == key), key)
+                    given = _given(args, key)
                     raise ConfigError(f"--env-set {given} contradicts {flag}{shown} (which sets {f} = "
                                       f"{_get(base, f)!r}); give the setting once")
 
@@ -144,7 +149,7 @@ def main(argv=None) -> dict:
                            ("control.a_scaling", env_cfg.control.a_scaling == 0,
                             "ControlConfig.a_scaling = 0 scales the learned residual v_rl to zero")):
         if off:
-            given = next((pair for pair in args.env_set if pair.partition("=")[0] == key), key)
+            given = _given(args, key)
             raise ConfigError(f"--env-set {given}: {what}, so this recipe would train a residual that is never "
                               "applied (a no-learning controller needs no training: recipes/evaluate_followers.py "
                               "--controller)")

@@ -30,6 +30,9 @@ def test_deadbeat_gains_close_any_error_in_one_step():
 
 
 def test_gains_tag_names_the_file_of_a_residual():
+    from hhypidrl.control import gain_fields, gains_name
+    assert gain_fields("paper", 0.1) == {"kp": 5.0, "kd": 1.5} and gains_name(10.0, 0.0, 0.1) == "deadbeat"
+    assert gains_name(7.0, 0.0, 0.1) is None
     assert gains_tag(ControlConfig(), 0.1) == ""
     assert gains_tag(ControlConfig(kp=10.0, kd=0.0), 0.1) == "_deadbeat"
     assert gains_tag(ControlConfig(kp=10.0, kd=0.0), 0.05) == "_kp10_kd0"

@@ -208,11 +208,9 @@ def link_tag(control) -> str:
 def gains_tag(control, dt: float) -> str:
     """The feedback gains of a ``ControlConfig`` as a file-name suffix: ``""`` for the paper's, ``"_deadbeat"`` for
     :func:`~hhypidrl.control.deadbeat_gains`, else ``"_kp<K_p>_kd<K_d>"`` (docs/gains.md)."""
-    from ..control import GAINS
-    for name, gains in GAINS.items():
-        if (control.kp, control.kd) == gains(dt):
-            return "" if name == "paper" else f"_{name}"
-    return f"_kp{control.kp:g}_kd{control.kd:g}"
+    from ..control import gains_name
+    name = gains_name(control.kp, control.kd, dt)
+    return f"_kp{control.kp:g}_kd{control.kd:g}" if name is None else "" if name == "paper" else f"_{name}"
 
 
 def shipped_followers_path(formation: str = "triangle", leader: str = "shipped", disturbance: str = "nominal",
