@@ -19,6 +19,7 @@ from torchrl.envs.transforms import Transform
 
 from ..config import FormationEnvConfig
 from ..metrics import formation_mean_errors
+from ..observations import GENERAL_FOLLOWER_OBS_NAMES, general_follower_observation
 
 G = "followers"
 
@@ -126,7 +127,6 @@ class GeneralFollowerObservation(Transform):
         self.scales = (config.formation.r_norm, config.follower.max_speed, config.omega_norm)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        from ..observations import general_follower_observation
         e, u, lead = (next_tensordict.get(k) for k in self.in_keys)
         next_tensordict.set(self.out_keys[0], general_follower_observation(e, u, lead, self.offsets, *self.scales))
         return next_tensordict
@@ -135,7 +135,6 @@ class GeneralFollowerObservation(Transform):
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec):
-        from ..observations import GENERAL_FOLLOWER_OBS_NAMES
         observation_spec[self.out_keys[0]] = _unbounded_like(observation_spec[self.in_keys[0]],
                                                              len(GENERAL_FOLLOWER_OBS_NAMES))
         return observation_spec
