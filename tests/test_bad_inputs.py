@@ -49,7 +49,8 @@ def files(tmp_path_factory):
     (root / "empty.pt").write_bytes(b"")
     return {"run": str(run), "half": str(root / "half_run"), "flipped": str(flipped), "random": str(root / "random.pt"),
             "empty": str(root / "empty.pt"), "followers": str(shipped_followers_path()), "leader": str(SHIPPED_LEADER),
-            "new": str(root / "new_run"), "missing": str(root / "missing.pt"), "nostudy": str(root / "nostudy")}
+            "new": str(root / "new_run"), "missing": str(root / "missing.pt"), "nostudy": str(root / "nostudy"),
+            "a3_leader": str(A3_LEADER)}
 
 
 CLI = [
@@ -63,6 +64,11 @@ CLI = [
     ("sac_leader", "--set critic_lr=1e30", "LeaderSACConfig.critic_lr = 1e+30 is outside the allowed range"),
     ("sac_leader", "--set max_minutes=NaN", "LeaderSACConfig.max_minutes must be a finite number"),
     ("sac_leader", "--set nosuchfield=1", "LeaderSACConfig has no field(s) ['nosuchfield']"),
+    ("sac_leader", "--set critic_warmup_updates=-1", "LeaderSACConfig.critic_warmup_updates = -1 is outside"),
+    ("sac_leader", "--set init_actor={missing}", "missing.pt: no such checkpoint file"),
+    ("sac_leader", "--set init_actor={followers}", "is a follower policy checkpoint, expected a leader"),
+    ("sac_leader", "--set init_actor={a3_leader}", "reads 15 observation values with width 256; this run needs at "
+                                                   "most 8 values"),
     ("sac_leader", "--set gamma=1.5", "LeaderSACConfig.gamma = 1.5 is outside the allowed range [0.0, 1.0]"),
     ("sac_leader", "--set frames_per_batch=60", "frames_per_batch = 60 must be a multiple of num_envs = 8"),
     ("sac_leader", "--set hidden=abc", "LeaderSACConfig.hidden must be an int"),

@@ -4,7 +4,9 @@ import pytest
 import torch
 
 from hhypidrl.agents.leader import load_leader_policy
-from hhypidrl.config import LeaderSACConfig
+from tensordict import TensorDict
+
+from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderSACConfig
 from hhypidrl.runs import read_scalar
 from hhypidrl.training.leader import LeaderTrainer
 
@@ -41,3 +43,27 @@ def test_smoke_train_resume_and_load(tmp_path):
     assert out["frames"] == 480 and out["updates"] == 18 + 2 * 160 // 32
     ep_steps, _ = read_scalar(run, "episode/reward")
     assert ep_steps == sorted(set(ep_steps))     # no duplicated episode rows after resume
+
+
+def test_warm_start_widens_a_narrower_leader_and_critic_warmup_keeps_it(tmp_path):
+    """``init_actor``: a leader trained without the limit's features starts a run that observes them; the new
+    features get zero weights, so it acts as the source did on the source's part of the observation, and critic
+    warm-up leaves it alone. A wider or other-width file is refused before the run folder is touched."""
+    source = LeaderTrainer(tmp_path / "src", SMOKE, seed=1, progress=False)
+    source.run()
+    src_file = tmp_path / "src" / "best.pt"
+    env = LeaderEnvConfig(feasibility=FeasibilityConfig(enabled=True, formation=FormationConfig(name="triangle"),
+                                                        observe=True, follower_max_accel=3.0))
+    cfg = SMOKE.replace(init_actor=str(src_file), critic_warmup_updates=10**6, max_frames=128)
+    warm = LeaderTrainer(tmp_path / "warm", cfg, env, seed=5, progress=False)
+    before = {k: v.clone() for k, v in warm.agent.actor.state_dict().items()}
+    obs = torch.randn(32, 15)
+    theirs = load_leader_policy(src_file)(TensorDict(observation=obs[:, :8], batch_size=[32]))["action"]
+    mine = warm.agent.actor(TensorDict(observation=obs, batch_size=[32]))["action"]
+    assert torch.allclose(mine, theirs, atol=1e-6)
+    warm.run()
+    assert all(torch.equal(before[k], v) for k, v in warm.agent.actor.state_dict().items())
+    with pytest.raises(ConfigError, match=r"init_actor = .* reads 8 observation values with width 32; this run "
+                                          r"needs at most 15 values \(its observation\) and width 64"):
+        LeaderTrainer(tmp_path / "wide", cfg.replace(hidden=64), env, progress=False)
+    assert not (tmp_path / "wide").exists()

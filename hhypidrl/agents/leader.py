@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
 from torch import nn
 from torchrl.modules import ProbabilisticActor
 
@@ -61,6 +62,35 @@ def check_observation_width(actor: nn.Module, path, feasibility: FeasibilityConf
                 f"(hhypidrl.agents.leader.load_leader_env_config(path)), or pass the recipe's --formation / "
                 f"--follower-accel that it was trained for")
     first.register_forward_pre_hook(check)
+
+
+def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
+    """The actor weights of the leader policy file ``path`` (safe-loaded) for a run whose observation has
+    ``obs_dim`` values and whose hidden layers are ``hidden`` wide.
+
+    The leader's observation only grows by appending features (the feasible steering interval, then the
+    acceleration room, ``observations.leader_obs_dim``), so a policy trained on a narrower one keeps its meaning:
+    its first layer is widened with zero weights for the new features and acts exactly as before. A wider
+    observation or another width is refused in one line naming ``LeaderSACConfig.init_actor``."""
+    from ..config import ConfigError
+    state = _policy_state(path, hint="give a leader policy file (a best.pt or a shipped one)")
+    got = leader_obs_dim(LeaderEnvConfig.from_dict(state["env_config"]).feasibility)
+    if got > obs_dim or state["hidden"] != hidden:
+        raise ConfigError(f"LeaderSACConfig.init_actor = {str(path)!r} reads {got} observation values with width "
+                          f"{state['hidden']}; this run needs at most {obs_dim} values (its observation) and width "
+                          f"{hidden}")
+    source = make_actor(got, LEADER_ACT_DIM, hidden)
+    source.load_state_dict(state["actor"])
+    first = next(m for m in source.modules() if isinstance(m, nn.Linear))
+    target = make_actor(obs_dim, LEADER_ACT_DIM, hidden)
+    with torch.no_grad():
+        for (name, mine), theirs in zip(target.named_parameters(), source.parameters()):
+            if theirs is first.weight:
+                mine.zero_()
+                mine[:, :got] = theirs
+            else:
+                mine.copy_(theirs)
+    return {k: v.detach().clone() for k, v in target.state_dict().items()}
 
 
 def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:

@@ -165,6 +165,12 @@ class LeaderSACConfig(LoopConfig):
                                          "--resume); off, a finished run folder holds only the learner state")
     threads: int = param(1, lo=0, hi=256, doc="torch threads on CPU (0 = torch's default; 1 is fastest and "
                                                 "load-proof on a small busy machine: docs/performance.md)")
+    init_actor: str = param("", doc="warm start: a leader policy file (e.g. a shipped leader) whose actor starts the "
+                                    "training, verified like every checkpoint; one trained on a narrower observation "
+                                    "(without the limit features this run adds) reads the new features with zero "
+                                    "weights, so it acts as before; its critics start fresh; '' = from scratch")
+    critic_warmup_updates: int = param(0, lo=0, hi=10**9, doc="updates that train only the critics, the actor held "
+                                                              "as it is (for a warm start)")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {

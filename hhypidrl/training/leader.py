@@ -11,7 +11,7 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardSum
 
-from ..agents.leader import LEADER_ACT_DIM, leader_policy_state
+from ..agents.leader import LEADER_ACT_DIM, leader_policy_state, warm_start_actor
 from ..agents.sac import SACAgent, make_sac_agent
 from ..config import LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
@@ -49,6 +49,11 @@ class LeaderTrainer(OffPolicyTrainer):
 
     train_cfg_cls, env_cfg_cls, desc = LeaderSACConfig, LeaderEnvConfig, "leader SAC"
 
+    def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, resume: bool = False, **kwargs):
+        self._warm = None if resume or train_cfg is None or not train_cfg.init_actor else warm_start_actor(
+            train_cfg.init_actor, leader_obs_dim((env_cfg or LeaderEnvConfig()).feasibility), train_cfg.hidden)
+        super().__init__(run_dir, train_cfg, env_cfg, resume=resume, **kwargs)
+
     def memory_needs(self) -> dict[str, int]:
         c, obs = self.cfg, leader_obs_dim(self.env_cfg.feasibility)
         return {"replay buffer (buffer_size)": c.buffer_size * transition_bytes(obs, 2),
@@ -61,6 +66,8 @@ class LeaderTrainer(OffPolicyTrainer):
         self.agent = build_agent(self.cfg, self.device, leader_obs_dim(self.env_cfg.feasibility))
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(self.cfg.buffer_size, device=self.device),
                                              batch_size=self.cfg.batch_size)
+        if self._warm is not None:
+            self.agent.actor.load_state_dict(self._warm)
 
     def make_env(self, seed: int):
         env = make_leader_env(self.env_cfg, num_envs=self.cfg.num_envs, device=self.device, seed=seed)
@@ -78,7 +85,7 @@ class LeaderTrainer(OffPolicyTrainer):
         return {k: batch.get(("next", "reward_terms", k)).mean() for k in REWARD_TERMS}
 
     def update_step(self) -> dict:
-        return self.agent.update(self.buffer.sample())
+        return self.agent.update(self.buffer.sample(), critic_only=self.updates < self.cfg.critic_warmup_updates)
 
     def finished_episodes(self, batch) -> list[dict[str, float]]:
         done = batch["next", "done"].squeeze(-1)
