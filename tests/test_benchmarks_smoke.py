@@ -126,3 +126,19 @@ def test_learner_curves_per_evaluation_comparison(tmp_path):
     assert out["comparison"]["test_avg_pos_err"]["team_minus_list"][0] == pytest.approx(-0.01)
     assert [r["sustained"]["frames"] for r in out["team"]] == [20, 20, 20]
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_leader_under_a_limit_that_never_binds_drives_as_the_speed_limit_leader(tmp_path):
+    """The widened leader reads zero weights on the acceleration features, so under an acceleration limit too loose
+    to bind it drives the episodes of the speed-limit leader in its own env: same successes, same steps."""
+    from leader_under_accel import main as under_accel
+
+    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config, load_leader_policy
+    from hhypidrl.leader_eval import evaluate_leader
+    path = formation_aware_leader_path("triangle")
+    own, _ = evaluate_leader(load_leader_policy(path), episodes=6, seed=3, config=load_leader_env_config(path))
+    out = under_accel(["--follower-accel", "1000", "--episodes", "6", "--seed", "3", "--hold-shares", "0.5",
+                       "--json", str(tmp_path / "u.json")])
+    row = json.loads((tmp_path / "u.json").read_text())["rows"][0]
+    assert row["success_rate"] == own["success_rate"] and row["avg_steps"] == pytest.approx(own["avg_steps"])
+    assert out["rows"][0]["hold_share"] == 0.5
