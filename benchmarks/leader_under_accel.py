@@ -1,4 +1,4 @@
-"""A speed-limit leader driven under its followers' acceleration limit, without training: success and steps per hold share.
+"""A speed-limit leader under its followers' acceleration limit, untrained for it: success and steps per hold share.
 
     python benchmarks/leader_under_accel.py --leader triangle --formation triangle --follower-accel 3 \
         --hold-shares 0.3 0.4 0.5 0.6 0.7 0.8 --json docs/results/accel/leader_under_accel_triangle.json

@@ -306,8 +306,8 @@ def accel_table(s: dict) -> list[str]:
     fmt = lambda r: (f"{r['avg_pos_err']:.3f} / {r['avg_dist_err']:.3f}, {100 * r['success_rate']:.1f} %, "  # noqa: E731
                      f"a p95 {r['accel_p95']:.2f}, jerk p95 {r['jerk_p95']:.0f}")
     out = ["\nFollowers with a finite acceleration (nominal otherwise): AvgPosErr / AvgDistErr [m], success, the "
-           "followers' acceleration p95 [m/s²] and jerk p95 [m/s³]; accel-aware: the leader shipped for the limit (leader_<F>_a3.pt), "
-           "FF + square-root law, its residual.\n",
+           "followers' acceleration p95 [m/s²] and jerk p95 [m/s³]; accel-aware: the leader shipped for the limit "
+           "(leader_<F>_a3.pt), FF + square-root law, its residual.\n",
            "| formation, a_f | controller | paper hierarchy | formation-aware | accel-aware | certified floor "
            "(accel-aware leader) |", "|---|---|---|---|---|---|"]
     for c in cells:
