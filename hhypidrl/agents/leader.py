@@ -8,7 +8,7 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 from ..checkpoints import CheckpointError, load_checkpoint
-from ..config import FeasibilityConfig, FormationConfig, LeaderEnvConfig
+from ..config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig
 from ..observations import leader_obs_dim
 from .sac import make_actor
 
@@ -72,7 +72,6 @@ def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
     acceleration room, ``observations.leader_obs_dim``), so a policy trained on a narrower one keeps its meaning:
     its first layer is widened with zero weights for the new features and acts exactly as before. A wider
     observation or another width is refused in one line naming ``LeaderSACConfig.init_actor``."""
-    from ..config import ConfigError
     state = _policy_state(path, hint="give a leader policy file (a best.pt or a shipped one)")
     got = leader_obs_dim(LeaderEnvConfig.from_dict(state["env_config"]).feasibility)
     if got > obs_dim or state["hidden"] != hidden:
@@ -84,7 +83,7 @@ def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
     first = next(m for m in source.modules() if isinstance(m, nn.Linear))
     target = make_actor(obs_dim, LEADER_ACT_DIM, hidden)
     with torch.no_grad():
-        for (name, mine), theirs in zip(target.named_parameters(), source.parameters()):
+        for mine, theirs in zip(target.parameters(), source.parameters()):
             if theirs is first.weight:
                 mine.zero_()
                 mine[:, :got] = theirs
