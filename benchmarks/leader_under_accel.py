@@ -17,20 +17,11 @@ import time
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import LEADER_ACT_DIM, formation_aware_leader_path, load_leader_env_config, warm_start_actor
-from hhypidrl.agents.sac import make_actor
+from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config, warm_start_actor
 from hhypidrl.config import FormationConfig, LeaderEnvConfig
 from hhypidrl.leader_eval import evaluate_leader
 from hhypidrl.observations import leader_obs_dim
 from hhypidrl.runs import write_json
-
-
-def widened_leader(source: str, feasibility):
-    """The actor of the leader file ``source`` reading ``feasibility``'s observation (zero weights on what it adds)."""
-    hidden = 256
-    actor = make_actor(leader_obs_dim(feasibility), LEADER_ACT_DIM, hidden)
-    actor.load_state_dict(warm_start_actor(source, leader_obs_dim(feasibility), hidden))
-    return actor.eval()
 
 
 def main(argv=None) -> dict:
@@ -46,14 +37,14 @@ def main(argv=None) -> dict:
     source = formation_aware_leader_path(args.leader)
     trained = load_leader_env_config(source)
     formation = FormationConfig(name=args.formation or args.leader)
+    widened = trained.feasibility.replace(formation=formation, follower_max_accel=args.follower_accel)
+    policy = warm_start_actor(source, leader_obs_dim(widened)).to(args.device)
     rows = []
     for share in args.hold_shares:
-        feasibility = trained.feasibility.replace(formation=formation, follower_max_accel=args.follower_accel,
-                                                  accel_hold_share=share)
-        config = LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=feasibility)
+        config = LeaderEnvConfig(world=trained.world, robot=trained.robot,
+                                 feasibility=widened.replace(accel_hold_share=share))
         t0 = time.perf_counter()
-        summary, _ = evaluate_leader(widened_leader(source, feasibility), episodes=args.episodes, seed=args.seed,
-                                     config=config, device=args.device)
+        summary, _ = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
         rows.append({"hold_share": share, **summary, "wall_s": time.perf_counter() - t0})
         print(f"eta {share:g}: success {100 * summary['success_rate']:.1f} %, steps {summary['avg_steps']:.1f} "
               f"({rows[-1]['wall_s']:.0f} s)")

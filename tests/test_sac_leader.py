@@ -3,9 +3,9 @@ import json
 import pytest
 import torch
 
-from hhypidrl.agents.leader import load_leader_policy
 from tensordict import TensorDict
 
+from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderSACConfig
 from hhypidrl.runs import read_scalar
 from hhypidrl.training.leader import LeaderTrainer

@@ -64,9 +64,9 @@ def check_observation_width(actor: nn.Module, path, feasibility: FeasibilityConf
     first.register_forward_pre_hook(check)
 
 
-def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
-    """The actor weights of the leader policy file ``path`` (safe-loaded) for a run whose observation has
-    ``obs_dim`` values and whose hidden layers are ``hidden`` wide.
+def warm_start_actor(path: str | Path, obs_dim: int, hidden: int | None = None) -> ProbabilisticActor:
+    """The actor of the leader policy file ``path`` (safe-loaded) for a run whose observation has ``obs_dim``
+    values and whose hidden layers are ``hidden`` wide (``None``: the file's width).
 
     The leader's observation only grows by appending features (the feasible steering interval, then the
     acceleration room, ``observations.leader_obs_dim``), so a policy trained on a narrower one keeps its meaning:
@@ -74,6 +74,7 @@ def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
     observation or another width is refused in one line naming ``LeaderSACConfig.init_actor``."""
     state = _policy_state(path, hint="give a leader policy file (a best.pt or a shipped one)")
     got = leader_obs_dim(LeaderEnvConfig.from_dict(state["env_config"]).feasibility)
+    hidden = state["hidden"] if hidden is None else hidden
     if got > obs_dim or state["hidden"] != hidden:
         raise ConfigError(f"LeaderSACConfig.init_actor = {str(path)!r} reads {got} observation values with width "
                           f"{state['hidden']}; this run needs at most {obs_dim} values (its observation) and width "
@@ -89,7 +90,7 @@ def warm_start_actor(path: str | Path, obs_dim: int, hidden: int) -> dict:
                 mine[:, :got] = theirs
             else:
                 mine.copy_(theirs)
-    return {k: v.detach().clone() for k, v in target.state_dict().items()}
+    return target.eval()
 
 
 def load_leader_env_config(path: str | Path | None = None) -> LeaderEnvConfig:

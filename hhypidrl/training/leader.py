@@ -67,7 +67,7 @@ class LeaderTrainer(OffPolicyTrainer):
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(self.cfg.buffer_size, device=self.device),
                                              batch_size=self.cfg.batch_size)
         if self._warm is not None:
-            self.agent.actor.load_state_dict(self._warm)
+            self.agent.actor.load_state_dict(self._warm.state_dict())
 
     def make_env(self, seed: int):
         env = make_leader_env(self.env_cfg, num_envs=self.cfg.num_envs, device=self.device, seed=seed)
