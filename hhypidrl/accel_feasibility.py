@@ -26,7 +26,8 @@ feasible and leaves ``(1 - eta)`` of the budget for any change. :func:`limit_lea
 to both: from an *anchor* (holding, or where holding is infeasible, e.g. after a change of config, the reachable
 command with the least violation on a grid: what yields then is the slot acceleration, as little as the grid finds)
 it bisects along the straight line to the command and keeps the last feasible point.
-Shapes: leader quantities ``[...]``, offsets ``[N, 2]``.
+Shapes: leader quantities ``[...]``, offsets ``[..., N, 2]`` whose leading dims broadcast against them: ``[N, 2]``
+(one formation for all) or ``[B, N, 2]`` with leader quantities ``[B]`` (a formation per world, the same ``N``).
 """
 from __future__ import annotations
 
@@ -48,12 +49,13 @@ def _turn(v: torch.Tensor, phi: torch.Tensor, wheelbase: float, dt: float) -> tu
 
 
 def _parts(v, phi, r, wheelbase: float, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """For a state ``(v, phi)`` (``[...]``), both ``[..., N, 2]`` with one turn ``omega dt`` computed:
+    """For a state ``(v, phi)`` (``[...]``) and slots ``r [..., N, 2]``, both ``[..., N, 2]`` with one turn
+    ``omega dt`` computed:
     ``v e_x + R(omega dt) r / dt`` (the slot velocity over the step *from* it, plus ``r / dt``) and
     ``v R(-omega dt) e_x + (2 I - R(-omega dt)) r / dt`` (over the step *to* it, plus ``r / dt``), so that
     ``u' - u`` is the first of the next state minus the second of the current one."""
     c, s = _turn(v, phi, wheelbase, dt)
-    x, y = r[:, 0], r[:, 1]
+    x, y = r[..., 0], r[..., 1]
     vv = v.unsqueeze(-1)
     nxt = torch.stack((vv + (c * x - s * y) / dt, (s * x + c * y) / dt), -1)
     prev = torch.stack((vv * c + (2 * x - (c * x + s * y)) / dt, -vv * s + (2 * y - (-s * x + c * y)) / dt), -1)
@@ -63,7 +65,8 @@ def _parts(v, phi, r, wheelbase: float, dt: float) -> tuple[torch.Tensor, torch.
 def slot_velocity_change(v: torch.Tensor, phi: torch.Tensor, v_next: torch.Tensor, phi_next: torch.Tensor,
                          offsets: torch.Tensor, *, wheelbase: float, dt: float) -> torch.Tensor:
     """``u' - u`` ``[..., N, 2]`` in the leader frame at ``t``: how much every slot's velocity changes between the
-    leader's last step (state ``v, phi``) and its next one (``v_next, phi_next``), all ``[...]``."""
+    leader's last step (state ``v, phi``) and its next one (``v_next, phi_next``), all ``[...]``; offsets
+    ``[..., N, 2]``."""
     r = offsets.to(v)
     return _parts(v_next, phi_next, r, wheelbase, dt)[0] - _parts(v, phi, r, wheelbase, dt)[1]
 
@@ -75,13 +78,14 @@ def max_slot_velocity_change(v, phi, v_next, phi_next, offsets, *, wheelbase: fl
 
 class _Violation:
     """How far candidate next states ``(v1, phi1)`` (``[..., K]``) are from feasible from the current ``v, phi``
-    (``[...]``) [m/s]: ``<= 0`` where the step's change, the hold after it and (if given) the speed are within their
-    limits. The current state's part is computed once."""
+    (``[...]``, offsets ``[..., N, 2]``) [m/s]: ``<= 0`` where the step's change, the hold after it and (if given)
+    the speed are within their limits. The current state's part is computed once."""
 
     def __init__(self, v, phi, offsets, max_change: float, hold_share: float, max_slot_speed: float | None,
                  robot: LeaderConfig, dt: float):
-        self.r, self.wb, self.dt = offsets.to(v), robot.wheelbase, dt
-        self.prev = _parts(v, phi, self.r, self.wb, dt)[1].unsqueeze(-3)           # [..., 1, N, 2]
+        r = offsets.to(v)
+        self.r, self.wb, self.dt = r.unsqueeze(-3), robot.wheelbase, dt          # [..., 1, N, 2]: one per candidate
+        self.prev = _parts(v, phi, r, self.wb, dt)[1].unsqueeze(-3)               # [..., 1, N, 2]
         self.max_change, self.hold_share, self.max_slot_speed = max_change, hold_share, max_slot_speed
 
     def __call__(self, v1: torch.Tensor, phi1: torch.Tensor) -> torch.Tensor:
@@ -139,6 +143,12 @@ def _anchor(v, phi, goal, violation: _Violation, robot: LeaderConfig, dt: float)
     return cv.gather(-1, best).squeeze(-1), cp.gather(-1, best).squeeze(-1)
 
 
+def _broadcast(v, phi, offsets) -> tuple[torch.Tensor, torch.Tensor]:
+    """``v, phi`` expanded (views) to the leading dims of ``offsets [..., N, 2]`` too."""
+    shape = torch.broadcast_shapes(v.shape, phi.shape, offsets.shape[:-2])
+    return v.expand(shape), phi.expand(shape)
+
+
 def command_targets(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, robot: LeaderConfig,
                     dt: float) -> tuple[torch.Tensor, torch.Tensor]:
     """What the leader's step makes of ``action [..., 2]`` from ``v, phi``: the new ``(v', phi')``."""
@@ -158,7 +168,9 @@ def limit_leader_accel(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
 
     From the anchor (holding ``v, phi`` where feasible, see the module docstring) the command's ``(v', phi')`` is
     approached along the straight line, and the farthest feasible point found is turned back into an action.
+    Shapes: ``v, phi`` ``[...]``, offsets ``[..., N, 2]`` (one formation, or one per world).
     """
+    v, phi = _broadcast(v, phi, offsets)
     violation = _Violation(v, phi, offsets, max_change * (1.0 - MARGIN), hold_share, max_slot_speed, robot, dt)
     goal = command_targets(action, v, phi, robot, dt)
     changed = violation(goal[0].unsqueeze(-1), goal[1].unsqueeze(-1))[..., 0] > 0
@@ -174,9 +186,12 @@ def accel_limit_features(v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tens
                          max_slot_speed: float | None = None) -> torch.Tensor:
     """``[dphi_lo, dphi_hi, dv_lo, dv_hi]`` ``[..., 4]``: how far the next steering angle may move (at the current
     speed) and the next speed (at the current angle) within the acceleration limit, as fractions of one step's
-    steering rate and ``a_max dt`` (``0`` where holding is already infeasible). The policy sees the room it has."""
+    steering rate and ``a_max dt`` (``0`` where holding is already infeasible). The policy sees the room it has.
+    Shapes: ``v, phi`` ``[...]``, offsets ``[..., N, 2]``."""
+    v, phi = _broadcast(v, phi, offsets)
     v4, phi4 = v.unsqueeze(-1).expand(*v.shape, 4), phi.unsqueeze(-1).expand(*v.shape, 4)
-    violation = _Violation(v4, phi4, offsets, max_change * (1.0 - MARGIN), hold_share, max_slot_speed, robot, dt)
+    violation = _Violation(v4, phi4, offsets.unsqueeze(-3), max_change * (1.0 - MARGIN), hold_share, max_slot_speed,
+                           robot, dt)                                   # offsets [..., 1, N, 2] for the 4 rows
     v_lo, v_hi, p_lo, p_hi = _reachable(v, phi, robot, dt)
     goal = (torch.stack((v, v, v_lo, v_hi), -1), torch.stack((p_lo, p_hi, phi, phi), -1))
     v1, phi1 = _line_search((v4, phi4), goal, violation)

@@ -2,7 +2,8 @@
 
 ``v_local = v_ff + v_pd + v_rl`` is summed in the leader frame ``O_L`` and then rotated into
 ``O_W`` and saturated, once, in :func:`command_velocity`. Shapes: ``B`` worlds, ``N`` followers;
-leader quantities ``[B]``, offsets ``[N, 2]``, follower quantities ``[B, N, 2]``.
+leader quantities ``[B]``, offsets ``[N, 2]`` (or ``[B, N, 2]``: a formation per world), follower quantities
+``[B, N, 2]``.
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def ff_euler(alpha: torch.Tensor, offsets: torch.Tensor, dt: float, signs: str =
 def feedforward_terms(v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
                       dt: float, cfg: ControlConfig) -> dict[str, torch.Tensor]:
     """The four feed-forward terms ``lin, tan, cen, euler``, each ``[B, N, 2]`` in ``O_L``."""
-    n = offsets.shape[0]
+    n = offsets.shape[-2]
     return {
         "lin": ff_linear(v, n),
         "tan": ff_tangential(omega, offsets),
@@ -88,7 +89,7 @@ def feedforward_intent(v_next: torch.Tensor, omega_next: torch.Tensor, offsets: 
     r = offsets.to(omega_next)
     wdt = (omega_next * dt)[..., None, None]
     turn = (torch.sin(wdt) * _perp(r) + (torch.cos(wdt) - 1.0) * r) / dt
-    return ff_linear(v_next, r.shape[0]) + turn
+    return ff_linear(v_next, r.shape[-2]) + turn
 
 
 def position_error_local(p_follower: torch.Tensor, p_desired: torch.Tensor, leader_theta: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,8 @@ applied to the quantities of the step: the new speed ``clamp(v + a a_max dt, 0, 
 steering angle, which moves toward ``delta phi_max`` by at most ``phi_rate dt`` (the current ``phi`` cannot
 jump). Keeping a feasible state is always possible (the same ``v, phi`` stay feasible), so a leader that
 starts at rest never needs to brake harder than ``a_max``. Shapes: leader quantities ``[...]``, offsets
-``[N, 2]``.
+``[..., N, 2]`` whose leading dims broadcast against them: ``[N, 2]`` (one formation for all) or ``[B, N, 2]``
+with leader quantities ``[B]`` (a formation per world, all with the same ``N``).
 """
 from __future__ import annotations
 
@@ -31,20 +32,21 @@ MARGIN = 1e-5  # limit_leader_action aims at s (1 - MARGIN): the step's float32 
 
 
 def slot_speeds(v: torch.Tensor, omega: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """``|v e_x + omega J r_i|`` ``[..., N]``: the speed of every slot for leader speed and yaw rate ``[...]``."""
+    """``|v e_x + omega J r_i|`` ``[..., N]``: the speed of every slot for leader speed and yaw rate ``[...]``,
+    offsets ``[..., N, 2]``."""
     r = offsets.to(v)
-    return torch.hypot(v.unsqueeze(-1) - omega.unsqueeze(-1) * r[:, 1], omega.unsqueeze(-1) * r[:, 0])
+    return torch.hypot(v.unsqueeze(-1) - omega.unsqueeze(-1) * r[..., 1], omega.unsqueeze(-1) * r[..., 0])
 
 
 def yaw_rate_interval(v: torch.Tensor, offsets: torch.Tensor, max_slot_speed: float) -> tuple[torch.Tensor, ...]:
     """The exact interval ``[lo, hi]`` (each ``[...]``) of yaw rates at speed ``v [...]`` that keeps every slot
-    at most ``max_slot_speed`` fast; empty where ``lo > hi``.
+    at most ``max_slot_speed`` fast (offsets ``[..., N, 2]``); empty where ``lo > hi``.
 
     Slot ``i``: ``omega = (v Y_i +- sqrt(|r_i|^2 s^2 - v^2 X_i^2)) / |r_i|^2``, no real ``omega`` where the
     root is negative; a slot at the leader (``r_i = 0``) allows every ``omega`` if ``v <= s``, none else.
     """
     r = offsets.to(v)
-    x, y = r[:, 0], r[:, 1]
+    x, y = r[..., 0], r[..., 1]
     a = (r * r).sum(-1)
     vv = v.unsqueeze(-1)
     disc = a * max_slot_speed ** 2 - (vv * x) ** 2
@@ -70,36 +72,38 @@ def curvature_interval(v: torch.Tensor, offsets: torch.Tensor, max_slot_speed: f
 
 def speed_factor(k: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """``g(k) = max_i |e_x + k J r_i| = max_i sqrt((1 - k Y_i)^2 + (k X_i)^2)`` ``[...]``: the fastest slot's
-    speed per unit leader speed at curvature ``k [...]``."""
+    speed per unit leader speed at curvature ``k [...]``, offsets ``[..., N, 2]``."""
     r = offsets.to(k)
     kk = k.unsqueeze(-1)
-    return torch.hypot(1.0 - kk * r[:, 1], kk * r[:, 0]).amax(-1)
+    return torch.hypot(1.0 - kk * r[..., 1], kk * r[..., 0]).amax(-1)
 
 
 def curvature_candidates(offsets: torch.Tensor) -> torch.Tensor:
-    """Where ``g`` can have its minimum on an interval besides the ends ``[C]``: ``0``, each slot's own minimiser
-    ``Y_i / |r_i|^2`` and each crossing ``2 (Y_i - Y_j) / (|r_i|^2 - |r_j|^2)`` of two slots' ``g_i^2``.
+    """Where ``g`` can have its minimum on an interval besides the ends, ``[..., C]`` for offsets ``[..., N, 2]``
+    (``C = 1 + N + N (N - 1) / 2``): ``0``, each slot's own minimiser ``Y_i / |r_i|^2`` and each crossing
+    ``2 (Y_i - Y_j) / (|r_i|^2 - |r_j|^2)`` of two slots' ``g_i^2``.
 
     ``g^2`` is the maximum of the convex quadratics ``g_i^2``; on an interval its minimum lies at an end, at a
     stationary point of one of them, or where two of them cross, so these points and the ends are enough.
     """
     r = offsets.double()
-    a, y = (r * r).sum(-1), r[:, 1]
+    a, y = (r * r).sum(-1), r[..., 1]
     own = torch.where(a > 0, y / torch.where(a > 0, a, torch.ones_like(a)), torch.zeros_like(a))
-    i, j = torch.triu_indices(r.shape[0], r.shape[0], 1, device=r.device)
-    da = a[i] - a[j]
-    cross = torch.where(da != 0, 2 * (y[i] - y[j]) / torch.where(da != 0, da, torch.ones_like(da)),
+    i, j = torch.triu_indices(r.shape[-2], r.shape[-2], 1, device=r.device)
+    da = a[..., i] - a[..., j]
+    cross = torch.where(da != 0, 2 * (y[..., i] - y[..., j]) / torch.where(da != 0, da, torch.ones_like(da)),
                         torch.zeros_like(da))
-    return torch.cat((torch.zeros(1, dtype=r.dtype, device=r.device), own, cross)).to(offsets.dtype)
+    return torch.cat((a.new_zeros(*a.shape[:-1], 1), own, cross), -1).to(offsets.dtype)
 
 
 def least_speed_factor(k_lo: torch.Tensor, k_hi: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """``(min g, argmin)`` of :func:`speed_factor` over ``[k_lo, k_hi]`` (each ``[...]``, ``k_lo <= k_hi``),
-    exact: evaluated at the ends and at the :func:`curvature_candidates` inside."""
+    offsets ``[..., N, 2]``, exact: evaluated at the ends and at the :func:`curvature_candidates` inside."""
     cand = curvature_candidates(offsets).to(k_lo)
-    inner = torch.minimum(torch.maximum(cand, k_lo.unsqueeze(-1)), k_hi.unsqueeze(-1))
-    ks = torch.cat((k_lo.unsqueeze(-1), k_hi.unsqueeze(-1), inner), -1)
-    g = speed_factor(ks, offsets)
+    lo, hi = k_lo.unsqueeze(-1), k_hi.unsqueeze(-1)
+    inner = torch.minimum(torch.maximum(cand, lo), hi)
+    ks = torch.cat((lo.expand_as(inner[..., :1]), hi.expand_as(inner[..., :1]), inner), -1)
+    g = speed_factor(ks, offsets.unsqueeze(-3))                                 # one formation per row of ks
     best = g.argmin(-1, keepdim=True)
     return g.gather(-1, best).squeeze(-1), ks.gather(-1, best).squeeze(-1)
 
@@ -121,14 +125,15 @@ def limit_features(v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, ma
     mid = 0.5 * (lo + hi)
     empty = lo > hi
     lo, hi = torch.where(empty, mid, lo), torch.where(empty, mid, hi)
-    return torch.stack((phi, lo, hi), -1) / robot.max_steer
+    return torch.stack(torch.broadcast_tensors(phi, lo, hi), -1) / robot.max_steer
 
 
 def limit_leader_action(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *,
                         max_slot_speed: float, robot: LeaderConfig, dt: float,
                         gives_way: str = "speed") -> torch.Tensor:
     """The leader action ``[..., 2]`` (normalised ``[a, delta]``) limited so that after the step from speed
-    ``v`` and steering angle ``phi`` (``[...]``) every slot moves at most ``max_slot_speed`` fast.
+    ``v`` and steering angle ``phi`` (``[...]``) every slot of ``offsets [..., N, 2]`` moves at most
+    ``max_slot_speed`` fast.
 
     Let ``v+`` and ``phi+`` be what the step makes of the command, ``[phi_-, phi_^]`` the angles the rate limit
     lets ``phi`` reach, and ``v_-`` the speed after full braking. ``gives_way="speed"``: ``v+`` is capped at

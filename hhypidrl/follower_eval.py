@@ -168,12 +168,20 @@ def evaluate(env_factory, episodes: int, *, policy=None, seed: int = 0, chunk: i
     return summary, traj
 
 
+def observation_of(policy) -> str:
+    """The follower observation ``policy`` acts on (``make_formation_env``'s ``observation``): ``"paper"`` for the
+    specialists and for no policy, ``"general"`` for a formation-general residual."""
+    return getattr(policy, "observation", "paper")
+
+
 def evaluate_config(config: FormationEnvConfig, episodes: int, *, leader, policy=None, seed: int = 0,
                     device="cpu") -> dict:
     """:func:`evaluate` on ``config``'s env behind ``leader``, keeping ``per_episode`` for paired comparisons
     (:func:`paired_difference`); the summary only (no trajectory)."""
-    summary, _ = evaluate(lambda b: make_formation_env(config, num_envs=b, device=device, leader_policy=leader),
-                          episodes, policy=policy, seed=seed, keep_episodes=True)
+    obs = observation_of(policy)
+    summary, _ = evaluate(lambda b: make_formation_env(config, num_envs=b, device=device, leader_policy=leader,
+                                                       observation=obs), episodes, policy=policy, seed=seed,
+                          keep_episodes=True)
     return summary
 
 
@@ -186,7 +194,8 @@ def evaluate_with_ff_pd(config: FormationEnvConfig, episodes: int, *, leader, po
     ``paired[key]`` is :func:`paired_difference` (controller − FF + PD) for AvgPosErr and AvgDistErr, ``trajectory``
     the controller's first episode."""
     def factory(cfg):
-        return lambda b: make_formation_env(cfg, num_envs=b, device=device, leader_policy=leader)
+        return lambda b: make_formation_env(cfg, num_envs=b, device=device, leader_policy=leader,
+                                            observation=observation_of(policy))
 
     summary, traj = evaluate(factory(config), episodes, policy=policy, seed=seed, keep_episodes=True)
     ref_cfg = config.replace(control=controller_config("ff+pd", config.control))

@@ -70,3 +70,13 @@ def random_formations(count: int, split: str = "held-out", cfg: RandomFormationC
                       follower: FollowerConfig | None = None) -> list[FormationConfig]:
     """Formations ``0 … count − 1`` of ``split`` (:func:`random_formation`)."""
     return [random_formation(k, split, cfg, follower) for k in range(count)]
+
+
+def formation_pool(n: int, size: int, split: str = "train", start: int = 0, cfg: RandomFormationConfig | None = None,
+                   follower: FollowerConfig | None = None) -> torch.Tensor:
+    """``size`` formations of exactly ``n`` followers as one tensor ``[size, n, 2]`` (float32): formations
+    ``start … start + size − 1`` of ``split`` drawn with ``N`` fixed at ``n`` (``cfg``'s sector and spacing), for a
+    formation env that gives each world its own (``FormationEnv(formation_pool=...)``)."""
+    cfg = (cfg or RandomFormationConfig()).replace(n_min=n, n_max=n)
+    return torch.stack([torch.tensor(random_formation(k, split, cfg, follower).offsets, dtype=torch.float32)
+                        for k in range(start, start + size)])

@@ -65,7 +65,8 @@ def general_follower_observation(error: torch.Tensor, rel_velocity: torch.Tensor
       collision would come from), each ``/ r_norm``. Mean and max are symmetric in the peers, so the pooled part
       does not depend on their order, and have the same meaning for any ``N`` (zeros for ``N = 1``).
 
-    ``error``, ``rel_velocity [B, N, 2]``, ``leader_state [B, N, 4]`` (``[v, omega, ...]``), ``offsets [N, 2]``."""
+    ``error``, ``rel_velocity [B, N, 2]``, ``leader_state [B, N, 4]`` (``[v, omega, ...]``), ``offsets [N, 2]`` (or
+    ``[B, N, 2]``, a formation per world)."""
     b, n, _ = error.shape
     r = offsets.to(error).expand(b, n, 2)
     v, omega = leader_state[..., :1], leader_state[..., 1:2]

@@ -28,7 +28,7 @@ from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, fo
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, residual_mismatch
+from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
 from hhypidrl.runs import write_json
 
 
@@ -173,7 +173,7 @@ def main(argv=None) -> dict:
                                                         max_accel=args.follower_accel or 0.0),
                                 feasibility=feasibility_from_args(args, trained),
                                 disturbance=disturbance_preset(args.disturbance))
-    if policy is not None and (why := residual_mismatch(policy.env_config, config)):
+    if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")
     leader = make_leader_policy(args.leader, leader_path, args.device, formation=label,
                                 follower_accel=args.follower_accel)
@@ -186,7 +186,7 @@ def main(argv=None) -> dict:
         summary.pop("per_episode")
     else:
         summary, traj = evaluate(lambda b: make_formation_env(config, num_envs=b, device=args.device,
-                                                              leader_policy=leader),
+                                                              leader_policy=leader, observation=observation_of(policy)),
                                  args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=label,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),

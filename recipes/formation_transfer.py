@@ -33,7 +33,7 @@ from hhypidrl.agents.followers import load_follower_policy, shipped_followers_pa
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
 from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig, RandomFormationConfig
 from hhypidrl.control import gain_fields
-from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import controller_config, evaluate_config, paired_difference
 from hhypidrl.formation_sampler import random_formations
 from hhypidrl.runs import write_json
 
@@ -84,7 +84,7 @@ def formation_row(formation: FormationConfig, label: str, args, general) -> dict
             continue
         policy = load_follower_policy(file, device=args.device)
         cfg = base.replace(control=policy.residual_control(base.control))
-        if why := residual_mismatch(policy.env_config, cfg):
+        if why := policy.mismatch(cfg):
             raise SystemExit(f"error: {file}: {why}")
         runs[name] = _run(cfg, leader, args, policy)
     row = {"formation": label, "offsets": [list(o) for o in formation.slots()], "n": len(formation.slots()),

@@ -37,7 +37,7 @@ from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import ConfigError, FormationConfig, FormationEnvConfig, LeaderEnvConfig
 from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.envs import FOLLOWER_REWARD_TERMS, make_formation_env
-from hhypidrl.follower_eval import DampingResidual, ZeroResidual, evaluate, paired_difference, residual_mismatch
+from hhypidrl.follower_eval import DampingResidual, ZeroResidual, evaluate, paired_difference
 from hhypidrl.formations import formation_offsets
 from hhypidrl.observations import follower_obs_dim
 from hhypidrl.rollouts import rollout_first_episodes
@@ -277,7 +277,7 @@ def main(argv=None) -> dict:
         check_critic_run(path)
     learned = None if args.followers is None else load_follower_policy(args.followers)
     for formation in ("triangle", "line") if learned is not None else ():
-        if why := residual_mismatch(learned.env_config, _cfg(formation)):
+        if why := learned.mismatch(_cfg(formation)):
             raise ConfigError(f"--followers {args.followers}: {why}")
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()

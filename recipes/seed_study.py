@@ -20,7 +20,7 @@ from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
 from hhypidrl.config import DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig, disturbance_preset
-from hhypidrl.follower_eval import evaluate_with_ff_pd, residual_mismatch
+from hhypidrl.follower_eval import evaluate_with_ff_pd
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 
@@ -81,7 +81,7 @@ def main(argv=None) -> dict:
     for path in args.followers:
         policy = load_follower_policy(path, device=args.device)
         cfg = base.replace(control=policy.residual_control(ControlConfig(**link)))
-        if why := residual_mismatch(policy.env_config, cfg):
+        if why := policy.mismatch(cfg):
             raise SystemExit(f"error: {path}: {why}")
         hm, ref, paired, _ = evaluate_with_ff_pd(cfg, args.episodes, leader=leader, policy=policy, seed=args.seed,
                                                  device=args.device)

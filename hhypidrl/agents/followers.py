@@ -50,6 +50,7 @@ class FollowerPolicy(TensorDictModuleBase):
     means what it was trained to mean at that config's ``control.a_scaling`` and ``control.residual_hold``.
     """
 
+    observation = "paper"            # the follower observation it acts on (make_formation_env's ``observation``)
     RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share", "brake_floor",
                        "kp", "kd")
 
@@ -70,6 +71,12 @@ class FollowerPolicy(TensorDictModuleBase):
     def residual_control(self, control):
         """``control`` (a ``ControlConfig``) with :meth:`residual_fields` set as trained."""
         return control.replace(**self.residual_fields())
+
+    def mismatch(self, env_cfg) -> str | None:
+        """Why this residual cannot act in ``env_cfg`` (a ``FormationEnvConfig``), or ``None``
+        (:func:`hhypidrl.follower_eval.residual_mismatch`: one actor per follower, so only formations of its N)."""
+        from ..follower_eval import residual_mismatch
+        return residual_mismatch(self.env_config, env_cfg)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get((self.group, "observation"))
@@ -236,8 +243,12 @@ def follower_policy_state(team, *, hidden: int, env_config, meta: dict | None = 
 
 def load_follower_policy(path: str | Path, device=None) -> FollowerPolicy:
     """Load the joint follower policy (reads ``("followers", "observation")``, writes the residual), with the
-    env config it was trained on as ``policy.env_config``."""
+    env config it was trained on as ``policy.env_config``; a formation-general file (``shared``) gives its
+    :class:`~.general.SharedFollowerPolicy`."""
     state = load_checkpoint(path, "followers", hint="train one with recipes/sac_followers_per.py")
+    if state.get("shared"):
+        from .general import shared_policy
+        return shared_policy(state, device)
     actors = []
     for sd in state["actors"]:
         actor = make_actor(state["obs_dim"], 2, state["hidden"], device=device)

@@ -79,3 +79,58 @@ FOLLOWER_PRESETS: dict[str, FollowerSACConfig] = {
                                max_episodes=10_000, per_beta_updates=1_000_000, eval_every_frames=100_000,
                                eval_episodes=200),
 }
+
+
+@dataclass(frozen=True)
+class GeneralFollowerSACConfig(FollowerSACConfig):
+    """The formation-general residual (issue 21): one shared SAC learner and one prioritised buffer for the followers
+    of random formations of every ``N`` in ``[n_min, n_max]`` (:mod:`hhypidrl.agents.general`).
+
+    One formation env per ``N`` and per disturbance preset, ``num_envs`` worlds each, every world drawing its
+    formation from a pool of ``pool_size`` training formations of its ``N`` at each reset
+    (:mod:`hhypidrl.formation_sampler`, split ``train``). Frames count follower transitions (a world step of ``N``
+    followers is ``N`` frames), so ``frames_per_batch`` must be a multiple of the rows, ``num_envs`` times the sum of
+    the ``N`` (times the presets). The learner's fields mean what they mean for the specialists.
+    """
+
+    num_envs: int = param(8, lo=1, hi=65536, doc="worlds per formation env (one env per N and disturbance preset)")
+    frames_per_batch: int = param(640, lo=1, hi=10**7, doc="follower transitions per batch (rows x steps); a "
+                                                           "multiple of the rows")
+    updates_per_batch: int = param(16, lo=1, hi=10**5, doc="optimisation steps of the shared learner per batch")
+    max_frames: int = param(1_920_000, lo=0, hi=10**10, doc="stop after this many follower transitions (0 = none; "
+                                                             "the default is 48 000 updates)")
+    max_minutes: float = param(30.0, lo=0.0, doc="safety cap on wall time [min] (0 = none): reported when it "
+                                                 "stops a run, whose result then depends on the machine's speed")
+    batch_size: int = param(256, lo=1, hi=10**6, doc="minibatch of the shared learner")
+    buffer_size: int = param(1_000_000, lo=1, hi=10**9, doc="capacity of the shared buffer [transitions]")
+    eval_every_frames: int = param(256_000, lo=1, hi=10**9, doc="validation period [follower transitions]")
+    eval_episodes: int = param(50, lo=1, hi=10**6, doc="episodes per validation formation")
+    n_min: int = param(2, lo=1, hi=16, doc="fewest followers of the training formations")
+    n_max: int = param(6, lo=1, hi=16, doc="most followers of the training formations")
+    pool_size: int = param(256, lo=1, hi=1 << 18, doc="training formations per N (train split, drawn once)")
+    disturbances: tuple = param(("nominal",), doc="disturbance presets trained under (one env per N each), "
+                                                  "e.g. ['nominal', 'disturbed']")
+    validation_random: int = param(4, lo=0, hi=1000, doc="random validation formations (train split, far from the "
+                                                         "pool: never a training or held-out one) beside triangle "
+                                                         "and line")
+
+    def validate(self) -> None:
+        if self.n_min > self.n_max:
+            raise ConfigError(f"GeneralFollowerSACConfig.n_min = {self.n_min} is above n_max = {self.n_max}")
+        if not self.disturbances:
+            raise ConfigError("GeneralFollowerSACConfig.disturbances must name at least one preset")
+        from .disturbance import DISTURBANCE_PRESETS
+        for name in self.disturbances:
+            if name not in DISTURBANCE_PRESETS:
+                raise ConfigError(f"GeneralFollowerSACConfig.disturbances: unknown preset {name!r}; known: "
+                                  f"{sorted(DISTURBANCE_PRESETS)}")
+        rows = self.rows
+        if self.frames_per_batch % rows:
+            raise ConfigError(f"GeneralFollowerSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "
+                              f"of the rows, num_envs x sum(N) x presets = {rows}")
+        super().validate()
+
+    @property
+    def rows(self) -> int:
+        """Followers stepped together: ``num_envs`` worlds of each ``N`` in ``[n_min, n_max]``, per preset."""
+        return self.num_envs * sum(range(self.n_min, self.n_max + 1)) * len(self.disturbances)

@@ -26,13 +26,14 @@ def make_leader_env(config: LeaderEnvConfig | None = None, *, num_envs: int = 1,
 
 def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int | None = None,
                        leader_policy=None, compile_step: bool = False,
-                       observation: str = "paper") -> RowMergeTransformedEnv:
+                       observation: str = "paper", formation_pool=None) -> RowMergeTransformedEnv:
     """``FormationEnv`` with the follower observation under ``("followers", "observation")``.
 
     ``observation = "paper"``: SPEC §6's ``[B, N, 12 + 4(N-1)]`` (20 values for N = 3) built by
     :class:`ErrorHistory`, :class:`FormationErrorFeature` and :class:`FollowerObservationNorm`; ``"general"``: the
     formation-general ``[B, N, 11]`` of :class:`GeneralFollowerObservation`, the same width for any ``N`` (issue 21).
-    With ``control.residual_hold > 1`` also :class:`ResidualHold`. ``compile_step``: see :class:`FormationEnv`.
+    With ``control.residual_hold > 1`` also :class:`ResidualHold`. ``compile_step`` and ``formation_pool`` (a
+    formation per world, drawn at each reset): see :class:`FormationEnv`.
     """
     from ..transforms import (ErrorHistory, FollowerObservationNorm, FormationErrorFeature, GeneralFollowerObservation,
                               ResidualHold)
@@ -40,7 +41,7 @@ def make_formation_env(config=None, *, num_envs: int = 1, device=None, seed: int
     if observation not in ("paper", "general"):
         raise ValueError(f"make_formation_env: observation must be 'paper' or 'general', got {observation!r}")
     base = FormationEnv(config, batch_size=[num_envs], device=device, seed=seed, leader_policy=leader_policy,
-                        compile_step=compile_step)
+                        compile_step=compile_step, formation_pool=formation_pool)
     if observation == "general":
         transforms = [GeneralFollowerObservation(base.config, base.offsets)]
     else:

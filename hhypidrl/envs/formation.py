@@ -28,6 +28,9 @@ With follower actuation disturbances on (``config.disturbance``, docs/disturbanc
 ``leader_history [B, K+1, 4]`` (true ``(x, y, theta, v)``, newest first) and ``leader_sensed [B, 7]``
 (what the followers' law and observation use; ``error``, ``rel_velocity`` and ``leader_state`` are
 then computed from it, while ``desired_position``, ``position_error`` and rewards stay true).
+With a ``formation_pool [P, N, 2]`` (issue 21) every world draws its own formation from the pool at each reset,
+kept in ``("followers", "slot") [B, N, 2]``: the slots, the law, the leader's limit and the rewards use each world's
+own (``feasibility.formation`` is then ignored).
 With ``config.feasibility.enabled`` the leader's action is limited (:class:`hhypidrl.transforms.LeaderFeasibility`)
 so that every slot of ``feasibility.formation`` stays at most ``kappa v_f,max`` fast; with
 ``control.ff_source = "intent"`` the followers' feed-forward uses the leader's commanded step (its
@@ -57,7 +60,7 @@ from .. import leader_estimator as est
 from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, leader_angular_velocity,
                        position_error_local)
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
-                          pairwise_distances, sample_follower_positions)
+                          pairwise_distances, sample_follower_positions, validate_offsets)
 from ..geometry import world_to_local
 from ..kinematics import ackermann_step, limit_velocity_change, omni_step, saturate_follower_velocity, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
@@ -90,7 +93,7 @@ class FormationEnv(RowResetMerge, EnvBase):
 
     def __init__(self, config: FormationEnvConfig | None = None, *, batch_size=(1,), device=None,
                  seed: int | None = None, leader_policy: TensorDictModuleBase | None = None,
-                 compile_step: bool = False):
+                 compile_step: bool = False, formation_pool: torch.Tensor | None = None):
         batch_size = torch.Size(batch_size if not isinstance(batch_size, int) else [batch_size])
         if len(batch_size) != 1 or batch_size[0] < 1:
             raise ValueError(f"FormationEnv needs batch_size=[B] with B >= 1, got {list(batch_size)}")
@@ -98,8 +101,10 @@ class FormationEnv(RowResetMerge, EnvBase):
         self.config = config if config is not None else FormationEnvConfig()
         if not isinstance(self.config, FormationEnvConfig):
             raise TypeError(f"config must be a FormationEnvConfig, got {type(self.config).__name__}")
-        offsets = formation_offsets(self.config.formation, self.config.follower).to(self.device)
-        self.offsets = offsets
+        self.formation_pool = None if formation_pool is None else _checked_pool(formation_pool, self.config)
+        offsets = formation_offsets(self.config.formation, self.config.follower) if formation_pool is None \
+            else self.formation_pool[0]
+        self.offsets = offsets = offsets.to(self.device)
         self.d_star = pairwise_distances(offsets)
         self.n_followers = int(offsets.shape[0])
         self._group_batch = torch.Size([*batch_size, self.n_followers])
@@ -135,7 +140,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         f, cfg = self.config.feasibility, self.config
         if not f.enabled:
             return None, None
-        offsets = formation_offsets(f.formation, cfg.follower).to(self.device)
+        offsets = (formation_offsets(f.formation, cfg.follower) if self.formation_pool is None
+                   else self.formation_pool[0]).to(self.device)
         limit = LeaderFeasibility(f, cfg.leader, cfg.world, offsets=offsets).to(self.device)
         features = FeasibilityObservation(f, cfg.leader, cfg.world, offsets=offsets).to(self.device) if f.observe else None
         return limit, features
@@ -164,6 +170,8 @@ class FormationEnv(RowResetMerge, EnvBase):
             reward_terms=Composite({k: flt(*na, 1) for k in FOLLOWER_REWARD_TERMS}, shape=na, device=dev),
             shape=na, device=dev)
         extra = {}
+        if self.formation_pool is not None:
+            followers["slot"] = flt(*na, 2)
         if self._actuation:
             followers["gain"], followers["motor_velocity"] = flt(*na, 1), flt(*na, 2)
             extra["drift"] = flt(*bs, 2)
@@ -198,18 +206,25 @@ class FormationEnv(RowResetMerge, EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(0 if seed is None else int(seed))
 
+    def _slots(self, f: TensorDictBase) -> torch.Tensor:
+        """The followers' slots: each world's own ``[B, N, 2]`` with a formation pool, else the env's ``[N, 2]``."""
+        return self.offsets if self.formation_pool is None else f.get("slot")
+
     def _follower_features(self, p: torch.Tensor, vel: torch.Tensor, pose: torch.Tensor, v: torch.Tensor,
-                           omega: torch.Tensor, accel: torch.Tensor,
-                           sensed: torch.Tensor | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                           omega: torch.Tensor, accel: torch.Tensor, sensed: torch.Tensor | None = None,
+                           offsets: torch.Tensor | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Per-follower raw features at one state (tensors as in the module docstring), and the
         follower-follower distances ``[B, N, N]`` they were computed from (reused by the step).
-        ``sensed [B, 7]`` (leader sensing on) replaces the true leader in the controller's features."""
+        ``sensed [B, 7]`` (leader sensing on) replaces the true leader in the controller's features;
+        ``offsets [B, N, 2]`` are the worlds' own slots (a formation pool), else the env's."""
         b, n = p.shape[:2]
-        p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets)
+        offsets = self.offsets if offsets is None else offsets
+        d_star = self.d_star if offsets.ndim == 2 else pairwise_distances(offsets)
+        p_d = desired_positions(pose[:, :2], pose[:, 2], offsets)
         p_true = p_d
         if sensed is not None:
             pose, v, omega, accel = sensed[:, :3], sensed[:, 3], sensed[:, 4], sensed[:, 6]
-            p_d = desired_positions(pose[:, :2], pose[:, 2], self.offsets)
+            p_d = desired_positions(pose[:, :2], pose[:, 2], offsets)
         theta = pose[:, 2]
         e = position_error_local(p, p_d, theta)
         lead_vel = torch.stack((v, torch.zeros_like(v)), -1).unsqueeze(-2)
@@ -220,7 +235,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         d_ff = pairwise_distances(p)
         feats = {"desired_position": p_true, "error": e, "rel_velocity": rel_vel, "leader_state": lead.contiguous(),
                  "peers": peers, "position_error": position_errors(p, p_true).unsqueeze(-1),
-                 "spacing_error": spacing_errors_from_distances(d_ff, self.d_star).unsqueeze(-1)}
+                 "spacing_error": spacing_errors_from_distances(d_ff, d_star).unsqueeze(-1)}
         return feats, d_ff
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
@@ -231,10 +246,14 @@ class FormationEnv(RowResetMerge, EnvBase):
         rows = None if mask is None else mask.view(-1).nonzero().view(-1)
         k = B if rows is None else rows.numel()
         start, target, heading = sample_start_and_target(k, cfg.world, cfg.leader, self.rng)
-        p_d = desired_positions(start, heading, self.offsets.cpu())
+        offsets = None
+        if self.formation_pool is not None:
+            offsets = self.formation_pool[torch.randint(self.formation_pool.shape[0], (k,), generator=self.rng)]
+        p_d = desired_positions(start, heading, (self.offsets if offsets is None else offsets).cpu())
         p = sample_follower_positions(p_d, start, cfg.follower, self.rng, cfg.spawn_tries)
         pose = torch.cat((start, heading.unsqueeze(-1)), -1).to(dev)
-        state = self._initial_state(pose, target.to(dev), p.to(dev), self._initial_disturbances(pose))
+        state = self._initial_state(pose, target.to(dev), p.to(dev), self._initial_disturbances(pose),
+                                    None if offsets is None else offsets.to(dev))
         if rows is not None:
             state = _scatter_rows(state, rows, B)
         return fast_tensordict({**state, GROUP: fast_tensordict(state[GROUP], self._group_batch, dev)},
@@ -274,15 +293,17 @@ class FormationEnv(RowResetMerge, EnvBase):
         return dist.noisy_message(message, self._randn(*message.shape, std=std) if bool(std.any()) else None)
 
     def _initial_state(self, pose: torch.Tensor, goal: torch.Tensor, p: torch.Tensor,
-                       disturbance: tuple[dict, dict] = ({}, {})) -> dict:
+                       disturbance: tuple[dict, dict] = ({}, {}), offsets: torch.Tensor | None = None) -> dict:
         """The reset state of ``k`` worlds as a nested dict: leader at rest at ``pose [k, 3]``
         heading for ``goal [k, 2]``, followers at ``p [k, N, 2]``, disturbance state from
-        :meth:`_initial_disturbances`."""
+        :meth:`_initial_disturbances`, each world's slots ``offsets [k, N, 2]`` with a formation pool."""
         k, n, dev = pose.shape[0], self.n_followers, self.device
         d_root, d_group = disturbance
         zeros = torch.zeros(k, device=dev)
         vel = torch.zeros(k, n, 2, device=dev)
-        feats, _ = self._follower_features(p, vel, pose, zeros, zeros, zeros, d_root.get("leader_sensed"))
+        feats, _ = self._follower_features(p, vel, pose, zeros, zeros, zeros, d_root.get("leader_sensed"), offsets)
+        if offsets is not None:
+            d_group = {**d_group, "slot": offsets}
         z1 = zeros.unsqueeze(-1)
         no = torch.zeros(k, 1, dtype=torch.bool, device=dev)
         no_n = torch.zeros(k, n, 1, dtype=torch.bool, device=dev)
@@ -297,25 +318,30 @@ class FormationEnv(RowResetMerge, EnvBase):
                 "collision": no.clone(), GROUP: followers, "done": no.clone(), "terminated": no.clone(),
                 "truncated": no.clone()}
 
-    def leader_move(self, pose: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, action: torch.Tensor) -> tuple:
+    def leader_move(self, pose: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, action: torch.Tensor,
+                    offsets: torch.Tensor | None = None) -> tuple:
         """One Ackermann step of the leader from ``pose [B, 3]``, speed and steer ``[B]`` under ``action [B, 2]``
-        (limited first if ``feasibility.enabled``): ``(x, y, theta, v, phi)`` after it, each ``[B]``."""
+        (limited first if ``feasibility.enabled``, for the worlds' own slots ``offsets [B, N, 2]`` where given):
+        ``(x, y, theta, v, phi)`` after it, each ``[B]``."""
         lead = self.config.leader
         if self.leader_limit is not None:
-            action = self.leader_limit.limit(action, v, phi)
+            action = self.leader_limit.limit(action, v, phi, offsets)
         return ackermann_step(pose[:, 0], pose[:, 1], pose[:, 2], v, phi, action[:, 0], action[:, 1],
                               dt=self.config.world.dt, wheelbase=lead.wheelbase, max_speed=lead.max_speed,
                               max_accel=lead.max_accel, max_steer=lead.max_steer, max_steer_rate=lead.max_steer_rate)
 
-    def leader_action(self, leader_observation: torch.Tensor, leader_steer: torch.Tensor | None = None) -> torch.Tensor:
+    def leader_action(self, leader_observation: torch.Tensor, leader_steer: torch.Tensor | None = None,
+                      offsets: torch.Tensor | None = None) -> torch.Tensor:
         """Run the leader policy on the normalised observation ``[B, 8]`` -> action ``[B, 2]``. With
-        ``feasibility.observe`` the policy sees 11 values: the limit features need ``leader_steer [B]``."""
+        ``feasibility.observe`` the policy sees 11 values: the limit features need ``leader_steer [B]`` (and the
+        worlds' own slots ``offsets [B, N, 2]`` with a formation pool)."""
         cfg = self.config
         obs = normalize_leader_observation(leader_observation, cfg.world, cfg.leader)
         if self.leader_limit_features is not None:
             if leader_steer is None:
                 raise ValueError("FormationEnv.leader_action: feasibility.observe needs leader_steer")
-            obs = torch.cat((obs, self.leader_limit_features.features(leader_observation[:, 3], leader_steer)), -1)
+            obs = torch.cat((obs, self.leader_limit_features.features(leader_observation[:, 3], leader_steer,
+                                                                      offsets)), -1)
         mode = ExplorationType.DETERMINISTIC if cfg.leader_deterministic else ExplorationType.RANDOM
         with torch.no_grad(), set_exploration_type(mode):
             out = self.leader_policy(fast_tensordict({"observation": obs}, self.batch_size, self.device))
@@ -329,9 +355,11 @@ class FormationEnv(RowResetMerge, EnvBase):
         omega, alpha = tensordict.get("leader_omega")[:, 0], tensordict.get("leader_alpha")[:, 0]
         f = tensordict.get(GROUP)
         e_t = f.get("error")
+        slots = self._slots(f)
+        pooled = None if self.formation_pool is None else slots
         # leader: action from the state at t
         x, y, th, v1, phi1 = self.leader_move(pose, v, phi, self.leader_action(tensordict.get("leader_observation"),
-                                                                               phi))
+                                                                               phi, pooled), pooled)
         # followers: command from the state at t (as sensed, with leader sensing disturbances) and, with the
         # intent feed-forward, the leader's commanded step (as received over the link: late by the delay)
         d_root, d_group = {}, {}
@@ -343,14 +371,14 @@ class FormationEnv(RowResetMerge, EnvBase):
             if self._command_link:
                 broadcast = commanded
                 if self._plan:
-                    broadcast = torch.cat((commanded, self._leader_plan(x, y, th, v1, phi1, target)), -1)
+                    broadcast = torch.cat((commanded, self._leader_plan(x, y, th, v1, phi1, target, pooled)), -1)
                 d_root["leader_intent_history"] = dist.push_history(tensordict.get("leader_intent_history"),
                                                                     broadcast)
                 commanded = dist.delayed(d_root["leader_intent_history"])[:, -2:]
             if self._intent:
                 intent = (commanded[:, 0], commanded[:, 1])
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
-                             leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=self.offsets,
+                             leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=slots,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
                              leader_v_next=intent[0], omega_next=intent[1])
         vel = cmd["v_world"]
@@ -370,7 +398,9 @@ class FormationEnv(RowResetMerge, EnvBase):
         accel1 = (v1 - v) / dt
         if self._sensing:
             d_root.update(self._sense_step(tensordict, pose1, v1, d_root.get("leader_intent_history")))
-        feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1, d_root.get("leader_sensed"))
+        feats, d_ff = self._follower_features(p, vel, pose1, v1, omega1, accel1, d_root.get("leader_sensed"), pooled)
+        if pooled is not None:
+            d_group["slot"] = pooled
         rate1 = error_rate(feats["error"], e_t, f.get("error_rate"), dt, cfg.control)
         # events and rewards at t+1
         lobs = leader_raw_observation(x, y, th, v1, target)
@@ -458,16 +488,31 @@ class FormationEnv(RowResetMerge, EnvBase):
         return out
 
     def _leader_plan(self, x: torch.Tensor, y: torch.Tensor, th: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
-                     target: torch.Tensor) -> torch.Tensor:
+                     target: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
         """``control.leader_plan``: the leader's next ``k`` commands ``[B, 2k]`` (``I_{t+1} ... I_{t+k}``, each
         ``(v, omega)``), from rolling its own policy and limits forward from its new state (``[B]`` each). Exact
         for a deterministic leader: it is the motion it will drive unless its episode ends."""
         plan = []
         for _ in range(self.config.disturbance.leader_delay):
             obs = leader_raw_observation(x, y, th, v, target)
-            x, y, th, v, phi = self.leader_move(torch.stack((x, y, th), -1), v, phi, self.leader_action(obs, phi))
+            x, y, th, v, phi = self.leader_move(torch.stack((x, y, th), -1), v, phi,
+                                                self.leader_action(obs, phi, offsets), offsets)
             plan.append(torch.stack((v, yaw_rate(v, phi, self.config.leader.wheelbase)), -1))
         return torch.cat(plan, -1)
+
+
+def _checked_pool(pool, config: FormationEnvConfig) -> torch.Tensor:
+    """``formation_pool`` as a float32 ``[P, N, 2]`` tensor, each formation checked like a user's
+    (:func:`hhypidrl.formations.validate_offsets`); one line naming it if not."""
+    pool = torch.as_tensor(pool, dtype=torch.float32)
+    if pool.ndim != 3 or pool.shape[0] < 1 or pool.shape[1] < 1 or pool.shape[2] != 2:
+        raise ValueError(f"FormationEnv: formation_pool must be [P, N, 2] with P, N >= 1, got {list(pool.shape)}")
+    for k in range(pool.shape[0]):
+        try:
+            validate_offsets(pool[k].tolist(), config.follower)
+        except ValueError as err:
+            raise ValueError(f"FormationEnv: formation_pool[{k}]: {err}") from None
+    return pool
 
 
 def _scatter_rows(state: dict, rows: torch.Tensor, B: int) -> dict:

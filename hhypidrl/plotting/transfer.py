@@ -47,3 +47,23 @@ def fig_formation_transfer(rows: list[dict], path) -> Path:
     bottom.set_xticks(x, [f"{r['formation']} (N={r['n']})" for r in rows], rotation=60, ha="right", fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def fig_general_validation(evals: list[dict], path) -> Path:
+    """The formation-general residual's validation over training: per validation formation, its AvgPosErr minus
+    FF + PD's on the same episodes (``GeneralFollowerTrainer``'s ``<formation>/diff_vs_ff_pd``), and their mean."""
+    fig, ax = plt.subplots(figsize=(8.0, 4.5))
+    if evals:
+        frames = np.array([e["frames"] for e in evals]) / 1e6
+        keys = sorted({k for e in evals for k in e["summary"] if k.endswith("/diff_vs_ff_pd")})
+        for key in keys:
+            ax.plot(frames, [e["summary"].get(key, np.nan) for e in evals], lw=1, alpha=0.7,
+                    label=key.split("/")[0].replace("_", " "))
+        ax.plot(frames, [e["summary"]["mean_diff_vs_ff_pd"] for e in evals], color="black", lw=2, label="mean")
+    ax.axhline(0.0, color="grey", lw=0.8)
+    ax.set_xlabel("follower transitions [millions]")
+    ax.set_ylabel("AvgPosErr − FF + PD [m] (validation)")
+    ax.set_title("formation-general residual: validation against FF + PD (below 0: better)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    return save_figure(fig, path)

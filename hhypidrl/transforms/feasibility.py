@@ -41,10 +41,12 @@ class LeaderFeasibility(Transform):
         self.action_key, self.speed_key, self.steer_key = action_key, speed_key, steer_key
         self.register_buffer("offsets", _offsets(feasibility, offsets))
 
-    def limit(self, action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+    def limit(self, action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
+              offsets: torch.Tensor | None = None) -> torch.Tensor:
         """The limited action ``[B, 2]`` for ``action [B, 2]`` at speed and steering angle ``[B]``: the speed limit,
-        then (``feasibility.accel_enabled``) the acceleration limit of :func:`limit_leader_accel`."""
-        f, offsets = self.feasibility, self.offsets.to(action)
+        then (``feasibility.accel_enabled``) the acceleration limit of :func:`limit_leader_accel`. ``offsets
+        [B, N, 2]``, where given, are used instead of the registered buffer (a formation per world)."""
+        f, offsets = self.feasibility, (self.offsets if offsets is None else offsets).to(action)
         action = limit_leader_action(action, v, phi, offsets, max_slot_speed=f.max_slot_speed,
                                      robot=self.robot, dt=self.dt, gives_way=f.gives_way)
         if f.accel_enabled:
@@ -74,9 +76,10 @@ class FeasibilityObservation(Transform):
         self.dt = (world or WorldConfig()).dt
         self.register_buffer("offsets", _offsets(feasibility, offsets))
 
-    def features(self, v: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-        """``[B, feasibility.n_features]`` for speed and steering angle ``[B]``."""
-        f, offsets = self.feasibility, self.offsets.to(v)
+    def features(self, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, feasibility.n_features]`` for speed and steering angle ``[B]``. ``offsets [B, N, 2]``, where given,
+        are used instead of the registered buffer (a formation per world)."""
+        f, offsets = self.feasibility, (self.offsets if offsets is None else offsets).to(v)
         out = limit_features(v, phi, offsets, f.max_slot_speed, self.robot)
         if f.accel_enabled:
             room = accel_limit_features(v, phi, offsets, max_change=f.max_slot_accel * self.dt, robot=self.robot,

@@ -118,7 +118,8 @@ class GeneralFollowerObservation(Transform):
     """The formation-general follower observation ``out_key [B, N, 11]``
     (:func:`hhypidrl.observations.general_follower_observation`): own slot, own error and velocity error, the
     leader's speed and yaw rate, the peers pooled; the same width for any ``N`` (issue 21), so one actor can serve
-    every follower of every formation. ``offsets [N, 2]`` are the env's slots (``FormationEnv.offsets``)."""
+    every follower of every formation. ``offsets [N, 2]`` are the env's slots (``FormationEnv.offsets``); where the
+    env gives each world its own (a formation pool: ``(followers, "slot") [B, N, 2]``), those are used."""
 
     def __init__(self, config: FormationEnvConfig, offsets: torch.Tensor,
                  in_keys=((G, "error"), (G, "rel_velocity"), (G, "leader_state")), out_key=(G, "observation")):
@@ -128,7 +129,9 @@ class GeneralFollowerObservation(Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         e, u, lead = (next_tensordict.get(k) for k in self.in_keys)
-        next_tensordict.set(self.out_keys[0], general_follower_observation(e, u, lead, self.offsets, *self.scales))
+        slots = next_tensordict.get((self.in_keys[0][0], "slot"), None)
+        slots = self.offsets if slots is None else slots
+        next_tensordict.set(self.out_keys[0], general_follower_observation(e, u, lead, slots, *self.scales))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
