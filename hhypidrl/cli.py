@@ -150,6 +150,18 @@ def input_path(text: str) -> Path:
 
 
 input_path.__name__ = "file"
+
+
+def followers_file(text: str) -> Path:
+    """An argparse ``type`` for a follower residual: a policy file, or ``general`` for the shipped formation-general
+    one (``assets/followers_general.pt``: one residual for any formation, issue 21)."""
+    if text == "general":
+        from .agents.general import shipped_general_path
+        return shipped_general_path()
+    return input_path(text)
+
+
+followers_file.__name__ = "file or 'general'"
 json_file = output_file(".json")
 figure_file = output_file(".png", ".pdf", ".svg")
 seed_type = int_in(0, SEED_MAX)

@@ -8,6 +8,7 @@
     python recipes/evaluate_followers.py --controller hm-drl --formation triangle --leader formation-aware --follower-accel 3
     python recipes/evaluate_followers.py --controller ff+pd --formation triangle --leader formation-aware --gains deadbeat
     python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0]]}' --leader formation-aware --controller pd --paired
+    python recipes/evaluate_followers.py --formation '{"offsets": [[-2, 2], [-2, -2], [-4, 0], [-5, 3]]}' --leader formation-aware --controller hm-drl --followers general --paired
 
 Prints AvgPosErr, AvgDistErr and the success rate with 95 % intervals, writes them (keys
 avg_pos_err, avg_dist_err, success_rate, episodes, ...) to --json, and writes a trajectory PNG and
@@ -89,9 +90,10 @@ def main(argv=None) -> dict:
                         "the pursuit leader that slows while turning (reproduces SPEC §10's figures)")
     p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
                    help="the leader's policy file (--leader shipped or formation-aware; default: the shipped one)")
-    p.add_argument("--followers", type=cli.input_path, default=None,
-                   help="follower checkpoint for hm-drl (default: the paper leader's triangle residual; with "
-                        "--leader formation-aware the residual shipped for --formation behind that leader)")
+    p.add_argument("--followers", type=cli.followers_file, default=None,
+                   help="follower checkpoint for hm-drl, or 'general' for the shipped formation-general residual (any "
+                        "formation; default: the paper leader's triangle residual; with --leader formation-aware the "
+                        "residual shipped for --formation behind that leader)")
     p.add_argument("--derivative", choices=("filtered", "raw"), default="filtered")
     p.add_argument("--ff-signs", choices=("derived", "paper"), default="derived")
     p.add_argument("--ff-centripetal-scale", type=cli.float_in(0.0, 2.0), default=ControlConfig().ff_centripetal_scale)

@@ -1,7 +1,7 @@
 """Every named formation and held-out random ones behind the formation-aware leader, paired (issue 21; docs/formations_any.md).
 
     python recipes/formation_transfer.py --out docs/results/formation_transfer
-    python recipes/formation_transfer.py --random 40 --followers-general assets/followers_general.pt --out DIR
+    python recipes/formation_transfer.py --random 30 --followers-general general --out docs/results/formation_transfer
 
 Per formation: the named ones (``--formations``) and ``--random`` held-out random formations
 (``hhypidrl.formation_sampler``, split ``held-out``, N 2 … 6 by default; no training formation is among them). Each is
@@ -48,8 +48,8 @@ def parse_args(argv=None):
     p.add_argument("--random", type=cli.int_in(0, 10000), default=20, help="held-out random formations")
     p.add_argument("--random-config", type=cli.config_json(RandomFormationConfig), default=RandomFormationConfig(),
                    metavar="JSON", help="RandomFormationConfig fields of the random formations, e.g. '{\"n_max\": 4}'")
-    p.add_argument("--followers-general", type=cli.input_path, default=None,
-                   help="a formation-general residual to test beside the specialists")
+    p.add_argument("--followers-general", type=cli.followers_file, default=None,
+                   help="a formation-general residual to test beside the specialists ('general': the shipped one)")
     cli.add_episode_flags(p)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", type=cli.output_dir, required=True)

@@ -203,3 +203,19 @@ def test_desired_positions_take_a_formation_per_world():
     out = desired_positions(pose[:, :2], pose[:, 2], slots)
     for b in range(2):
         torch.testing.assert_close(out[b], desired_positions(pose[b:b + 1, :2], pose[b:b + 1, 2], slots[b])[0])
+
+
+def test_general_trainer_refuses_a_held_residual_before_the_run_folder(tmp_path):
+    from hhypidrl.training.general import GeneralFollowerTrainer
+    env = FormationEnvConfig(control=ControlConfig(residual_hold=3))
+    with pytest.raises(ConfigError, match="residual_hold = 3"):
+        GeneralFollowerTrainer(tmp_path / "r", GeneralFollowerSACConfig(), env)
+    assert not (tmp_path / "r").exists()
+
+
+def test_followers_flag_reads_general_as_the_shipped_file():
+    from hhypidrl import cli
+    from hhypidrl.agents.general import shipped_general_path
+    assert cli.followers_file("general") == shipped_general_path()
+    assert shipped_general_path().name == "followers_general.pt"
+    assert str(cli.followers_file("runs/x/best.pt")) == "runs/x/best.pt"

@@ -9,10 +9,12 @@ followers of a formation env at once (the actor broadcasts over ``[B, N]``).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from .followers import GROUP, FollowerPolicy, scale_last_layer
+from .followers import GROUP, SHIPPED_FOLLOWERS, FollowerPolicy, scale_last_layer
 from .per import BetaSchedule, CriticWeightedSACLoss, make_per_buffer
 from .sac import make_actor, make_sac_agent
 
@@ -97,6 +99,11 @@ class SharedResidual:
         self.agent.load_state_dict(state["agent"])
 
 
+def shipped_general_path() -> Path:
+    """Where the shipped formation-general residual lives: ``assets/followers_general.pt``."""
+    return SHIPPED_FOLLOWERS / "followers_general.pt"
+
+
 def shared_policy_state(learner: SharedResidual, *, hidden: int, env_config, meta: dict | None = None) -> dict:
     """The follower-policy file of a shared residual: the layout of a specialist's (one actor), marked ``shared``."""
     return {"actors": [learner.actor_state()], "hidden": hidden, "obs_dim": learner.obs_dim, "shared": True,
@@ -112,4 +119,5 @@ def shared_policy(state: dict, device=None) -> SharedFollowerPolicy:
     return SharedFollowerPolicy([actor.eval()], env_config=state.get("env_config"))
 
 
-__all__ = ["SharedFollowerPolicy", "SharedResidual", "shared_policy", "shared_policy_state", "GROUP"]
+__all__ = ["SharedFollowerPolicy", "SharedResidual", "shared_policy", "shared_policy_state", "shipped_general_path",
+           "GROUP"]

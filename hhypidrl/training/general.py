@@ -16,7 +16,7 @@ import torch
 from ..agents.general import SharedResidual, shared_policy_state
 from ..agents.leader import formation_aware_leader_for, make_leader_policy
 from ..agents.per import BetaSchedule
-from ..config import FormationConfig, FormationEnvConfig, RandomFormationConfig, disturbance_preset
+from ..config import ConfigError, FormationConfig, FormationEnvConfig, RandomFormationConfig, disturbance_preset
 from ..config.follower_sac import GeneralFollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..envs.follower_rows import FollowerRows
@@ -43,6 +43,13 @@ class GeneralFollowerTrainer(OffPolicyTrainer):
 
     train_cfg_cls, env_cfg_cls, desc = GeneralFollowerSACConfig, FormationEnvConfig, "general followers SAC+PER"
     best_kind = "followers"
+
+    def __init__(self, run_dir, train_cfg=None, env_cfg=None, **kwargs):
+        hold = (env_cfg or FormationEnvConfig()).control.residual_hold
+        if hold != 1 and not kwargs.get("resume"):
+            raise ConfigError(f"ControlConfig.residual_hold = {hold}: the formation-general residual learns one decision "
+                              "a step (residual_hold = 1)")
+        super().__init__(run_dir, train_cfg, env_cfg, **kwargs)
 
     def memory_needs(self) -> dict[str, int]:
         c, obs = self.cfg, len(GENERAL_FOLLOWER_OBS_NAMES)
