@@ -176,7 +176,9 @@ def test_general_training_smoke_writes_a_policy_that_evaluates_anywhere(tmp_path
 
 @pytest.mark.parametrize("fields, message", [
     ({"n_min": 4, "n_max": 3}, "n_min = 4 is above n_max = 3"),
-    ({"disturbances": ("nominal", "stormy")}, "unknown preset 'stormy'"),
+    ({"disturbances": ("nominal", "stormy")}, "unknown disturbance preset 'stormy'"),
+    ({"disturbances": ("disturbed:1.5",)}, "'disturbed:1.5': the scale after ':' must be a number in \\[0, 1\\]"),
+    ({"disturbances": ("disturbed:x",)}, "must be a number in"),
     ({"disturbances": ()}, "at least one preset"),
     ({"frames_per_batch": 100}, "multiple of the rows, num_envs x sum\\(N\\) x presets = 160"),
     ({"pool_size": 0}, "pool_size"),
@@ -219,3 +221,14 @@ def test_followers_flag_reads_general_as_the_shipped_file():
     assert cli.followers_file("general") == shipped_general_path()
     assert shipped_general_path().name == "followers_general.pt"
     assert str(cli.followers_file("runs/x/best.pt")) == "runs/x/best.pt"
+
+
+def test_scaled_disturbance_scales_every_part():
+    from hhypidrl.config import disturbance_preset, scaled_disturbance
+    full, half = disturbance_preset("disturbed"), scaled_disturbance("disturbed:0.5")
+    for key, value in full.to_dict().items():
+        if key != "leader_delay":
+            assert getattr(half, key) == pytest.approx(0.5 * value)
+    assert half.leader_delay == 1 and scaled_disturbance("harsh:0.5").leader_delay == 2
+    assert scaled_disturbance("disturbed:0") == disturbance_preset("nominal")
+    assert scaled_disturbance("disturbed") == full

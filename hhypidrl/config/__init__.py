@@ -10,6 +10,6 @@ from .follower import ControlConfig, FollowerConfig, FollowerRewardConfig, Forma
 
 __all__ += ["FollowerConfig", "FormationConfig", "RandomFormationConfig", "FeasibilityConfig", "ControlConfig", "FollowerRewardConfig",
             "FormationEnvConfig"]
-from .disturbance import DISTURBANCE_PRESETS, DisturbanceConfig, disturbance_preset
+from .disturbance import DISTURBANCE_PRESETS, DisturbanceConfig, disturbance_preset, scaled_disturbance
 
-__all__ += ["DisturbanceConfig", "DISTURBANCE_PRESETS", "disturbance_preset"]
+__all__ += ["DisturbanceConfig", "DISTURBANCE_PRESETS", "disturbance_preset", "scaled_disturbance"]

@@ -64,3 +64,21 @@ def disturbance_preset(name: str) -> DisturbanceConfig:
     if name not in DISTURBANCE_PRESETS:
         raise ConfigError(f"unknown disturbance preset {name!r}; known: {sorted(DISTURBANCE_PRESETS)}")
     return DISTURBANCE_PRESETS[name]
+
+
+def scaled_disturbance(entry: str) -> DisturbanceConfig:
+    """``"NAME"`` (a preset) or ``"NAME:S"``: the preset with every part scaled by ``S`` in ``[0, 1]`` (the delay
+    rounded half up), for training mixes that span ``nominal`` ... ``disturbed`` (issue 21). One line naming the entry
+    if it is not one."""
+    name, sep, raw = entry.partition(":")
+    preset = disturbance_preset(name)
+    if not sep:
+        return preset
+    try:
+        scale = float(raw)
+    except ValueError:
+        scale = float("nan")
+    if not 0.0 <= scale <= 1.0:
+        raise ConfigError(f"disturbance {entry!r}: the scale after ':' must be a number in [0, 1], got {raw!r}")
+    fields = {k: v * scale for k, v in preset.to_dict().items() if k != "leader_delay"}
+    return DisturbanceConfig(**fields, leader_delay=int(preset.leader_delay * scale + 0.5))

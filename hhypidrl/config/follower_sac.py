@@ -108,8 +108,9 @@ class GeneralFollowerSACConfig(FollowerSACConfig):
     n_min: int = param(2, lo=1, hi=16, doc="fewest followers of the training formations")
     n_max: int = param(6, lo=1, hi=16, doc="most followers of the training formations")
     pool_size: int = param(256, lo=1, hi=1 << 18, doc="training formations per N (train split, drawn once)")
-    disturbances: tuple = param(("nominal",), doc="disturbance presets trained under (one env per N each), "
-                                                  "e.g. ['nominal', 'disturbed']")
+    disturbances: tuple = param(("nominal",), doc="disturbances trained under (one env per N each): preset names, "
+                                                  "or NAME:S for the preset scaled by S in [0, 1], e.g. "
+                                                  "['nominal', 'disturbed:0.5', 'disturbed']")
     validation_random: int = param(4, lo=0, hi=1000, doc="random validation formations (train split, far from the "
                                                          "pool: never a training or held-out one) beside triangle "
                                                          "and line")
@@ -119,11 +120,14 @@ class GeneralFollowerSACConfig(FollowerSACConfig):
             raise ConfigError(f"GeneralFollowerSACConfig.n_min = {self.n_min} is above n_max = {self.n_max}")
         if not self.disturbances:
             raise ConfigError("GeneralFollowerSACConfig.disturbances must name at least one preset")
-        from .disturbance import DISTURBANCE_PRESETS
-        for name in self.disturbances:
-            if name not in DISTURBANCE_PRESETS:
-                raise ConfigError(f"GeneralFollowerSACConfig.disturbances: unknown preset {name!r}; known: "
-                                  f"{sorted(DISTURBANCE_PRESETS)}")
+        from .disturbance import scaled_disturbance
+        for entry in self.disturbances:
+            if not isinstance(entry, str):
+                raise ConfigError(f"GeneralFollowerSACConfig.disturbances: {entry!r} is not a preset name")
+            try:
+                scaled_disturbance(entry)
+            except ConfigError as err:
+                raise ConfigError(f"GeneralFollowerSACConfig.disturbances: {err}") from None
         rows = self.rows
         if self.frames_per_batch % rows:
             raise ConfigError(f"GeneralFollowerSACConfig.frames_per_batch = {self.frames_per_batch} must be a multiple "

@@ -16,7 +16,7 @@ import torch
 from ..agents.general import SharedResidual, shared_policy_state
 from ..agents.leader import formation_aware_leader_for, make_leader_policy
 from ..agents.per import BetaSchedule
-from ..config import ConfigError, FormationConfig, FormationEnvConfig, RandomFormationConfig, disturbance_preset
+from ..config import ConfigError, FormationConfig, FormationEnvConfig, RandomFormationConfig, scaled_disturbance
 from ..config.follower_sac import GeneralFollowerSACConfig
 from ..envs.factory import make_formation_env
 from ..envs.follower_rows import FollowerRows
@@ -101,7 +101,7 @@ class GeneralFollowerTrainer(OffPolicyTrainer):
             t.t.zero_()
             t.reward.zero_()
         self._finished = []
-        envs = [make_formation_env(self.env_cfg.replace(disturbance=disturbance_preset(d)), num_envs=self.cfg.num_envs,
+        envs = [make_formation_env(self.env_cfg.replace(disturbance=scaled_disturbance(d)), num_envs=self.cfg.num_envs,
                                    device=self.device, seed=seed + 7919 * k, leader_policy=self.leader,
                                    observation="general", formation_pool=self.pools[n])
                 for k, (n, d) in enumerate(self.sub_envs)]
@@ -132,11 +132,12 @@ class GeneralFollowerTrainer(OffPolicyTrainer):
         return out
 
     def _run_validation(self, control, policy) -> dict[str, dict]:
-        """Each validation formation behind its formation-aware leader, under the first preset trained on."""
+        """Each validation formation behind its formation-aware leader, under the last disturbance trained on (the
+        strongest, in a mix written from nominal up)."""
         out = {}
         for label, formation, feasibility, leader in self.validation:
             cfg = self.env_cfg.replace(formation=formation, feasibility=feasibility, control=control,
-                                       disturbance=disturbance_preset(self.cfg.disturbances[0]),
+                                       disturbance=scaled_disturbance(self.cfg.disturbances[-1]),
                                        leader_deterministic=True)
             out[label] = evaluate_config(cfg, self.cfg.eval_episodes, leader=leader, policy=policy,
                                          seed=self.cfg.eval_seed, device=self.device)
