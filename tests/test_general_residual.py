@@ -232,3 +232,19 @@ def test_scaled_disturbance_scales_every_part():
     assert half.leader_delay == 1 and scaled_disturbance("harsh:0.5").leader_delay == 2
     assert scaled_disturbance("disturbed:0") == disturbance_preset("nominal")
     assert scaled_disturbance("disturbed") == full
+
+
+def test_evaluate_followers_runs_the_shipped_general_residual_on_a_users_formation(tmp_path, capsys):
+    """The interface of item 4: a JSON formation of 4 followers with no residual or leader of its own, the shipped
+    general residual, paired against FF + PD; the JSON keeps the keys of every other evaluation."""
+    mod = load_recipe("evaluate_followers")
+    out = tmp_path / "g.json"
+    summary = mod.main(["--formation", '{"offsets": [[-2, 2], [-2, -2], [-4, 0], [-5, 3]]}', "--leader",
+                        "formation-aware", "--controller", "hm-drl", "--followers", "general", "--paired",
+                        "--episodes", "4", "--json", str(out)])
+    said = capsys.readouterr().out
+    assert "no formation-aware leader is shipped for this formation" in said
+    saved = json.loads(out.read_text())
+    for key in ("avg_pos_err", "success_rate", "paired_vs_ff_pd", "ff_pd"):
+        assert key in saved
+    assert summary["episodes"] == 4 and saved["paired_vs_ff_pd"]["avg_pos_err"][0] < 0
