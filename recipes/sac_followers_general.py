@@ -3,7 +3,9 @@ N = 2 … 6 (issue 21; docs/formations_any.md).
 
     python recipes/sac_followers_general.py --run-dir runs/general_s0                  # ~30 min on 1 CPU thread
     python recipes/sac_followers_general.py --run-dir runs/general_s1 --seed 1
-    python recipes/sac_followers_general.py --run-dir runs/x --set disturbances='["nominal", "disturbed"]'
+    python recipes/sac_followers_general.py --run-dir runs/x --set disturbances='["nominal", "disturbed:0.5", "disturbed"]'
+    python recipes/sac_followers_general.py --run-dir runs/y --set disturbances='["disturbed"]' \
+        --estimator kalman --observer on --leader-plan                # the link stack of docs/link.md
     python recipes/sac_followers_general.py --run-dir runs/general_s0 --resume
 
 The followers ride random formations of the ``train`` split (a new one per world and episode, from a pool per N)
@@ -11,7 +13,7 @@ behind the triangle's formation-aware leader under each world's own limit, on th
 (intent feed-forward + PD) with the residual on top; the residual sees the formation-general observation
 (``GeneralFollowerObservation``), the same 11 values for any N. Frames are follower transitions. ``best.pt`` (the best
 validation on triangle, line and random validation formations) is then tested on 200 episodes from seed 0 on
-triangle and line, paired against FF + PD (``final_eval.json``); ``recipes/formation_transfer.py
+triangle and line, paired against FF + PD, under the last disturbance of the mix (``final_eval.json``); ``recipes/formation_transfer.py
 --followers-general RUN/best.pt`` tests it on every named and held-out formation.
 """
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
-from hhypidrl.config import ConfigError, ControlConfig, FormationConfig, FormationEnvConfig
+from hhypidrl.config import ConfigError, ControlConfig, FormationConfig, FormationEnvConfig, scaled_disturbance
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import GeneralFollowerSACConfig
 from hhypidrl.follower_eval import evaluate_with_ff_pd
@@ -42,17 +44,19 @@ def parse_args(argv=None):
                    help="override GeneralFollowerSACConfig fields")
     p.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="PATH=VALUE",
                    help="override FormationEnvConfig fields by dotted path, e.g. control.kp=4")
+    cli.add_link_flags(p)
     p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--logger", choices=LOGGERS, default="csv")
     return p.parse_args(argv)
 
 
-def base_env_config() -> FormationEnvConfig:
+def base_env_config(link: dict | None = None) -> FormationEnvConfig:
     """The formation-aware hierarchy's env: the triangle leader's limit (applied to each world's own formation) and
-    the intent feed-forward; the leader sampled while training, as for the specialists."""
+    the intent feed-forward, with the link stack's ``ControlConfig`` fields ``link`` (``cli.link_fields``); the leader
+    sampled while training, as for the specialists."""
     _, feasibility, _ = formation_aware_leader_for(FormationConfig(name="triangle"))
-    return FormationEnvConfig(feasibility=feasibility, control=ControlConfig(ff_source="intent"),
+    return FormationEnvConfig(feasibility=feasibility, control=ControlConfig(ff_source="intent", **(link or {})),
                               leader_deterministic=False)
 
 
@@ -61,13 +65,14 @@ def main(argv=None) -> dict:
     seed = 0 if args.seed is None else args.seed
     overrides = parse_overrides(args.set)
     train_cfg = GeneralFollowerSACConfig().replace(**overrides)
-    env_cfg = with_overrides(base_env_config(), parse_overrides(args.env_set))
+    link = cli.link_fields(args, scaled_disturbance(train_cfg.disturbances[-1]))
+    env_cfg = with_overrides(base_env_config(link), parse_overrides(args.env_set))
     if not env_cfg.control.use_rl or env_cfg.control.a_scaling == 0:
         raise ConfigError("--env-set: control.use_rl = False or control.a_scaling = 0 leaves the learned residual out "
                           "of the law; this recipe would train a residual that is never applied")
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
-        if args.env_set:
+        if args.env_set or args.estimator is not None or args.observer is not None or args.leader_plan:
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(args.run_dir, given, GeneralFollowerTrainer.BUDGET_FIELDS)
     trainer = GeneralFollowerTrainer(args.run_dir, train_cfg, env_cfg, seed=seed, device=args.device,
@@ -86,7 +91,8 @@ def main(argv=None) -> dict:
         formation = FormationConfig(name=name)
         path, feasibility, _ = formation_aware_leader_for(formation)
         leader = make_leader_policy("formation-aware", path, args.device, formation=name)
-        cfg = trainer.env_cfg.replace(formation=formation, feasibility=feasibility, leader_deterministic=True)
+        cfg = trainer.env_cfg.replace(formation=formation, feasibility=feasibility, leader_deterministic=True,
+                                      disturbance=scaled_disturbance(trainer.cfg.disturbances[-1]))
         summary, ref, paired, _ = evaluate_with_ff_pd(cfg, args.test_episodes, leader=leader, policy=policy, seed=0,
                                                       device=args.device)
         drop = ("per_episode",)
