@@ -154,7 +154,8 @@ input_path.__name__ = "file"
 
 def followers_file(text: str) -> Path:
     """An argparse ``type`` for a follower residual: a policy file, or ``general`` for the shipped formation-general
-    one (``assets/followers_general.pt``: one residual for any formation, issue 21)."""
+    one (``assets/followers_general.pt``: one residual for any formation, issue 21; ``evaluate_followers.py`` takes the
+    one trained for its ``--disturbance`` where one is shipped)."""
     if text == "general":
         from .agents.general import shipped_general_path
         return shipped_general_path()

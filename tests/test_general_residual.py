@@ -220,6 +220,8 @@ def test_followers_flag_reads_general_as_the_shipped_file():
     from hhypidrl.agents.general import shipped_general_path
     assert cli.followers_file("general") == shipped_general_path()
     assert shipped_general_path().name == "followers_general.pt"
+    assert shipped_general_path("disturbed").name == "followers_general_disturbed.pt"
+    assert shipped_general_path("disturbed").exists()
     assert str(cli.followers_file("runs/x/best.pt")) == "runs/x/best.pt"
 
 

@@ -99,9 +99,11 @@ class SharedResidual:
         self.agent.load_state_dict(state["agent"])
 
 
-def shipped_general_path() -> Path:
-    """Where the shipped formation-general residual lives: ``assets/followers_general.pt``."""
-    return SHIPPED_FOLLOWERS / "followers_general.pt"
+def shipped_general_path(disturbance: str = "nominal") -> Path:
+    """Where the shipped formation-general residual lives: ``assets/followers_general.pt``; the one trained for a
+    disturbance preset other than ``nominal`` has its name appended (``followers_general_disturbed.pt``)."""
+    return SHIPPED_FOLLOWERS / ("followers_general.pt" if disturbance == "nominal" else
+                                f"followers_general_{disturbance}.pt")
 
 
 def shared_policy_state(learner: SharedResidual, *, hidden: int, env_config, meta: dict | None = None) -> dict:
