@@ -148,7 +148,7 @@ def test_shared_policy_acts_the_same_for_every_follower_of_every_formation(tmp_p
             b = policy(swapped)[F, "action"]
             single = learner.actor(td[F].reshape(-1).select("observation").clone())["action"].view(3, n, 2)
         assert a.shape == (3, n, 2) and a.abs().max() > 0
-        torch.testing.assert_close(b, a[:, perm], rtol=0, atol=0)
+        torch.testing.assert_close(b, a[:, perm], rtol=1e-6, atol=1e-6)    # GEMM tiles may differ in the last bit by row
         torch.testing.assert_close(a, single, rtol=1e-6, atol=1e-6)
 
 
