@@ -6,11 +6,13 @@ N = 2 … 6 (issue 21; docs/formations_any.md).
     python recipes/sac_followers_general.py --run-dir runs/x --set disturbances='["nominal", "disturbed:0.5", "disturbed"]'
     python recipes/sac_followers_general.py --run-dir runs/y --set disturbances='["disturbed"]' \
         --estimator kalman --observer on --leader-plan                # the link stack of docs/link.md
+    python recipes/sac_followers_general.py --run-dir runs/z --follower-accel 3   # a_f = 3 m/s^2 (docs/acceleration.md)
     python recipes/sac_followers_general.py --run-dir runs/general_s0 --resume
 
 The followers ride random formations of the ``train`` split (a new one per world and episode, from a pool per N)
 behind the triangle's formation-aware leader under each world's own limit, on the formation-aware hierarchy's law
-(intent feed-forward + PD) with the residual on top; the residual sees the formation-general observation
+(intent feed-forward + PD; with ``--follower-accel`` the leaders shipped for that limit and the square-root law) with
+the residual on top; the residual sees the formation-general observation
 (``GeneralFollowerObservation``), the same 11 values for any N. Frames are follower transitions. ``best.pt`` (the best
 validation on triangle, line and random validation formations) is then tested on 200 episodes from seed 0 on
 triangle and line, paired against FF + PD, under the last disturbance of the mix (``final_eval.json``); ``recipes/formation_transfer.py
@@ -25,7 +27,8 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
-from hhypidrl.config import ConfigError, ControlConfig, FormationConfig, FormationEnvConfig, scaled_disturbance
+from hhypidrl.config import (ConfigError, ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig,
+                             scaled_disturbance)
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import GeneralFollowerSACConfig
 from hhypidrl.follower_eval import evaluate_with_ff_pd
@@ -44,6 +47,8 @@ def parse_args(argv=None):
                    help="override GeneralFollowerSACConfig fields")
     p.add_argument("--env-set", nargs="*", action="extend", default=[], metavar="PATH=VALUE",
                    help="override FormationEnvConfig fields by dotted path, e.g. control.kp=4")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
+                   help=cli.FOLLOWER_ACCEL_HELP + "; the residual then sits on the square-root law")
     cli.add_link_flags(p)
     p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
     p.add_argument("--no-progress", action="store_true")
@@ -51,13 +56,15 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def base_env_config(link: dict | None = None) -> FormationEnvConfig:
+def base_env_config(link: dict | None = None, follower_accel: float | None = None) -> FormationEnvConfig:
     """The formation-aware hierarchy's env: the triangle leader's limit (applied to each world's own formation) and
     the intent feed-forward, with the link stack's ``ControlConfig`` fields ``link`` (``cli.link_fields``); the leader
-    sampled while training, as for the specialists."""
-    _, feasibility, _ = formation_aware_leader_for(FormationConfig(name="triangle"))
-    return FormationEnvConfig(feasibility=feasibility, control=ControlConfig(ff_source="intent", **(link or {})),
-                              leader_deterministic=False)
+    sampled while training, as for the specialists. With ``follower_accel`` the followers are limited to it, the
+    leader's limit is the one of the triangle's leader shipped for it, and the feedback is the square-root law."""
+    _, feasibility, _ = formation_aware_leader_for(FormationConfig(name="triangle"), follower_accel)
+    control = ControlConfig(ff_source="intent", feedback="sqrt" if follower_accel else "pd", **(link or {}))
+    return FormationEnvConfig(feasibility=feasibility, control=control, leader_deterministic=False,
+                              follower=FollowerConfig(max_accel=follower_accel or 0.0))
 
 
 def main(argv=None) -> dict:
@@ -66,13 +73,14 @@ def main(argv=None) -> dict:
     overrides = parse_overrides(args.set)
     train_cfg = GeneralFollowerSACConfig().replace(**overrides)
     link = cli.link_fields(args, scaled_disturbance(train_cfg.disturbances[-1]))
-    env_cfg = with_overrides(base_env_config(link), parse_overrides(args.env_set))
+    env_cfg = with_overrides(base_env_config(link, args.follower_accel), parse_overrides(args.env_set))
     if not env_cfg.control.use_rl or env_cfg.control.a_scaling == 0:
         raise ConfigError("--env-set: control.use_rl = False or control.a_scaling = 0 leaves the learned residual out "
                           "of the law; this recipe would train a residual that is never applied")
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
-        if args.env_set or args.estimator is not None or args.observer is not None or args.leader_plan:
+        if (args.env_set or args.estimator is not None or args.observer is not None or args.leader_plan
+                or args.follower_accel is not None):
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(args.run_dir, given, GeneralFollowerTrainer.BUDGET_FIELDS)
     trainer = GeneralFollowerTrainer(args.run_dir, train_cfg, env_cfg, seed=seed, device=args.device,
@@ -89,8 +97,8 @@ def main(argv=None) -> dict:
               "test_episodes": args.test_episodes, "test_seed": 0}
     for name in ("triangle", "line"):
         formation = FormationConfig(name=name)
-        path, feasibility, _ = formation_aware_leader_for(formation)
-        leader = make_leader_policy("formation-aware", path, args.device, formation=name)
+        path, feasibility, _ = formation_aware_leader_for(formation, trainer.env_cfg.follower.max_accel or None)
+        leader = make_leader_policy("formation-aware", path, args.device)
         cfg = trainer.env_cfg.replace(formation=formation, feasibility=feasibility, leader_deterministic=True,
                                       disturbance=scaled_disturbance(trainer.cfg.disturbances[-1]))
         summary, ref, paired, _ = evaluate_with_ff_pd(cfg, args.test_episodes, leader=leader, policy=policy, seed=0,

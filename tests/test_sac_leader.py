@@ -67,3 +67,52 @@ def test_warm_start_widens_a_narrower_leader_and_critic_warmup_keeps_it(tmp_path
                                           r"needs at most 15 values \(its observation\) and width 64"):
         LeaderTrainer(tmp_path / "wide", cfg.replace(hidden=64), env, progress=False)
     assert not (tmp_path / "wide").exists()
+
+
+def test_behaviour_cloning_term_is_zero_at_the_start_and_pulls_a_moved_actor_back(tmp_path):
+    """``bc_weight``: the term is ``w`` times the squared distance of the deterministic actions (``tanh`` of
+    ``loc``), computed here by hand; it is 0 while the actor is its start, its gradient step moves a perturbed actor
+    back toward the start, and the trainer's losses log it. Without ``init_actor`` it is refused in one line."""
+    source = LeaderTrainer(tmp_path / "src", SMOKE, seed=1, progress=False)
+    source.run()
+    cfg = SMOKE.replace(init_actor=str(tmp_path / "src" / "best.pt"), bc_weight=7.0, max_frames=128)
+    tuned = LeaderTrainer(tmp_path / "bc", cfg, seed=2, progress=False)
+    bc, obs = tuned.agent.bc, TensorDict(observation=torch.randn(64, 8), batch_size=[64])
+    assert bc(obs).item() == 0.0
+    with torch.no_grad():
+        for p in tuned.agent.actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    net = tuned.agent.actor.module[0]
+    ref = load_leader_policy(tmp_path / "src" / "best.pt").module[0]
+    by_hand = 7.0 * (torch.tanh(net(obs.clone())["loc"]) - torch.tanh(ref(obs.clone())["loc"])).square().sum(-1).mean()
+    before = bc(obs)
+    assert before.item() == pytest.approx(by_hand.item(), rel=1e-5) and before.item() > 0
+    opt = torch.optim.SGD(tuned.agent.actor.parameters(), lr=1e-3)
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    assert bc(obs).item() < before.item()
+    tuned.run()
+    steps, values = read_scalar(tmp_path / "bc", "train/loss_bc")
+    assert len(values) > 0 and all(v >= 0 for v in values)
+    with pytest.raises(ConfigError, match="LeaderSACConfig.bc_weight = 7 clones init_actor's actions: give init_actor"):
+        SMOKE.replace(bc_weight=7.0)
+
+
+def test_train_spawn_margin_moves_only_the_collectors_starts(tmp_path):
+    """``train_spawn_margin``: the collector's worlds start anywhere in ``[m, W - m]`` (some closer to the edge than
+    the env's 2 m), the saved env config keeps the env's margin for validation and tests, and a margin that
+    leaves no spawn area is refused naming the field before the run folder exists."""
+    cfg = SMOKE.replace(train_spawn_margin=0.5, max_frames=64)
+    trainer = LeaderTrainer(tmp_path / "m", cfg, seed=0, progress=False)
+    env = trainer.make_env(0)
+    starts = torch.cat([env.reset()["pose"][:, :2] for _ in range(50)])
+    assert starts.min() >= 0.5 and starts.max() <= 19.5
+    assert (starts < 2.0).any() or (starts > 18.0).any()
+    trainer.run()
+    saved = json.loads((tmp_path / "m" / "config.json").read_text())
+    assert saved["env"]["robot"]["spawn_margin"] == 2.0 and saved["train"]["train_spawn_margin"] == 0.5
+    with pytest.raises(ConfigError, match=r"LeaderSACConfig.train_spawn_margin = 12: LeaderConfig.spawn_margin = 12.0 "
+                                          r"leaves no spawn area"):
+        LeaderTrainer(tmp_path / "bad", SMOKE.replace(train_spawn_margin=12.0), progress=False)
+    assert not (tmp_path / "bad").exists()

@@ -7,6 +7,7 @@ Two critic forms: ``"mlp"`` (an MLP on ``[s, a]``, the paper's) and ``"quadratic
 the value is small against its variation across states: docs/followers.md)."""
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from functools import partial
 
@@ -21,9 +22,27 @@ from ._modules import TensorOutModule
 from .stacked import StackedLinear, stacked_layers
 
 
+class BehaviourCloning:
+    """TD3+BC's regulariser for a fine-tune: ``weight`` times the mean squared distance between the deterministic
+    actions (``tanh`` of the Gaussian's ``loc``, what the actor does at evaluation) of the live ``actor`` and a
+    frozen copy of ``reference`` on a batch's observations. Added to the actor loss, it keeps the policy at its start
+    wherever the critic's gradient is weak, and lets it move where the critic insists."""
+
+    def __init__(self, actor: ProbabilisticActor, reference: ProbabilisticActor, weight: float):
+        self.net, self.weight = actor.module[0], weight
+        self.reference = copy.deepcopy(reference.module[0]).requires_grad_(False)
+
+    def __call__(self, batch) -> torch.Tensor:
+        obs = batch.select(*self.net.in_keys)
+        with torch.no_grad():
+            target = torch.tanh(self.reference(obs.clone(False))["loc"])
+        return self.weight * (torch.tanh(self.net(obs.clone(False))["loc"]) - target).square().sum(-1).mean()
+
+
 @dataclass
 class SACAgent:
-    """The parts of one SAC learner. ``actor`` acts; ``loss`` owns every parameter and target."""
+    """The parts of one SAC learner. ``actor`` acts; ``loss`` owns every parameter and target; ``bc``, if set,
+    adds :class:`BehaviourCloning`'s term to the actor loss."""
 
     actor: ProbabilisticActor
     qvalue: TensorOutModule
@@ -32,6 +51,7 @@ class SACAgent:
     optim_actor: torch.optim.Optimizer
     optim_critic: torch.optim.Optimizer
     optim_alpha: torch.optim.Optimizer | None
+    bc: BehaviourCloning | None = None
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         opts = {"actor": self.optim_actor, "critic": self.optim_critic}
@@ -50,6 +70,9 @@ class SACAgent:
         opts = {"critic": self.optim_critic} if critic_only else self.optimizers()
         total = out["loss_qvalue"]
         if not critic_only:
+            if self.bc is not None:
+                out.set("loss_bc", self.bc(batch))
+                total = total + out["loss_bc"]
             total = total + out["loss_actor"]
             if self.optim_alpha is not None:
                 total = total + out["loss_alpha"]

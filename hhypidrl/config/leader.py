@@ -171,6 +171,21 @@ class LeaderSACConfig(LoopConfig):
                                     "weights, so it acts as before; its critics start fresh; '' = from scratch")
     critic_warmup_updates: int = param(0, lo=0, hi=10**9, doc="updates that train only the critics, the actor held "
                                                               "as it is (for a warm start)")
+    bc_weight: float = param(0.0, lo=0.0, hi=1e6, doc="behaviour-cloning weight of a fine-tune: adds bc_weight times "
+                                                      "the mean squared distance between the actor's deterministic "
+                                                      "action and init_actor's to the actor loss, so the policy moves "
+                                                      "off its start only where the critic insists (TD3+BC's term); "
+                                                      "needs init_actor; 0 = off")
+    train_spawn_margin: float = param(0.0, lo=0.0, doc="spawn margin [m] of the training worlds only (0 = the env's "
+                                                       "LeaderConfig.spawn_margin): a smaller one starts more episodes "
+                                                       "near the world's edge, where a leader under its followers' "
+                                                       "acceleration limit fails; validation and tests keep the env's")
+
+    def validate(self) -> None:
+        super().validate()
+        if self.bc_weight > 0 and not self.init_actor:
+            raise ConfigError(f"LeaderSACConfig.bc_weight = {self.bc_weight:g} clones init_actor's actions: give "
+                              "init_actor (a leader policy file)")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {

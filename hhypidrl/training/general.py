@@ -4,10 +4,12 @@ every ``N`` (:mod:`hhypidrl.agents.general`), collected with a TorchRL ``Collect
 
 One formation env per ``N`` in ``[n_min, n_max]`` and per disturbance preset, each world drawing its formation from
 a pool of training formations of its ``N`` at every reset, all driven by the triangle's formation-aware leader under
-each world's own limit (it observes its feasible steering interval: docs/formations_any.md). Validation runs on the
-triangle, the line and ``validation_random`` random formations of the ``train`` split far above the pool (never a
-training or held-out formation), on episodes from ``eval_seed``; ``best.pt`` keeps the residual with the highest
-least success rate, then the lowest mean paired difference against FF + PD over those formations.
+each world's own limit (it observes its feasible steering interval: docs/formations_any.md; with
+``follower.max_accel`` set, the triangle's leader shipped for that acceleration limit, docs/acceleration.md).
+Validation runs on the triangle, the line and ``validation_random`` random formations of the ``train`` split far
+above the pool (never a training or held-out formation), on episodes from ``eval_seed``, each behind its own
+formation-aware leader; ``best.pt`` keeps the residual with the highest least success rate, then the lowest mean
+paired difference against FF + PD over those formations.
 """
 from __future__ import annotations
 
@@ -64,8 +66,9 @@ class GeneralFollowerTrainer(OffPolicyTrainer):
 
     def build_learner(self) -> None:
         c = self.cfg
-        path, _, _ = formation_aware_leader_for(FormationConfig(name="triangle"))
-        self.leader = make_leader_policy("formation-aware", path, self.device, formation="triangle")
+        accel = self.env_cfg.follower.max_accel or None
+        path, _, _ = formation_aware_leader_for(FormationConfig(name="triangle"), accel)
+        self.leader = make_leader_policy("formation-aware", path, self.device)
         self.learner = SharedResidual(len(GENERAL_FOLLOWER_OBS_NAMES), hidden=c.hidden, gamma=c.gamma, tau=c.tau,
                                       actor_lr=c.actor_lr, critic_lr=c.critic_lr, alpha_lr=c.alpha_lr,
                                       alpha_init=c.alpha_init, target_entropy=c.target_entropy,
@@ -82,8 +85,8 @@ class GeneralFollowerTrainer(OffPolicyTrainer):
         self._finished: list[dict] = []
         self.validation = []
         for label, formation in validation_formations(c.validation_random):
-            path, feasibility, _ = formation_aware_leader_for(formation)
-            leader = make_leader_policy("formation-aware", path, self.device, formation=formation.name)
+            path, feasibility, _ = formation_aware_leader_for(formation, accel)
+            leader = make_leader_policy("formation-aware", path, self.device)
             self.validation.append((label, formation, feasibility, leader))
         self.baseline: dict | None = None
         self.rows: FollowerRows | None = None

@@ -12,8 +12,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardSum
 
 from ..agents.leader import LEADER_ACT_DIM, leader_policy_state, warm_start_actor
-from ..agents.sac import SACAgent, make_sac_agent
-from ..config import LeaderEnvConfig, LeaderSACConfig
+from ..agents.sac import BehaviourCloning, SACAgent, make_sac_agent
+from ..config import ConfigError, LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
 from ..envs.leader import REWARD_TERMS
 from ..leader_eval import leader_episode_stats, leader_rollout, summarize_leader
@@ -33,6 +33,17 @@ def build_agent(cfg: LeaderSACConfig, device, obs_dim: int = leader_obs_dim()) -
                           target_entropy=-float(LEADER_ACT_DIM), device=device)
 
 
+def collection_config(env_cfg: LeaderEnvConfig, train_cfg: LeaderSACConfig) -> LeaderEnvConfig:
+    """The env config the collector's worlds use: ``env_cfg`` with ``train_cfg.train_spawn_margin`` (if set)."""
+    margin = train_cfg.train_spawn_margin
+    if margin == 0:
+        return env_cfg
+    try:
+        return env_cfg.replace(robot=env_cfg.robot.replace(spawn_margin=margin))
+    except ConfigError as e:
+        raise ConfigError(f"LeaderSACConfig.train_spawn_margin = {margin:g}: {e}") from None
+
+
 def first_episode_paths(rollout, n: int) -> list[dict]:
     """Pose sequences ``[T_i, 3]``, targets and outcome of the first episode of the first ``n`` worlds."""
     stats = leader_episode_stats(rollout)
@@ -50,6 +61,8 @@ class LeaderTrainer(OffPolicyTrainer):
     train_cfg_cls, env_cfg_cls, desc = LeaderSACConfig, LeaderEnvConfig, "leader SAC"
 
     def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, resume: bool = False, **kwargs):
+        if train_cfg is not None:
+            collection_config(env_cfg or LeaderEnvConfig(), train_cfg)      # refused before the run folder exists
         self._warm = None if resume or train_cfg is None or not train_cfg.init_actor else warm_start_actor(
             train_cfg.init_actor, leader_obs_dim((env_cfg or LeaderEnvConfig()).feasibility), train_cfg.hidden)
         super().__init__(run_dir, train_cfg, env_cfg, resume=resume, **kwargs)
@@ -68,9 +81,14 @@ class LeaderTrainer(OffPolicyTrainer):
                                              batch_size=self.cfg.batch_size)
         if self._warm is not None:
             self.agent.actor.load_state_dict(self._warm.state_dict())
+        if self.cfg.bc_weight > 0:                          # the start it clones (reloaded from its file on resume)
+            reference = self._warm or warm_start_actor(self.cfg.init_actor, leader_obs_dim(self.env_cfg.feasibility),
+                                                       self.cfg.hidden)
+            self.agent.bc = BehaviourCloning(self.agent.actor, reference.to(self.device), self.cfg.bc_weight)
 
     def make_env(self, seed: int):
-        env = make_leader_env(self.env_cfg, num_envs=self.cfg.num_envs, device=self.device, seed=seed)
+        env = make_leader_env(collection_config(self.env_cfg, self.cfg), num_envs=self.cfg.num_envs,
+                              device=self.device, seed=seed)
         env.append_transform(RewardSum())
         return env
 
