@@ -208,7 +208,6 @@ def test_desired_positions_take_a_formation_per_world():
 
 
 def test_general_trainer_refuses_a_held_residual_before_the_run_folder(tmp_path):
-    from hhypidrl.training.general import GeneralFollowerTrainer
     env = FormationEnvConfig(control=ControlConfig(residual_hold=3))
     with pytest.raises(ConfigError, match="residual_hold = 3"):
         GeneralFollowerTrainer(tmp_path / "r", GeneralFollowerSACConfig(), env)
@@ -250,3 +249,20 @@ def test_evaluate_followers_runs_the_shipped_general_residual_on_a_users_formati
     for key in ("avg_pos_err", "success_rate", "paired_vs_ff_pd", "ff_pd"):
         assert key in saved
     assert summary["episodes"] == 4 and saved["paired_vs_ff_pd"]["avg_pos_err"][0] < 0
+
+
+def test_general_recipe_under_an_acceleration_limit_uses_the_leaders_and_law_shipped_for_it():
+    """``--follower-accel 3``: the followers are limited to 3 m/s^2, the residual sits on the square-root law, the
+    leader's limit is the one the triangle's a_f = 3 leader was shipped with, and the validation worlds are driven
+    by the leaders shipped for that limit (each formation's own where one is shipped)."""
+    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config
+    recipe = load_recipe("sac_followers_general")
+    cfg = recipe.base_env_config(None, 3.0)
+    shipped = load_leader_env_config(formation_aware_leader_path("triangle", 3.0)).feasibility
+    assert cfg.follower.max_accel == 3.0 and cfg.control.feedback == "sqrt" and cfg.control.ff_source == "intent"
+    assert cfg.feasibility == shipped and cfg.feasibility.follower_max_accel == 3.0
+    assert recipe.base_env_config().follower.max_accel == 0.0 and recipe.base_env_config().control.feedback == "pd"
+    line_path, line_limit, note = formation_aware_leader_for(FormationConfig(name="line"), 3.0)
+    assert line_path.name == "leader_line_a3.pt" and note is None and line_limit.follower_max_accel == 3.0
+    _, other_limit, other_note = formation_aware_leader_for(random_formation(0, "train"), 3.0)
+    assert other_note is not None and other_limit.follower_max_accel == 3.0
