@@ -1,0 +1,98 @@
+"""Are the episodes a leader loses under its followers' acceleration limit reachable at all? A scripted escape.
+
+    python benchmarks/leader_escape.py --formation triangle --follower-accel 3 --episodes 1000 \
+        --json docs/results/accel/leader_escape_triangle.json
+
+Runs the leader shipped for ``--formation`` and ``--follower-accel`` (or ``--checkpoint``) on deterministic episodes
+from ``--seed`` and lists the ones it fails. Then, from the same starts, the same env (its speed and acceleration
+limits applied to every command) drives a scripted turn in place: ``--hold-steps`` steps at speed 0 with the
+steering going to full lock (no slot's velocity changes while ``v = 0``), then a gentle acceleration command with
+the lock kept, turning left and, separately, right. It reports for each failed start whether the leader stays in
+the world on each side over ``--steps`` steps and how far it turned. A start saved this way shows that the leader's
+failure there is the policy's, not the limit's (docs/acceleration.md).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from hhypidrl import cli
+from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config, load_leader_policy
+from hhypidrl.envs.factory import make_leader_env
+from hhypidrl.leader_eval import leader_episode_stats, leader_rollout
+from hhypidrl.runs import write_json
+
+
+def scripted_turn(config, episodes: int, seed: int, steer: float, *, hold_steps: int, accel: float, steps: int,
+                  device=None) -> dict[str, torch.Tensor]:
+    """Per world of ``episodes`` (the same starts as :func:`leader_rollout` from ``seed``): whether the leader stays
+    inside the world for ``steps`` steps of the scripted turn to side ``steer`` (+1 left, -1 right), and the heading
+    it turned [rad] and its last speed."""
+    env = make_leader_env(config, num_envs=episodes, device=device, seed=seed)
+    td = env.reset()
+    w, h = config.world.width, config.world.height
+    inside = torch.ones(episodes, dtype=torch.bool, device=td.device)
+    turned = torch.zeros(episodes, device=td.device)
+    for t in range(steps):
+        action = torch.tensor([-1.0 if t < hold_steps else accel, steer], device=td.device).expand(episodes, 2)
+        td.set("action", action.clone())
+        nxt = env.step(td)["next"]
+        x, y = nxt["pose"][:, 0], nxt["pose"][:, 1]
+        inside &= (x >= 0) & (x <= w) & (y >= 0) & (y <= h)
+        turned += torch.remainder(nxt["pose"][:, 2] - td["pose"][:, 2] + torch.pi, 2 * torch.pi) - torch.pi
+        td = nxt.clone()
+    return {"inside": inside, "turned": turned.abs(), "speed": td["speed"][:, 0]}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--formation", default="triangle", help="the shipped leader's formation (default: triangle)")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=3.0, metavar="A_F")
+    p.add_argument("--checkpoint", type=cli.input_path, default=None, help="a leader file (default: the shipped one)")
+    p.add_argument("--hold-steps", type=cli.int_in(0, 1000), default=5, help="steps at speed 0 while steering")
+    p.add_argument("--accel", type=cli.float_in(0.0, 1.0, lo_open=True), default=0.1,
+                   help="the acceleration command after them (fraction of a_max)")
+    p.add_argument("--steps", type=cli.int_in(1, 10000), default=150, help="steps of the scripted turn")
+    cli.add_episode_flags(p)
+    p.add_argument("--json", type=cli.json_file, default=None)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    path = args.checkpoint or formation_aware_leader_path(args.formation, args.follower_accel)
+    config = load_leader_env_config(path)
+    t0 = time.perf_counter()
+    rollout = leader_rollout(load_leader_policy(path, device=args.device), episodes=args.episodes, seed=args.seed,
+                             config=config, device=args.device)
+    stats = leader_episode_stats(rollout, config)
+    failed = torch.nonzero(~stats["success"]).flatten()
+    sides = {name: scripted_turn(config, args.episodes, args.seed, steer, hold_steps=args.hold_steps,
+                                 accel=args.accel, steps=args.steps, device=args.device)
+             for name, steer in (("left", 1.0), ("right", -1.0))}
+    rows = []
+    for i in failed.tolist():
+        start, target = rollout["pose"][i, 0].tolist(), rollout["target"][i, 0].tolist()
+        row = {"episode": i, "steps": int(stats["steps"][i]), "start": [round(v, 3) for v in start],
+               "target": [round(v, 3) for v in target]}
+        for name, res in sides.items():
+            row[name] = {"inside": bool(res["inside"][i]), "turned_deg": round(float(res["turned"][i]) * 180 / torch.pi, 1),
+                         "speed": round(float(res["speed"][i]), 3)}
+        rows.append(row)
+        print(f"episode {i:4d}: failed after {row['steps']:3d} steps from {row['start']} | scripted turn left: "
+              f"{'inside' if row['left']['inside'] else 'LEAVES'} ({row['left']['turned_deg']:.0f} deg), right: "
+              f"{'inside' if row['right']['inside'] else 'LEAVES'} ({row['right']['turned_deg']:.0f} deg)")
+    saved = sum(r["left"]["inside"] or r["right"]["inside"] for r in rows)
+    print(f"{len(rows)} of {args.episodes} episodes failed; the scripted turn keeps {saved} of them inside the world "
+          f"({time.perf_counter() - t0:.0f} s)")
+    out = {"leader": str(path), "formation": config.feasibility.formation.name, "follower_accel": args.follower_accel,
+           "episodes": args.episodes, "seed": args.seed, "hold_steps": args.hold_steps, "accel": args.accel,
+           "steps": args.steps, "success_rate": float(stats["success"].float().mean()), "failed": rows,
+           "saved_by_scripted_turn": saved, "wall_s": time.perf_counter() - t0}
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        write_json(out, args.json)
+    return out
+
+
+if __name__ == "__main__":
+    cli.run(main)
