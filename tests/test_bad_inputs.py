@@ -69,6 +69,11 @@ CLI = [
     ("sac_leader", "--set init_actor={followers}", "is a follower policy checkpoint, expected a leader"),
     ("sac_leader", "--set init_actor={a3_leader}", "reads 15 observation values with width 256; this run needs at "
                                                    "most 8 values"),
+    ("sac_leader", "--set bc_weight=5", "LeaderSACConfig.bc_weight = 5 clones init_actor's actions: give init_actor"),
+    ("sac_leader", "--set bc_weight=-1", "LeaderSACConfig.bc_weight = -1.0 is outside the allowed range"),
+    ("sac_leader", "--set train_spawn_margin=11", "LeaderSACConfig.train_spawn_margin = 11: LeaderConfig.spawn_margin = "
+                                                  "11.0 leaves no spawn area"),
+    ("sac_leader", "--set train_spawn_margin=-0.5", "LeaderSACConfig.train_spawn_margin = -0.5 is outside the allowed range"),
     ("sac_leader", "--set gamma=1.5", "LeaderSACConfig.gamma = 1.5 is outside the allowed range [0.0, 1.0]"),
     ("sac_leader", "--set frames_per_batch=60", "frames_per_batch = 60 must be a multiple of num_envs = 8"),
     ("sac_leader", "--set hidden=abc", "LeaderSACConfig.hidden must be an int"),
