@@ -9,7 +9,8 @@ from _recipes import load_recipe
 
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.general import SharedFollowerPolicy, SharedResidual, shared_policy_state
-from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
+from hhypidrl.agents.leader import (formation_aware_leader_for, formation_aware_leader_path, load_leader_env_config,
+                                    make_leader_policy)
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.checkpoints import save_checkpoint
 from hhypidrl.config import ConfigError, ControlConfig, FormationConfig, FormationEnvConfig
@@ -208,6 +209,7 @@ def test_desired_positions_take_a_formation_per_world():
 
 
 def test_general_trainer_refuses_a_held_residual_before_the_run_folder(tmp_path):
+    from hhypidrl.training.general import GeneralFollowerTrainer
     env = FormationEnvConfig(control=ControlConfig(residual_hold=3))
     with pytest.raises(ConfigError, match="residual_hold = 3"):
         GeneralFollowerTrainer(tmp_path / "r", GeneralFollowerSACConfig(), env)
@@ -255,7 +257,6 @@ def test_general_recipe_under_an_acceleration_limit_uses_the_leaders_and_law_shi
     """``--follower-accel 3``: the followers are limited to 3 m/s^2, the residual sits on the square-root law, the
     leader's limit is the one the triangle's a_f = 3 leader was shipped with, and the validation worlds are driven
     by the leaders shipped for that limit (each formation's own where one is shipped)."""
-    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config
     recipe = load_recipe("sac_followers_general")
     cfg = recipe.base_env_config(None, 3.0)
     shipped = load_leader_env_config(formation_aware_leader_path("triangle", 3.0)).feasibility
