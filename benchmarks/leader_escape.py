@@ -89,8 +89,7 @@ def main(argv=None) -> dict:
            "steps": args.steps, "success_rate": float(stats["success"].float().mean()), "failed": rows,
            "saved_by_scripted_turn": saved, "wall_s": time.perf_counter() - t0}
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        write_json(out, args.json)
+        write_json(out, args.json)                                  # makes the folder
     return out
 
 

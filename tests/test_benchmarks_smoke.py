@@ -143,3 +143,21 @@ def test_leader_under_a_limit_that_never_binds_drives_as_the_speed_limit_leader(
     # zero weights add exact zeros, but the wider matmul may round in another order: allow a step's difference
     assert row["success_rate"] == own["success_rate"] and row["avg_steps"] == pytest.approx(own["avg_steps"], abs=1 / 6)
     assert out["rows"][0]["hold_share"] == 0.5
+
+
+def test_leader_escape_holds_still_while_steering_and_lists_the_failed_episodes(tmp_path):
+    """The scripted turn: while the speed is held at 0 the leader neither moves nor turns (its yaw rate is
+    ``v tan(phi) / L``); after it, it turns at the speed the limit allows. The benchmark lists exactly the episodes
+    the leader failed."""
+    from leader_escape import main as escape, scripted_turn
+
+    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config
+    config = load_leader_env_config(formation_aware_leader_path("triangle", 3.0))
+    still = scripted_turn(config, 6, 0, 1.0, hold_steps=5, accel=0.1, steps=5)
+    assert still["inside"].all() and still["turned"].abs().max() == 0 and still["speed"].abs().max() == 0
+    moving = scripted_turn(config, 6, 0, -1.0, hold_steps=5, accel=0.1, steps=40)
+    assert (moving["turned"] > 0.5).all() and (moving["speed"] > 0).all()
+    out = escape(["--episodes", "20", "--steps", "30", "--json", str(tmp_path / "e.json")])
+    saved = json.loads((tmp_path / "e.json").read_text())
+    assert len(saved["failed"]) == round((1 - out["success_rate"]) * 20)
+    assert saved["saved_by_scripted_turn"] <= len(saved["failed"])
