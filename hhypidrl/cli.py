@@ -152,13 +152,13 @@ def input_path(text: str) -> Path:
 input_path.__name__ = "file"
 
 
-def followers_file(text: str) -> Path:
-    """An argparse ``type`` for a follower residual: a policy file, or ``general`` for the shipped formation-general
-    one (``assets/followers_general.pt``: one residual for any formation, issue 21; ``evaluate_followers.py`` takes the
-    one trained for its ``--disturbance`` where one is shipped)."""
+def followers_file(text: str) -> Path | str:
+    """An argparse ``type`` for a follower residual: a policy file, or ``general`` (kept as
+    :data:`hhypidrl.agents.general.GENERAL`) for the shipped formation-general one (one residual for any formation,
+    issue 21), which the recipe resolves for its disturbance (:func:`hhypidrl.agents.general.resolve_general`)."""
     if text == "general":
-        from .agents.general import shipped_general_path
-        return shipped_general_path()
+        from .agents.general import GENERAL
+        return GENERAL
     return input_path(text)
 
 

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
+from hhypidrl.agents.general import resolve_general
 from hhypidrl.agents.leader import formation_aware_leader_for, make_leader_policy
 from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig, RandomFormationConfig
 from hhypidrl.control import gain_fields
@@ -104,9 +105,9 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     todo = [(FormationConfig(name=n), n) for n in args.formations]
     todo += [(f, f"random {k}") for k, f in enumerate(random_formations(args.random, "held-out", args.random_config))]
-    rows = []
+    rows, general = [], resolve_general(args.followers_general)
     for formation, label in tqdm(todo, disable=args.no_progress, desc="formations"):
-        rows.append(formation_row(formation, label, args, args.followers_general))
+        rows.append(formation_row(formation, label, args, general))
     summary = {"episodes": args.episodes, "seed": args.seed, "random_config": args.random_config.to_dict(),
                "rows": rows, "wall_s": time.perf_counter() - t0}
     from hhypidrl.plotting.transfer import fig_formation_transfer

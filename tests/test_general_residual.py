@@ -218,11 +218,14 @@ def test_general_trainer_refuses_a_held_residual_before_the_run_folder(tmp_path)
 
 def test_followers_flag_reads_general_as_the_shipped_file():
     from hhypidrl import cli
-    from hhypidrl.agents.general import shipped_general_path
-    assert cli.followers_file("general") == shipped_general_path()
+    from hhypidrl.agents.general import GENERAL, resolve_general, shipped_general_path
+    assert resolve_general(cli.followers_file("general")) == shipped_general_path()
     assert shipped_general_path().name == "followers_general.pt"
     assert shipped_general_path("disturbed").name == "followers_general_disturbed.pt"
     assert shipped_general_path("disturbed").exists()
+    assert resolve_general(GENERAL, "disturbed") == shipped_general_path("disturbed")
+    assert resolve_general(GENERAL, "harsh") == shipped_general_path()                # none shipped for it
+    assert resolve_general(shipped_general_path(), "disturbed") == shipped_general_path()  # a file is a file
     assert str(cli.followers_file("runs/x/best.pt")) == "runs/x/best.pt"
 
 

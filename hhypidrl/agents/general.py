@@ -99,11 +99,24 @@ class SharedResidual:
         self.agent.load_state_dict(state["agent"])
 
 
+#: what ``--followers general`` stands for until the recipe knows its disturbance (:func:`resolve_general`)
+GENERAL = "general"
+
+
 def shipped_general_path(disturbance: str = "nominal") -> Path:
     """Where the shipped formation-general residual lives: ``assets/followers_general.pt``; the one trained for a
     disturbance preset other than ``nominal`` has its name appended (``followers_general_disturbed.pt``)."""
     return SHIPPED_FOLLOWERS / ("followers_general.pt" if disturbance == "nominal" else
                                 f"followers_general_{disturbance}.pt")
+
+
+def resolve_general(path, disturbance: str = "nominal"):
+    """``path`` as given, or for :data:`GENERAL` the shipped formation-general residual for ``disturbance``: the one
+    trained for it where one is shipped, else the nominal one."""
+    if path != GENERAL:
+        return path
+    own = shipped_general_path(disturbance)
+    return own if own.exists() else shipped_general_path()
 
 
 def shared_policy_state(learner: SharedResidual, *, hidden: int, env_config, meta: dict | None = None) -> dict:
@@ -121,5 +134,5 @@ def shared_policy(state: dict, device=None) -> SharedFollowerPolicy:
     return SharedFollowerPolicy([actor.eval()], env_config=state.get("env_config"))
 
 
-__all__ = ["SharedFollowerPolicy", "SharedResidual", "shared_policy", "shared_policy_state", "shipped_general_path",
+__all__ = ["SharedFollowerPolicy", "SharedResidual", "shared_policy", "shared_policy_state", "shipped_general_path", "GENERAL", "resolve_general",
            "GROUP"]

@@ -82,8 +82,8 @@ class LeaderTrainer(OffPolicyTrainer):
         if self._warm is not None:
             self.agent.actor.load_state_dict(self._warm.state_dict())
         if self.cfg.bc_weight > 0:                          # the start it clones (reloaded from its file on resume)
-            reference = self._warm or warm_start_actor(self.cfg.init_actor, leader_obs_dim(self.env_cfg.feasibility),
-                                                       self.cfg.hidden)
+            reference = self._warm if self._warm is not None else warm_start_actor(
+                self.cfg.init_actor, leader_obs_dim(self.env_cfg.feasibility), self.cfg.hidden)
             self.agent.bc = BehaviourCloning(self.agent.actor, reference.to(self.device), self.cfg.bc_weight)
 
     def make_env(self, seed: int):
