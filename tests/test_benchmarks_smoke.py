@@ -154,7 +154,8 @@ def test_leader_escape_holds_still_while_steering_and_lists_the_failed_episodes(
     from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config
     config = load_leader_env_config(formation_aware_leader_path("triangle", 3.0))
     still = scripted_turn(config, 6, 0, 1.0, hold_steps=5, accel=0.1, steps=5)
-    assert still["inside"].all() and still["turned"].abs().max() == 0 and still["speed"].abs().max() == 0
+    # the heading is wrapped each step (remainder, possibly fused differently on another CPU): a float32 ulp of pi
+    assert still["inside"].all() and still["turned"].abs().max() <= 1e-6 and still["speed"].abs().max() == 0
     moving = scripted_turn(config, 6, 0, -1.0, hold_steps=5, accel=0.1, steps=40)
     assert (moving["turned"] > 0.5).all() and (moving["speed"] > 0).all()
     out = escape(["--episodes", "20", "--steps", "30", "--json", str(tmp_path / "e.json")])
