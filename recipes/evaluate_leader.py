@@ -4,6 +4,7 @@
     python recipes/evaluate_leader.py --checkpoint runs/x/best.pt --episodes 200 --seed 0 --json out.json
     python recipes/evaluate_leader.py --leader formation-aware --formation triangle --episodes 1000 --json out.json
     python recipes/evaluate_leader.py --leader paper --formation line       # the paper leader under the line's limit
+    python recipes/evaluate_leader.py --leader formation-aware --formation triangle --follower-accel 3 --edge-starts 1
 
 A checkpoint is evaluated under the feasibility limit it was trained with; ``--formation F`` with the paper
 leader applies formation F's limit (``--kappa``) in ``AckermannNavEnv`` instead.
@@ -47,6 +48,8 @@ def main(argv=None) -> dict:
                         "[m/s^2] (assets/leader_<formation>_a<A_F>.pt); with --leader paper --formation F: drive the "
                         "paper leader under F's acceleration limit too")
     p.add_argument("--checkpoint", type=cli.input_path, default=None, help="policy file (default: the --leader's shipped one)")
+    p.add_argument("--edge-starts", type=cli.float_in(0.0, 1.0), default=0.0, metavar="SHARE",
+                   help="share of the starts drawn edge-facing (LeaderConfig.edge_start_share; default 0 = uniform)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
@@ -65,7 +68,8 @@ def main(argv=None) -> dict:
                                   args.follower_accel if args.leader != "paper" else None)
     policy = load_leader_policy(path, device=args.device)
     trained = load_leader_env_config(path)
-    config = LeaderEnvConfig(world=trained.world, robot=trained.robot, reward=LeaderRewardConfig(mode=args.reward),
+    config = LeaderEnvConfig(world=trained.world, robot=trained.robot.replace(edge_start_share=args.edge_starts),
+                             reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
@@ -73,7 +77,7 @@ def main(argv=None) -> dict:
     summary["checkpoint"] = str(path)
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
-    summary["seed"] = args.seed
+    summary.update(seed=args.seed, edge_starts=args.edge_starts)
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")

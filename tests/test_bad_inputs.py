@@ -74,6 +74,8 @@ CLI = [
     ("sac_leader", "--set train_spawn_margin=11", "LeaderSACConfig.train_spawn_margin = 11: LeaderConfig.spawn_margin = "
                                                   "11.0 leaves no spawn area"),
     ("sac_leader", "--set train_spawn_margin=-0.5", "LeaderSACConfig.train_spawn_margin = -0.5 is outside the allowed range"),
+    ("sac_leader", "--set train_edge_start_share=2", "LeaderSACConfig.train_edge_start_share = 2.0 is outside the "
+                                                     "allowed range [0.0, 1.0]"),
     ("sac_leader", "--set gamma=1.5", "LeaderSACConfig.gamma = 1.5 is outside the allowed range [0.0, 1.0]"),
     ("sac_leader", "--set frames_per_batch=60", "frames_per_batch = 60 must be a multiple of num_envs = 8"),
     ("sac_leader", "--set hidden=abc", "LeaderSACConfig.hidden must be an int"),
@@ -166,6 +168,7 @@ CLI = [
     ("evaluate_followers", '--formation {{"offsets":3}}', "argument --formation: FormationConfig.offsets must be a tuple"),
     ("evaluate_followers", '--formation {{"offsets":[[0,0],[-2,1]]}}', "formation slot 0 [0.0, 0.0] is 0.000 m from the leader"),
     ("evaluate_leader", "--follower-accel 3", "--follower-accel needs --formation"),
+    ("evaluate_leader", "--edge-starts 1.5", "--edge-starts: must be a finite number in [0.0, 1.0], got 1.5"),
     ("evaluate_leader", "--follower-accel -2 --formation line", "--follower-accel: must be a finite number in (0.0"),
     ("sac_leader", "--follower-accel 3", "--follower-accel needs --formation"),
     ("sac_leader", "--formation line --kappa-accel 0.5", "--kappa-accel needs --follower-accel"),

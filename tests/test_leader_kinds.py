@@ -107,7 +107,9 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
                                 "--device", "cpu"])                                 # a file's own limit
     assert out["feasibility"]["kappa"] == KAPPA["triangle"] and out["formation"] == "triangle"
     out = evaluate_leader.main(["--episodes", "2", "--device", "cpu"])                 # the paper's setting
-    assert out["formation"] is None and not out["feasibility"]["enabled"]
+    assert out["formation"] is None and not out["feasibility"]["enabled"] and out["edge_starts"] == 0
+    edge = evaluate_leader.main(["--episodes", "2", "--device", "cpu", "--edge-starts", "1"])   # other, harder starts
+    assert edge["edge_starts"] == 1 and edge["avg_reward"] != out["avg_reward"]
     with pytest.raises(SystemExit):
         evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
     with pytest.raises(CheckpointError, match="formation 'square'"):

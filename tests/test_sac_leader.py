@@ -100,18 +100,20 @@ def test_behaviour_cloning_term_is_zero_at_the_start_and_pulls_a_moved_actor_bac
 
 
 def test_train_spawn_margin_moves_only_the_collectors_starts(tmp_path):
-    """``train_spawn_margin``: the collector's worlds start anywhere in ``[m, W - m]`` (some closer to the edge than
+    """``train_spawn_margin`` (and ``train_edge_start_share``): the collector's worlds start anywhere in ``[m, W - m]`` (some closer to the edge than
     the env's 2 m), the saved env config keeps the env's margin for validation and tests, and a margin that
     leaves no spawn area is refused naming the field before the run folder exists."""
-    cfg = SMOKE.replace(train_spawn_margin=0.5, max_frames=64)
+    cfg = SMOKE.replace(train_spawn_margin=0.5, train_edge_start_share=0.5, max_frames=64)
     trainer = LeaderTrainer(tmp_path / "m", cfg, seed=0, progress=False)
     env = trainer.make_env(0)
+    assert env.base_env.config.robot.edge_start_share == 0.5
     starts = torch.cat([env.reset()["pose"][:, :2] for _ in range(50)])
     assert starts.min() >= 0.5 and starts.max() <= 19.5
     assert (starts < 2.0).any() or (starts > 18.0).any()
     trainer.run()
     saved = json.loads((tmp_path / "m" / "config.json").read_text())
     assert saved["env"]["robot"]["spawn_margin"] == 2.0 and saved["train"]["train_spawn_margin"] == 0.5
+    assert saved["env"]["robot"]["edge_start_share"] == 0.0 and saved["train"]["train_edge_start_share"] == 0.5
     with pytest.raises(ConfigError, match=r"LeaderSACConfig.train_spawn_margin = 12: LeaderConfig.spawn_margin = 12.0 "
                                           r"leaves no spawn area"):
         LeaderTrainer(tmp_path / "bad", SMOKE.replace(train_spawn_margin=12.0), progress=False)

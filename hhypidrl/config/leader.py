@@ -35,6 +35,15 @@ class LeaderConfig(Config):
     target_radius: float = param(0.5, lo=0.0, lo_open=True, doc="target reached when D < this [m]")
     spawn_margin: float = param(2.0, lo=0.0, doc="start/target drawn in [margin, W - margin] [m]")
     min_start_target_dist: float = param(8.0, lo=0.0, doc="min start-target distance [m]")
+    edge_start_share: float = param(0.0, lo=0.0, hi=1.0, doc="share of starts drawn edge-facing: near the spawn "
+                                                             "area's border, heading out of the world, the target "
+                                                             "behind (a stress distribution, where a leader under "
+                                                             "its followers' acceleration limit fails); 0 = the "
+                                                             "paper's uniform starts")
+    edge_start_band: float = param(0.5, lo=0.0, lo_open=True, doc="edge-facing starts lie within this distance [m] "
+                                                                  "of the spawn area's border")
+    edge_start_cone: float = param(math.radians(85), lo=0.0, hi=math.pi / 2, lo_open=True,
+                                   doc="edge-facing headings: the nearest edge's outward normal +- this [rad]")
 
 
 @dataclass(frozen=True)
@@ -180,6 +189,11 @@ class LeaderSACConfig(LoopConfig):
                                                        "LeaderConfig.spawn_margin): a smaller one starts more episodes "
                                                        "near the world's edge, where a leader under its followers' "
                                                        "acceleration limit fails; validation and tests keep the env's")
+    train_edge_start_share: float = param(0.0, lo=0.0, hi=1.0, doc="share of the training worlds' starts drawn "
+                                                                   "edge-facing (LeaderConfig.edge_start_share; 0 = "
+                                                                   "the env's): the starts a leader under its "
+                                                                   "followers' acceleration limit fails, seen more "
+                                                                   "often; validation and tests keep the env's")
 
     def validate(self) -> None:
         super().validate()
