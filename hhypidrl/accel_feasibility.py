@@ -157,14 +157,29 @@ def command_targets(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, ro
                                 max_steer_rate=robot.max_steer_rate)
 
 
+def _axis_fallback(anchor, goal, found, violation: _Violation, robot: LeaderConfig, dt: float) -> tuple:
+    """Where the line search ``found`` no move off ``anchor``: the nearest to ``goal`` (in steps of ``a_max dt``
+    and of the steering rate) of ``found`` and the farthest feasible points toward the goal's steering angle alone
+    and toward its speed alone; ``found`` elsewhere."""
+    cands = (found, _line_search(anchor, (anchor[0], goal[1]), violation),
+             _line_search(anchor, (goal[0], anchor[1]), violation))
+    dv, dphi = robot.max_accel * dt, robot.max_steer_rate * dt
+    dist = torch.stack([((c[0] - goal[0]) / dv) ** 2 + ((c[1] - goal[1]) / dphi) ** 2 for c in cands], -1)
+    best = dist.argmin(-1, keepdim=True)
+    pick = lambda i: torch.stack([c[i] for c in cands], -1).gather(-1, best).squeeze(-1)  # noqa: E731
+    stuck = (found[0] == anchor[0]) & (found[1] == anchor[1])
+    return torch.where(stuck, pick(0), found[0]), torch.where(stuck, pick(1), found[1])
+
+
 def limit_leader_accel(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, offsets: torch.Tensor, *,
                        max_change: float, robot: LeaderConfig, dt: float, hold_share: float = 0.5,
-                       max_slot_speed: float | None = None) -> torch.Tensor:
+                       max_slot_speed: float | None = None, axis_fallback: bool = False) -> torch.Tensor:
     """The leader action ``[..., 2]`` limited so that no slot's velocity changes by more than ``max_change``
     (``kappa_a a_f dt`` [m/s]) between the last step and this one, holding the next state changes none by more
     than ``hold_share max_change``, and (if given) no slot is faster than ``max_slot_speed`` after it. ``action``
     should already satisfy the speed limit (:func:`hhypidrl.feasibility.limit_leader_action`); rows whose command
-    is feasible are returned unchanged.
+    is feasible are returned unchanged. ``axis_fallback``: where that line yields no move at all, the nearest of the
+    farthest feasible moves along the steering alone and the speed alone (:func:`_axis_fallback`).
 
     From the anchor (holding ``v, phi`` where feasible, see the module docstring) the command's ``(v', phi')`` is
     approached along the straight line, and the farthest feasible point found is turned back into an action.
@@ -176,6 +191,8 @@ def limit_leader_accel(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
     changed = violation(goal[0].unsqueeze(-1), goal[1].unsqueeze(-1))[..., 0] > 0
     anchor = _anchor(v, phi, goal, violation, robot, dt)
     v1, phi1 = _line_search(anchor, goal, violation)
+    if axis_fallback:
+        v1, phi1 = _axis_fallback(anchor, goal, (v1, phi1), violation, robot, dt)
     accel = ((v1 - v) / (robot.max_accel * dt)).clamp(-1.0, 1.0)
     steer = (phi1 / robot.max_steer).clamp(-1.0, 1.0)
     return torch.where(changed.unsqueeze(-1), torch.stack((accel, steer), -1), action)

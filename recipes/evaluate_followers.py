@@ -24,10 +24,11 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import gains_tag, link_tag
+from hhypidrl.agents.escape import EdgeEscape
 from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_feasibility,
                                    make_leader_policy)
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
-                             FormationEnvConfig, disturbance_preset)
+                             FormationEnvConfig, LeaderEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
 from hhypidrl.runs import write_json
@@ -117,6 +118,9 @@ def main(argv=None) -> dict:
                         f"{FeasibilityConfig().gives_way})")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal",
                    help="disturbance preset of the test episodes (docs/disturbances.md)")
+    p.add_argument("--leader-escape", action="store_true",
+                   help="the leader drives with the scripted edge escape on top and the limit's axis fallback "
+                        "(hhypidrl.agents.escape; a leader that observes an acceleration limit)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
@@ -182,6 +186,13 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {why}")
     leader = make_leader_policy(args.leader, leader_path, args.device, formation=label,
                                 follower_accel=args.follower_accel)
+    if args.leader_escape:
+        if not (config.feasibility.accel_enabled and config.feasibility.observe):
+            raise SystemExit("error: --leader-escape needs a leader that observes an acceleration limit "
+                             "(--leader formation-aware --follower-accel A)")
+        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=True))
+        leader = EdgeEscape(leader, LeaderEnvConfig(world=config.world, robot=config.leader,
+                                                    feasibility=config.feasibility))
     t0 = time.perf_counter()
     if args.paired:
         summary, ref, paired, traj = evaluate_with_ff_pd(config, args.episodes, leader=leader, policy=policy,
@@ -195,7 +206,7 @@ def main(argv=None) -> dict:
                                  args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=label,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
-                   follower_accel=args.follower_accel)
+                   follower_accel=args.follower_accel, leader_escape=args.leader_escape)
     limit = f" / a_f = {args.follower_accel:g} m/s^2, {control.feedback} feedback" if args.follower_accel else ""
     print(f"{args.controller} / {label} / leader={args.leader} / {args.disturbance}{limit}: "
           f"{summary['episodes']} episodes, seed {args.seed}")

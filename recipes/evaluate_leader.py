@@ -5,6 +5,7 @@
     python recipes/evaluate_leader.py --leader formation-aware --formation triangle --episodes 1000 --json out.json
     python recipes/evaluate_leader.py --leader paper --formation line       # the paper leader under the line's limit
     python recipes/evaluate_leader.py --leader formation-aware --formation triangle --follower-accel 3 --edge-starts 1
+    python recipes/evaluate_leader.py --leader formation-aware --formation triangle --follower-accel 3 --escape
 
 A checkpoint is evaluated under the feasibility limit it was trained with; ``--formation F`` with the paper
 leader applies formation F's limit (``--kappa``) in ``AckermannNavEnv`` instead.
@@ -17,6 +18,7 @@ import time
 import torch
 
 from hhypidrl import cli
+from hhypidrl.agents.escape import EdgeEscape
 from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
 from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
@@ -50,6 +52,9 @@ def main(argv=None) -> dict:
     p.add_argument("--checkpoint", type=cli.input_path, default=None, help="policy file (default: the --leader's shipped one)")
     p.add_argument("--edge-starts", type=cli.float_in(0.0, 1.0), default=0.0, metavar="SHARE",
                    help="share of the starts drawn edge-facing (LeaderConfig.edge_start_share; default 0 = uniform)")
+    p.add_argument("--escape", action="store_true",
+                   help="the scripted edge escape on top of the policy, with the limit's axis fallback (a leader that "
+                        "observes an acceleration limit)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
@@ -71,13 +76,18 @@ def main(argv=None) -> dict:
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot.replace(edge_start_share=args.edge_starts),
                              reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
+    if args.escape:
+        if not config.feasibility.accel_enabled or not config.feasibility.observe:
+            p.error(f"--escape needs a leader that observes an acceleration limit ({path} does not)")
+        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=True))
+        policy = EdgeEscape(policy, config)
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     summary["wall_s"] = time.perf_counter() - t0
     summary["checkpoint"] = str(path)
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
-    summary.update(seed=args.seed, edge_starts=args.edge_starts)
+    summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape)
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")

@@ -139,3 +139,50 @@ def test_config_and_leader_env_observe_the_acceleration_room():
     env = make_leader_env(LeaderEnvConfig(feasibility=feas), num_envs=4, seed=0)
     check_env_specs(env)
     assert env.reset()["observation"].shape == (4, 15)
+
+
+TRIANGLE = torch.tensor([[-2.0, 0.0], [-3.0, math.sqrt(3)], [-3.0, -math.sqrt(3)]], dtype=torch.float64)
+
+
+def _trap(axis_fallback):
+    """Drive at full right lock, asking for full acceleration until the limit stops the speed (the hold bound), then
+    ask to speed up and unlock together; returns the speed reached and the state after 20 such steps."""
+    v, phi = torch.tensor([0.2], dtype=torch.float64), torch.tensor([-ROBOT.max_steer], dtype=torch.float64)
+    kw = dict(max_change=0.27, robot=ROBOT, dt=DT, max_slot_speed=0.9 * 5.4, axis_fallback=axis_fallback)
+    for _ in range(60):
+        out = limit_leader_accel(torch.tensor([[1.0, -1.0]], dtype=torch.float64), v, phi, TRIANGLE, **kw)
+        v, phi = command_targets(out, v, phi, ROBOT, DT)
+    bound = float(v)
+    for _ in range(20):
+        out = limit_leader_accel(torch.tensor([[1.0, 1.0]], dtype=torch.float64), v, phi, TRIANGLE, **kw)
+        v1, phi1 = command_targets(out, v, phi, ROBOT, DT)
+        assert float(max_slot_velocity_change(v, phi, v1, phi1, TRIANGLE, wheelbase=ROBOT.wheelbase, dt=DT)) <= 0.27
+        assert float(max_slot_velocity_change(v1, phi1, v1, phi1, TRIANGLE, wheelbase=ROBOT.wheelbase,
+                                              dt=DT)) <= 0.5 * 0.27 * (1 + 1e-9)
+        v, phi = v1, phi1
+    return bound, float(v), float(phi)
+
+
+def test_axis_fallback_frees_the_full_lock_trap():
+    """At full lock on the hold bound, 'speed up and unlock' has no feasible point on the straight line (unlocking
+    at a higher speed turns faster), so the plain limit holds the leader in its circle for good; the fallback
+    unlocks it along the steering alone, within the limit at every step."""
+    bound, v, phi = _trap(axis_fallback=False)
+    assert 0.3 < bound < 1.5
+    assert v == pytest.approx(bound, abs=1e-9) and phi == pytest.approx(-ROBOT.max_steer, abs=1e-9)
+    bound_fb, v_fb, phi_fb = _trap(axis_fallback=True)
+    assert bound_fb == pytest.approx(bound, abs=1e-9)
+    assert phi_fb > -0.5 * ROBOT.max_steer
+
+
+def test_axis_fallback_changes_nothing_where_the_line_moves():
+    g = torch.Generator().manual_seed(4)
+    v = 3.0 * torch.rand(256, generator=g, dtype=torch.float64)
+    phi = ROBOT.max_steer * (2 * torch.rand(256, generator=g, dtype=torch.float64) - 1)
+    action = 2 * torch.rand(256, 2, generator=g, dtype=torch.float64) - 1
+    kw = dict(max_change=0.27, robot=ROBOT, dt=DT)
+    plain = limit_leader_accel(action, v, phi, TRIANGLE, **kw)
+    fb = limit_leader_accel(action, v, phi, TRIANGLE, axis_fallback=True, **kw)
+    moved = (command_targets(plain, v, phi, ROBOT, DT)[1] != phi) | (command_targets(plain, v, phi, ROBOT, DT)[0] != v)
+    assert moved.double().mean() > 0.5
+    assert torch.equal(plain[moved], fb[moved])

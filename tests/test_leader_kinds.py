@@ -110,6 +110,9 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
     assert out["formation"] is None and not out["feasibility"]["enabled"] and out["edge_starts"] == 0
     edge = evaluate_leader.main(["--episodes", "2", "--device", "cpu", "--edge-starts", "1"])   # other, harder starts
     assert edge["edge_starts"] == 1 and edge["avg_reward"] != out["avg_reward"]
+    shipped_a3 = Path(leader_mod.__file__).parents[1] / "assets" / "leader_triangle_a3.pt"
+    esc = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--escape", "--episodes", "2", "--device", "cpu"])
+    assert esc["escape"] and esc["feasibility"]["accel_axis_fallback"] and not out["escape"]
     with pytest.raises(SystemExit):
         evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
     with pytest.raises(CheckpointError, match="formation 'square'"):

@@ -132,6 +132,11 @@ class FeasibilityConfig(Config):
     accel_hold_share: float = param(0.5, lo=0.0, hi=1.0, lo_open=True,
                                     doc="share eta of the acceleration budget a steady hold of the next state may use "
                                         "(a turn's centripetal part), so that any change keeps (1 - eta) of it")
+    accel_axis_fallback: bool = param(False, doc="where the straight-line search toward the command finds no "
+                                                 "feasible move at all (a trap on the hold bound: at full lock, "
+                                                 "asked to speed up and unlock together), also search along the "
+                                                 "steering alone and the speed alone and keep the point nearest the "
+                                                 "command; off = the limit the shipped leaders were trained under")
 
     def validate(self) -> None:
         if not isinstance(self.formation, FormationConfig):

@@ -47,6 +47,29 @@ class LeaderConfig(Config):
 
 
 @dataclass(frozen=True)
+class EdgeEscapeConfig(Config):
+    """A scripted escape for the leader's hard starts under its followers' acceleration limit
+    (:mod:`hhypidrl.agents.escape`): near an edge, heading out, slow, with the target behind, it stops while
+    steering to full lock toward the target's side, then turns at ``cruise_speed``; the learned policy drives
+    everywhere else."""
+
+    zone: float = param(2.6, lo=0.0, lo_open=True, doc="acts within this distance [m] of the world's nearest edge")
+    cone: float = param(math.radians(85), lo=0.0, hi=math.pi / 2, lo_open=True,
+                        doc="... while the heading is within this [rad] of that edge's outward normal")
+    max_speed: float = param(0.6, lo=0.0, lo_open=True, doc="... and the leader slower than this [m/s]")
+    cruise_speed: float = param(0.4, lo=0.0, lo_open=True, doc="speed [m/s] the turn accelerates to, then holds")
+    accel: float = param(0.1, lo=0.0, hi=1.0, lo_open=True, doc="acceleration command up to cruise_speed "
+                                                                "[fraction of a_max]")
+    lock_share: float = param(0.95, lo=0.0, hi=1.0, lo_open=True, doc="below this share of max_steer the steering "
+                                                                      "is still turning: brake (command -1) meanwhile")
+
+    def validate(self) -> None:
+        if self.cruise_speed > self.max_speed:
+            raise ConfigError(f"EdgeEscapeConfig.cruise_speed = {self.cruise_speed:g} must be <= max_speed = "
+                              f"{self.max_speed:g} (the escape would end itself on its way to that speed)")
+
+
+@dataclass(frozen=True)
 class LeaderRewardConfig(Config):
     """Leader reward (paper eq. 5-9, SPEC §2).
 

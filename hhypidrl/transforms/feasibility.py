@@ -52,7 +52,7 @@ class LeaderFeasibility(Transform):
         if f.accel_enabled:
             action = limit_leader_accel(action, v, phi, offsets, max_change=f.max_slot_accel * self.dt,
                                         robot=self.robot, dt=self.dt, hold_share=f.accel_hold_share,
-                                        max_slot_speed=f.max_slot_speed)
+                                        max_slot_speed=f.max_slot_speed, axis_fallback=f.accel_axis_fallback)
         return action
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -1,0 +1,65 @@
+"""The scripted edge escape (:mod:`hhypidrl.agents.escape`): where it acts and what it commands, on observations
+built by hand from known poses."""
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from hhypidrl.agents.escape import EdgeEscape, edge_escape_action
+from hhypidrl.config import (ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderConfig,
+                             LeaderEnvConfig, WorldConfig)
+
+WORLD, ROBOT, CFG = WorldConfig(), LeaderConfig(), EdgeEscapeConfig()
+
+
+def obs(x, y, theta, v, tx, ty, phi):
+    """The normalised observation ``[1, 9]``: the paper's 8 values divided by their scales, then ``phi / phi_max``."""
+    dx, dy = tx - x, ty - y
+    psi = math.remainder(math.atan2(dy, dx) - theta, 2 * math.pi)
+    raw = [x / 39, y / 39, theta / math.pi, v / 3.0, dx / 20, dy / 20, math.hypot(dx, dy) / math.hypot(20, 20),
+           psi / math.pi, phi / ROBOT.max_steer]
+    return torch.tensor([raw])
+
+
+@pytest.mark.parametrize("case,on,action", [
+    # at the left edge heading out, target behind and to the right of the heading: brake while steering right
+    ((1.5, 10.0, math.pi, 0.0, 15.0, 11.0, 0.0), True, (-1.0, -1.0)),
+    # the same mirrored: target behind on the left
+    ((1.5, 10.0, math.pi, 0.0, 15.0, 9.0, 0.0), True, (-1.0, 1.0)),
+    # at the bottom edge, at full lock, slower than cruise: accelerate gently
+    ((10.0, 2.0, -math.pi / 2 + 0.5, 0.2, 12.0, 15.0, ROBOT.max_steer), True, (CFG.accel, 1.0)),
+    # at cruise speed and full lock: hold the speed
+    ((10.0, 2.0, -math.pi / 2 + 0.5, 0.45, 12.0, 15.0, ROBOT.max_steer), True, (0.0, 1.0)),
+    # too far from the edge, heading inward, too fast, target ahead: the policy drives
+    ((10.0, 10.0, math.pi, 0.0, 1.0, 12.0, 0.0), False, None),
+    ((1.5, 10.0, 0.0, 0.0, 15.0, 11.0, 0.0), False, None),
+    ((1.5, 10.0, math.pi, 1.0, 15.0, 11.0, 0.0), False, None),
+    ((1.5, 10.0, math.pi, 0.0, 0.5, 18.0, 0.0), False, None),
+])
+def test_where_it_acts_and_what_it_commands(case, on, action):
+    got_on, got = edge_escape_action(obs(*case), WORLD, ROBOT, CFG)
+    assert bool(got_on[0]) == on
+    if on:
+        assert got[0].tolist() == pytest.approx(action, abs=1e-6)
+
+
+def test_wrapper_replaces_the_action_only_where_it_acts():
+    class Zero(torch.nn.Module):
+        def forward(self, td):
+            td.set("action", torch.full((td.shape[0], 2), 0.5))
+            return td
+    env_cfg = LeaderEnvConfig(feasibility=FeasibilityConfig(enabled=True, observe=True, follower_max_accel=3.0,
+                                                            formation=FormationConfig(name="triangle")))
+    o = torch.cat((obs(1.5, 10.0, math.pi, 0.0, 15.0, 11.0, 0.0), obs(10.0, 10.0, math.pi, 0.0, 1.0, 12.0, 0.0)))
+    td = EdgeEscape(Zero(), env_cfg)(TensorDict({"observation": torch.cat((o, torch.zeros(2, 6)), -1)}, [2]))
+    assert td["action"].tolist() == [[-1.0, -1.0], [0.5, 0.5]]
+    with pytest.raises(ConfigError, match="EdgeEscape reads the steering angle from the observation"):
+        EdgeEscape(Zero(), LeaderEnvConfig())
+
+
+def test_bad_config():
+    with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.cruise_speed = 0.8 must be <= max_speed = 0.6"):
+        EdgeEscapeConfig(cruise_speed=0.8)
+    with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.zone = -1.0 is outside the allowed range"):
+        EdgeEscapeConfig(zone=-1.0)
