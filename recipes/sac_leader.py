@@ -69,6 +69,9 @@ def parse_args(argv=None):
                         "SPEC §13): no slot's velocity changes by more than --kappa-accel a_f dt per step")
     p.add_argument("--kappa-accel", type=cli.float_in(0.0, 1.0, lo_open=True), default=None,
                    help=f"margin of the acceleration limit (with --follower-accel; default {FeasibilityConfig().kappa_accel})")
+    p.add_argument("--axis-fallback", action="store_true",
+                   help="the acceleration limit's axis fallback (FeasibilityConfig.accel_axis_fallback; with "
+                        "--follower-accel): frees the full-lock trap")
     p.add_argument("--observe-limit", action="store_true",
                    help="append [phi, phi_lo, phi_hi] / phi_max to the leader observation (with --formation)")
     p.add_argument("--test-episodes", type=cli.episodes_type, default=200)
@@ -80,8 +83,9 @@ def parse_args(argv=None):
 
 def feasibility_from_args(args) -> FeasibilityConfig:
     """The limit the flags ask for (off without ``--formation``)."""
-    if args.kappa_accel is not None and args.follower_accel is None:
-        raise ConfigError("--kappa-accel needs --follower-accel")
+    for flag, on in (("--kappa-accel", args.kappa_accel is not None), ("--axis-fallback", args.axis_fallback)):
+        if on and args.follower_accel is None:
+            raise ConfigError(f"{flag} needs --follower-accel")
     flags = {"--kappa": "kappa", "--follower-max-speed": "follower_max_speed", "--gives-way": "gives_way",
              "--follower-accel": "follower_max_accel", "--kappa-accel": "kappa_accel"}
     given = {field: v for flag, field in flags.items() if (v := getattr(args, flag[2:].replace("-", "_"))) is not None}
@@ -91,7 +95,7 @@ def feasibility_from_args(args) -> FeasibilityConfig:
             raise ConfigError(f"{named[0]} needs --formation (it sets the formation's limit)")
         return FeasibilityConfig()
     return FeasibilityConfig(enabled=True, formation=FormationConfig.from_arg(args.formation),
-                             observe=args.observe_limit, **given)
+                             observe=args.observe_limit, accel_axis_fallback=args.axis_fallback, **given)
 
 
 def main(argv=None) -> dict:

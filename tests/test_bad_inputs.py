@@ -76,6 +76,7 @@ CLI = [
     ("sac_leader", "--set train_spawn_margin=-0.5", "LeaderSACConfig.train_spawn_margin = -0.5 is outside the allowed range"),
     ("sac_leader", "--set train_edge_start_share=2", "LeaderSACConfig.train_edge_start_share = 2.0 is outside the "
                                                      "allowed range [0.0, 1.0]"),
+    ("sac_leader", "--formation triangle --axis-fallback", "--axis-fallback needs --follower-accel"),
     ("sac_leader", "--set gamma=1.5", "LeaderSACConfig.gamma = 1.5 is outside the allowed range [0.0, 1.0]"),
     ("sac_leader", "--set frames_per_batch=60", "frames_per_batch = 60 must be a multiple of num_envs = 8"),
     ("sac_leader", "--set hidden=abc", "LeaderSACConfig.hidden must be an int"),

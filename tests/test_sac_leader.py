@@ -118,3 +118,26 @@ def test_train_spawn_margin_moves_only_the_collectors_starts(tmp_path):
                                           r"leaves no spawn area"):
         LeaderTrainer(tmp_path / "bad", SMOKE.replace(train_spawn_margin=12.0), progress=False)
     assert not (tmp_path / "bad").exists()
+
+
+def test_bc_override_clones_a_scripted_action_where_it_acts():
+    """``BehaviourCloning(..., override=...)``: where the rule acts the target is the rule's action, elsewhere the
+    reference's, checked against the hand computation; the trainer builds it from ``bc_escape``, which needs
+    ``bc_weight`` and an observed limit, each refused in one line."""
+    from hhypidrl.agents.sac import BehaviourCloning, make_actor
+    torch.manual_seed(0)
+    actor = make_actor(15, 2, 16)
+    rows = torch.tensor([True, False, True, False])
+    scripted = torch.tensor([[-1.0, 1.0]] * 4)
+    bc = BehaviourCloning(actor, actor, 3.0, override=lambda obs: (rows, scripted))
+    obs = TensorDict(observation=torch.randn(4, 15), batch_size=[4])
+    act = torch.tanh(actor.module[0](obs.clone())["loc"]).detach()
+    by_hand = 3.0 * torch.where(rows.unsqueeze(-1), act - scripted, torch.zeros_like(act)).square().sum(-1).mean()
+    assert bc(obs).item() == pytest.approx(by_hand.item(), rel=1e-5) and by_hand.item() > 0
+    assert BehaviourCloning(actor, actor, 3.0)(obs).item() == 0.0
+    with pytest.raises(ConfigError, match="LeaderSACConfig.bc_escape clones the edge escape through the "
+                                          "behaviour-cloning term: give bc_weight > 0"):
+        LeaderSACConfig(bc_escape=True)
+    with pytest.raises(ConfigError, match="LeaderSACConfig.bc_escape clones the edge escape, which reads the steering "
+                                          "angle: the leader must observe its limit"):
+        LeaderTrainer("unused", LeaderSACConfig(bc_escape=True, bc_weight=1.0, init_actor="x.pt"), progress=False)

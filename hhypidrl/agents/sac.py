@@ -26,16 +26,21 @@ class BehaviourCloning:
     """TD3+BC's regulariser for a fine-tune: ``weight`` times the mean squared distance between the deterministic
     actions (``tanh`` of the Gaussian's ``loc``, what the actor does at evaluation) of the live ``actor`` and a
     frozen copy of ``reference`` on a batch's observations. Added to the actor loss, it keeps the policy at its start
-    wherever the critic's gradient is weak, and lets it move where the critic insists."""
+    wherever the critic's gradient is weak, and lets it move where the critic insists. ``override`` (observation
+    ``[B, D]`` -> where ``[B]``, action ``[B, 2]``), if given, replaces the reference's action where it says: a
+    scripted rule distilled into the policy (:class:`hhypidrl.agents.escape.EdgeEscape`'s)."""
 
-    def __init__(self, actor: ProbabilisticActor, reference: ProbabilisticActor, weight: float):
-        self.net, self.weight = actor.module[0], weight
+    def __init__(self, actor: ProbabilisticActor, reference: ProbabilisticActor, weight: float, override=None):
+        self.net, self.weight, self.override = actor.module[0], weight, override
         self.reference = copy.deepcopy(reference.module[0]).requires_grad_(False)
 
     def __call__(self, batch) -> torch.Tensor:
         obs = batch.select(*self.net.in_keys)
         with torch.no_grad():
             target = torch.tanh(self.reference(obs.clone(False))["loc"])
+            if self.override is not None:
+                on, action = self.override(obs.get(self.net.in_keys[0]))
+                target = torch.where(on.unsqueeze(-1), action.to(target), target)
         return self.weight * (torch.tanh(self.net(obs.clone(False))["loc"]) - target).square().sum(-1).mean()
 
 

@@ -208,6 +208,9 @@ class LeaderSACConfig(LoopConfig):
                                                       "action and init_actor's to the actor loss, so the policy moves "
                                                       "off its start only where the critic insists (TD3+BC's term); "
                                                       "needs init_actor; 0 = off")
+    bc_escape: bool = param(False, doc="the behaviour-cloning reference is init_actor with the scripted edge escape "
+                                       "on top (hhypidrl.agents.escape, default EdgeEscapeConfig): the fine-tune "
+                                       "distils the escape into the policy; needs bc_weight > 0")
     train_spawn_margin: float = param(0.0, lo=0.0, doc="spawn margin [m] of the training worlds only (0 = the env's "
                                                        "LeaderConfig.spawn_margin): a smaller one starts more episodes "
                                                        "near the world's edge, where a leader under its followers' "
@@ -223,6 +226,9 @@ class LeaderSACConfig(LoopConfig):
         if self.bc_weight > 0 and not self.init_actor:
             raise ConfigError(f"LeaderSACConfig.bc_weight = {self.bc_weight:g} clones init_actor's actions: give "
                               "init_actor (a leader policy file)")
+        if self.bc_escape and self.bc_weight <= 0:
+            raise ConfigError("LeaderSACConfig.bc_escape clones the edge escape through the behaviour-cloning term: "
+                              "give bc_weight > 0")
 
 
 LEADER_PRESETS: dict[str, LeaderSACConfig] = {

@@ -11,9 +11,10 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardSum
 
+from ..agents.escape import edge_escape_action
 from ..agents.leader import LEADER_ACT_DIM, leader_policy_state, warm_start_actor
 from ..agents.sac import BehaviourCloning, SACAgent, make_sac_agent
-from ..config import ConfigError, LeaderEnvConfig, LeaderSACConfig
+from ..config import ConfigError, EdgeEscapeConfig, LeaderEnvConfig, LeaderSACConfig
 from ..envs.factory import make_leader_env
 from ..envs.leader import REWARD_TERMS
 from ..leader_eval import leader_episode_stats, leader_rollout, summarize_leader
@@ -64,6 +65,9 @@ class LeaderTrainer(OffPolicyTrainer):
     def __init__(self, run_dir, train_cfg=None, env_cfg=None, *, resume: bool = False, **kwargs):
         if train_cfg is not None:
             collection_config(env_cfg or LeaderEnvConfig(), train_cfg)      # refused before the run folder exists
+            if train_cfg.bc_escape and not (env_cfg or LeaderEnvConfig()).feasibility.observe:
+                raise ConfigError("LeaderSACConfig.bc_escape clones the edge escape, which reads the steering angle: "
+                                  "the leader must observe its limit (--observe-limit)")
         self._warm = None if resume or train_cfg is None or not train_cfg.init_actor else warm_start_actor(
             train_cfg.init_actor, leader_obs_dim((env_cfg or LeaderEnvConfig()).feasibility), train_cfg.hidden)
         super().__init__(run_dir, train_cfg, env_cfg, resume=resume, **kwargs)
@@ -85,7 +89,11 @@ class LeaderTrainer(OffPolicyTrainer):
         if self.cfg.bc_weight > 0:                          # the start it clones (reloaded from its file on resume)
             reference = self._warm if self._warm is not None else warm_start_actor(
                 self.cfg.init_actor, leader_obs_dim(self.env_cfg.feasibility), self.cfg.hidden)
-            self.agent.bc = BehaviourCloning(self.agent.actor, reference.to(self.device), self.cfg.bc_weight)
+            override = None
+            if self.cfg.bc_escape:
+                world, robot = self.env_cfg.world, self.env_cfg.robot
+                override = lambda obs: edge_escape_action(obs, world, robot, EdgeEscapeConfig())  # noqa: E731
+            self.agent.bc = BehaviourCloning(self.agent.actor, reference.to(self.device), self.cfg.bc_weight, override)
 
     def make_env(self, seed: int):
         env = make_leader_env(collection_config(self.env_cfg, self.cfg), num_envs=self.cfg.num_envs,
