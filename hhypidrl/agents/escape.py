@@ -19,10 +19,7 @@ from torch import nn
 
 from ..config import ConfigError, EdgeEscapeConfig, LeaderConfig, LeaderEnvConfig, WorldConfig
 from ..observations import leader_obs_scale
-
-EDGE_NORMALS = (math.pi, 0.0, -math.pi / 2, math.pi / 2)
-"""Outward normal headings of the region's left, right, bottom and top edges."""
-
+from ..spawn import EDGE_NORMALS
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
@@ -42,7 +39,7 @@ def edge_escape_action(obs: torch.Tensor, world: WorldConfig, robot: LeaderConfi
     x, y, theta, v, psi = raw[..., 0], raw[..., 1], raw[..., 2], raw[..., 3], raw[..., 7]
     phi = obs[..., 8] * robot.max_steer
     near, side = torch.stack((x, world.width - x, y, world.height - y), -1).min(-1)
-    off = _wrap(theta - torch.tensor(EDGE_NORMALS, dtype=obs.dtype, device=obs.device)[side])
+    off = _wrap(theta - EDGE_NORMALS.to(obs)[side])
     on = (near <= cfg.zone) & (off.abs() <= cfg.cone) & (v < cfg.max_speed) & (psi.abs() > math.pi / 2)
     steer = torch.where(psi >= 0, 1.0, -1.0).to(obs)
     accel = torch.where(phi.abs() < cfg.lock_share * robot.max_steer, torch.full_like(v, -1.0),
