@@ -63,3 +63,14 @@ def test_bad_config():
         EdgeEscapeConfig(cruise_speed=0.8)
     with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.zone = -1.0 is outside the allowed range"):
         EdgeEscapeConfig(zone=-1.0)
+
+
+def test_evaluate_followers_drives_the_formation_behind_the_escaped_leader():
+    """``--leader-escape``: the formation env's leader is the shipped ``a_f = 3`` leader wrapped in the escape, with
+    the limit's axis fallback on in the env config the run reports."""
+    from _recipes import load_recipe
+    out = load_recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "line",
+                                                  "--follower-accel", "3", "--leader-escape", "--episodes", "2",
+                                                  "--device", "cpu"])
+    assert out["leader_escape"] and out["config"]["feasibility"]["accel_axis_fallback"]
+    assert out["config"]["feasibility"]["follower_max_accel"] == 3.0 and out["episodes"] == 2
