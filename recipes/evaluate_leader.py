@@ -9,6 +9,13 @@
 
 A checkpoint is evaluated under the feasibility limit it was trained with; ``--formation F`` with the paper
 leader applies formation F's limit (``--kappa``) in ``AckermannNavEnv`` instead.
+
+``--edge-starts S`` draws a share ``S`` of the starts edge-facing (``LeaderConfig.edge_start_share``: near the
+spawn area's border, heading out, the target behind), a stress test of the hard starts. ``--escape`` drives the
+leader with the scripted edge escape on top (:class:`hhypidrl.agents.escape.EdgeEscape`, default
+``EdgeEscapeConfig``), for a leader that observes an acceleration limit. ``--axis-fallback`` (``auto``: on with
+``--escape``, else the file's own) sets the limit's ``FeasibilityConfig.accel_axis_fallback``: without it the
+escape's full-lock turn traps the policy that takes over.
 """
 from __future__ import annotations
 
@@ -53,8 +60,9 @@ def main(argv=None) -> dict:
     p.add_argument("--edge-starts", type=cli.float_in(0.0, 1.0), default=0.0, metavar="SHARE",
                    help="share of the starts drawn edge-facing (LeaderConfig.edge_start_share; default 0 = uniform)")
     p.add_argument("--escape", action="store_true",
-                   help="the scripted edge escape on top of the policy, with the limit's axis fallback (a leader that "
-                        "observes an acceleration limit)")
+                   help="the scripted edge escape on top of the policy (a leader that observes an acceleration limit)")
+    p.add_argument("--axis-fallback", choices=("auto", "on", "off"), default="auto",
+                   help="the acceleration limit's axis fallback (auto: on with --escape, else the leader file's own)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--reward", choices=("paper", "potential"), default="paper",
@@ -76,10 +84,14 @@ def main(argv=None) -> dict:
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot.replace(edge_start_share=args.edge_starts),
                              reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
+    if (args.escape or args.axis_fallback != "auto") and not (config.feasibility.accel_enabled
+                                                              and config.feasibility.observe):
+        flag = "--escape" if args.escape else "--axis-fallback"
+        p.error(f"{flag} needs a leader that observes an acceleration limit ({path} does not)")
+    fallback = {"on": True, "off": False}.get(args.axis_fallback, args.escape or config.feasibility.accel_axis_fallback)
+    if fallback != config.feasibility.accel_axis_fallback:
+        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=fallback))
     if args.escape:
-        if not config.feasibility.accel_enabled or not config.feasibility.observe:
-            p.error(f"--escape needs a leader that observes an acceleration limit ({path} does not)")
-        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=True))
         policy = EdgeEscape(policy, config)
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)

@@ -170,6 +170,8 @@ CLI = [
     ("evaluate_followers", '--formation {{"offsets":[[0,0],[-2,1]]}}', "formation slot 0 [0.0, 0.0] is 0.000 m from the leader"),
     ("evaluate_leader", "--follower-accel 3", "--follower-accel needs --formation"),
     ("evaluate_leader", "--escape", "--escape needs a leader that observes an acceleration limit"),
+    ("evaluate_leader", "--axis-fallback on", "--axis-fallback needs a leader that observes an acceleration limit"),
+    ("evaluate_leader", "--axis-fallback maybe", "argument --axis-fallback: invalid choice: 'maybe'"),
     ("evaluate_followers", "--leader-escape", "--leader-escape needs a leader that observes an acceleration limit"),
     ("evaluate_leader", "--edge-starts 1.5", "--edge-starts: must be a finite number in [0.0, 1.0], got 1.5"),
     ("evaluate_leader", "--follower-accel -2 --formation line", "--follower-accel: must be a finite number in (0.0"),

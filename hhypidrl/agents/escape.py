@@ -21,6 +21,7 @@ from ..config import ConfigError, EdgeEscapeConfig, LeaderConfig, LeaderEnvConfi
 from ..observations import leader_obs_scale
 from ..spawn import EDGE_NORMALS
 
+
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
