@@ -160,14 +160,16 @@ def command_targets(action: torch.Tensor, v: torch.Tensor, phi: torch.Tensor, ro
 def _axis_fallback(anchor, goal, found, violation: _Violation, robot: LeaderConfig, dt: float) -> tuple:
     """Where the line search ``found`` no move off ``anchor``: the nearest to ``goal`` (in steps of ``a_max dt``
     and of the steering rate) of ``found`` and the farthest feasible points toward the goal's steering angle alone
-    and toward its speed alone; ``found`` elsewhere."""
+    and toward its speed alone; ``found`` elsewhere (and without the two searches where no row is stuck)."""
+    stuck = (found[0] == anchor[0]) & (found[1] == anchor[1])
+    if not bool(stuck.any()):
+        return found
     cands = (found, _line_search(anchor, (anchor[0], goal[1]), violation),
              _line_search(anchor, (goal[0], anchor[1]), violation))
     dv, dphi = robot.max_accel * dt, robot.max_steer_rate * dt
     dist = torch.stack([((c[0] - goal[0]) / dv) ** 2 + ((c[1] - goal[1]) / dphi) ** 2 for c in cands], -1)
     best = dist.argmin(-1, keepdim=True)
     pick = lambda i: torch.stack([c[i] for c in cands], -1).gather(-1, best).squeeze(-1)  # noqa: E731
-    stuck = (found[0] == anchor[0]) & (found[1] == anchor[1])
     return torch.where(stuck, pick(0), found[0]), torch.where(stuck, pick(1), found[1])
 
 

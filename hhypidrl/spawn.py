@@ -6,6 +6,7 @@ from typing import Callable
 import torch
 
 from .config import LeaderConfig, WorldConfig
+from .geometry import wrap_angle
 
 MAX_ROUNDS = 10_000
 """Rejection rounds before giving up; configs are checked to accept >= 1 % of draws, so a world is left
@@ -13,6 +14,14 @@ unfinished after this many rounds with probability below 0.99 ** 10 000 ~ 1e-44.
 
 EDGE_NORMALS = torch.tensor([torch.pi, 0.0, -torch.pi / 2, torch.pi / 2])
 """Outward normal headings of the region's left, right, bottom and top edges."""
+
+
+def nearest_edge(x: torch.Tensor, y: torch.Tensor, width: float, height: float, margin: float = 0.0
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distance ``[...]`` to the nearest edge of ``[margin, width - margin] x [margin, height - margin]`` and which
+    edge it is (an index into :data:`EDGE_NORMALS`: left, right, bottom, top)."""
+    near, side = torch.stack((x - margin, width - margin - x, y - margin, height - margin - y), -1).min(-1)
+    return near, side
 
 
 def _rejection(n: int, draw: Callable[[int], tuple[torch.Tensor, ...]], what: str) -> list[torch.Tensor]:
@@ -78,7 +87,7 @@ def edge_facing_starts(n: int, world: WorldConfig, robot: LeaderConfig,
     def draw(k):
         s = lo + span * torch.rand(k, 2, generator=generator)
         t = lo + span * torch.rand(k, 2, generator=generator)
-        near, side = torch.stack((s[:, 0] - m, w - m - s[:, 0], s[:, 1] - m, h - m - s[:, 1]), -1).min(-1)
+        near, side = nearest_edge(s[:, 0], s[:, 1], w, h, m)
         hd = EDGE_NORMALS[side] + (torch.rand(k, generator=generator) * 2 - 1) * robot.edge_start_cone
         rel = t - s
         behind = rel[:, 0] * torch.cos(hd) + rel[:, 1] * torch.sin(hd) < 0
@@ -87,4 +96,4 @@ def edge_facing_starts(n: int, world: WorldConfig, robot: LeaderConfig,
     start, target, heading = _rejection(n, draw, f"edge-facing start (LeaderConfig.edge_start_band = "
                                                  f"{robot.edge_start_band} m) with a target behind it at least "
                                                  f"min_start_target_dist = {robot.min_start_target_dist} m away")
-    return start, target, torch.remainder(heading + torch.pi, 2 * torch.pi) - torch.pi
+    return start, target, wrap_angle(heading)

@@ -24,11 +24,11 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import gains_tag, link_tag
-from hhypidrl.agents.escape import EdgeEscape
+from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_feasibility,
                                    make_leader_policy)
-from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FeasibilityConfig, FollowerConfig, FormationConfig,
-                             FormationEnvConfig, LeaderEnvConfig, disturbance_preset)
+from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FeasibilityConfig, FollowerConfig,
+                             FormationConfig, FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
 from hhypidrl.runs import write_json
@@ -187,12 +187,11 @@ def main(argv=None) -> dict:
     leader = make_leader_policy(args.leader, leader_path, args.device, formation=label,
                                 follower_accel=args.follower_accel)
     if args.leader_escape:
-        if not (config.feasibility.accel_enabled and config.feasibility.observe):
-            raise SystemExit("error: --leader-escape needs a leader that observes an acceleration limit "
-                             "(--leader formation-aware --follower-accel A)")
-        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=True))
-        leader = EdgeEscape(leader, LeaderEnvConfig(world=config.world, robot=config.leader,
-                                                    feasibility=config.feasibility))
+        try:
+            leader, feasibility = with_edge_escape(leader, config.world, config.leader, config.feasibility)
+        except ConfigError as e:
+            raise SystemExit(f"error: --leader-escape: {e} (--leader formation-aware --follower-accel A)")
+        config = config.replace(feasibility=feasibility)
     t0 = time.perf_counter()
     if args.paired:
         summary, ref, paired, traj = evaluate_with_ff_pd(config, args.episodes, leader=leader, policy=policy,

@@ -25,9 +25,9 @@ import time
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.escape import EdgeEscape
+from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
-from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
@@ -84,15 +84,17 @@ def main(argv=None) -> dict:
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot.replace(edge_start_share=args.edge_starts),
                              reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
-    if (args.escape or args.axis_fallback != "auto") and not (config.feasibility.accel_enabled
-                                                              and config.feasibility.observe):
-        flag = "--escape" if args.escape else "--axis-fallback"
-        p.error(f"{flag} needs a leader that observes an acceleration limit ({path} does not)")
-    fallback = {"on": True, "off": False}.get(args.axis_fallback, args.escape or config.feasibility.accel_axis_fallback)
-    if fallback != config.feasibility.accel_axis_fallback:
-        config = config.replace(feasibility=config.feasibility.replace(accel_axis_fallback=fallback))
+    feasibility = config.feasibility
     if args.escape:
-        policy = EdgeEscape(policy, config)
+        try:
+            policy, feasibility = with_edge_escape(policy, config.world, config.robot, feasibility)
+        except ConfigError as e:
+            p.error(f"--escape: {e} ({path} does not)")
+    if args.axis_fallback != "auto":
+        if not (feasibility.accel_enabled and feasibility.observe):
+            p.error(f"--axis-fallback needs a leader that observes an acceleration limit ({path} does not)")
+        feasibility = feasibility.replace(accel_axis_fallback=args.axis_fallback == "on")
+    config = config.replace(feasibility=feasibility)
     t0 = time.perf_counter()
     summary, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     summary["wall_s"] = time.perf_counter() - t0

@@ -6,9 +6,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hhypidrl.agents.escape import EdgeEscape, edge_escape_action
+from hhypidrl.agents.escape import EdgeEscape, edge_escape_action, with_edge_escape
 from hhypidrl.config import (ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderConfig,
                              LeaderEnvConfig, WorldConfig)
+from hhypidrl.spawn import EDGE_NORMALS, nearest_edge
 
 WORLD, ROBOT, CFG = WorldConfig(), LeaderConfig(), EdgeEscapeConfig()
 
@@ -56,6 +57,25 @@ def test_wrapper_replaces_the_action_only_where_it_acts():
     assert td["action"].tolist() == [[-1.0, -1.0], [0.5, 0.5]]
     with pytest.raises(ConfigError, match="EdgeEscape reads the steering angle from the observation"):
         EdgeEscape(Zero(), LeaderEnvConfig())
+
+
+def test_nearest_edge_known_geometry():
+    """Distances to the four edges of a 39 x 39 m region (and of its 2 m inset) and the outward normal of the nearest."""
+    x, y = torch.tensor([1.5, 37.0, 20.0, 20.0]), torch.tensor([10.0, 20.0, 0.5, 38.0])
+    near, side = nearest_edge(x, y, 39.0, 39.0)
+    assert near.tolist() == pytest.approx([1.5, 2.0, 0.5, 1.0])
+    assert EDGE_NORMALS[side].tolist() == pytest.approx([math.pi, 0.0, -math.pi / 2, math.pi / 2])
+    near, _ = nearest_edge(x, y, 39.0, 39.0, margin=2.0)
+    assert near.tolist() == pytest.approx([-0.5, 0.0, -1.5, -1.0])
+
+
+def test_with_edge_escape_turns_the_axis_fallback_on_and_refuses_a_blind_leader():
+    limit = FeasibilityConfig(enabled=True, observe=True, follower_max_accel=3.0,
+                              formation=FormationConfig(name="triangle"))
+    policy, feasibility = with_edge_escape(torch.nn.Identity(), WORLD, ROBOT, limit)
+    assert isinstance(policy, EdgeEscape) and feasibility.accel_axis_fallback and not limit.accel_axis_fallback
+    with pytest.raises(ConfigError, match="the edge escape needs a leader that observes an acceleration limit"):
+        with_edge_escape(torch.nn.Identity(), WORLD, ROBOT, limit.replace(observe=False))
 
 
 def test_bad_config():

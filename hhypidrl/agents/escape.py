@@ -17,13 +17,10 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from ..config import ConfigError, EdgeEscapeConfig, LeaderConfig, LeaderEnvConfig, WorldConfig
+from ..config import ConfigError, EdgeEscapeConfig, FeasibilityConfig, LeaderConfig, LeaderEnvConfig, WorldConfig
+from ..geometry import wrap_angle
 from ..observations import leader_obs_scale
-from ..spawn import EDGE_NORMALS
-
-
-def _wrap(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+from ..spawn import EDGE_NORMALS, nearest_edge
 
 
 def edge_escape_action(obs: torch.Tensor, world: WorldConfig, robot: LeaderConfig,
@@ -39,8 +36,8 @@ def edge_escape_action(obs: torch.Tensor, world: WorldConfig, robot: LeaderConfi
     raw = obs[..., :8] * leader_obs_scale(world, robot).to(obs)
     x, y, theta, v, psi = raw[..., 0], raw[..., 1], raw[..., 2], raw[..., 3], raw[..., 7]
     phi = obs[..., 8] * robot.max_steer
-    near, side = torch.stack((x, world.width - x, y, world.height - y), -1).min(-1)
-    off = _wrap(theta - EDGE_NORMALS.to(obs)[side])
+    near, side = nearest_edge(x, y, world.width, world.height)
+    off = wrap_angle(theta - EDGE_NORMALS.to(obs)[side])
     on = (near <= cfg.zone) & (off.abs() <= cfg.cone) & (v < cfg.max_speed) & (psi.abs() > math.pi / 2)
     steer = torch.where(psi >= 0, 1.0, -1.0).to(obs)
     accel = torch.where(phi.abs() < cfg.lock_share * robot.max_steer, torch.full_like(v, -1.0),
@@ -67,3 +64,15 @@ class EdgeEscape(nn.Module):
         tensordict.set("action", torch.where(on.unsqueeze(-1), action.to(tensordict.get("action")),
                                              tensordict.get("action")))
         return tensordict
+
+
+def with_edge_escape(policy: nn.Module, world: WorldConfig, robot: LeaderConfig, feasibility: FeasibilityConfig,
+                     cfg: EdgeEscapeConfig | None = None) -> tuple[EdgeEscape, FeasibilityConfig]:
+    """``policy`` with the escape on top, and the limit to drive it under: ``feasibility`` with its axis fallback on
+    (``accel_axis_fallback``), without which the policy that takes over after the escape's full-lock turn stays
+    trapped in it (docs/acceleration.md). A :class:`ConfigError` where the leader does not observe an acceleration
+    limit."""
+    if not (feasibility.accel_enabled and feasibility.observe):
+        raise ConfigError("the edge escape needs a leader that observes an acceleration limit")
+    feasibility = feasibility.replace(accel_axis_fallback=True)
+    return EdgeEscape(policy, LeaderEnvConfig(world=world, robot=robot, feasibility=feasibility), cfg), feasibility
