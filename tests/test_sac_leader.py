@@ -117,6 +117,9 @@ def test_train_spawn_margin_moves_only_the_collectors_starts(tmp_path):
     with pytest.raises(ConfigError, match=r"LeaderSACConfig.train_spawn_margin = 12: LeaderConfig.spawn_margin = 12.0 "
                                           r"leaves no spawn area"):
         LeaderTrainer(tmp_path / "bad", SMOKE.replace(train_spawn_margin=12.0), progress=False)
+    with pytest.raises(ConfigError, match=r"^LeaderSACConfig.train_spawn_margin = 12: "):   # only the field at fault
+        LeaderTrainer(tmp_path / "bad", SMOKE.replace(train_spawn_margin=12.0, train_edge_start_share=0.5),
+                      progress=False)
     assert not (tmp_path / "bad").exists()
 
 

@@ -37,13 +37,14 @@ def build_agent(cfg: LeaderSACConfig, device, obs_dim: int = leader_obs_dim()) -
 def collection_config(env_cfg: LeaderEnvConfig, train_cfg: LeaderSACConfig) -> LeaderEnvConfig:
     """The env config the collector's worlds use: ``env_cfg`` with ``train_cfg.train_spawn_margin`` and
     ``train_cfg.train_edge_start_share`` (where set) in place of the robot's own spawn rule."""
-    changes = {k: v for k, v in (("spawn_margin", train_cfg.train_spawn_margin),
-                                 ("edge_start_share", train_cfg.train_edge_start_share)) if v > 0}
-    try:
-        return env_cfg.replace(robot=env_cfg.robot.replace(**changes)) if changes else env_cfg
-    except ConfigError as e:
-        raise ConfigError(f"LeaderSACConfig.train_{'/train_'.join(changes)} = "
-                          f"{'/'.join(f'{v:g}' for v in changes.values())}: {e}") from None
+    for name, value in (("spawn_margin", train_cfg.train_spawn_margin),
+                        ("edge_start_share", train_cfg.train_edge_start_share)):
+        if value > 0:
+            try:
+                env_cfg = env_cfg.replace(robot=env_cfg.robot.replace(**{name: value}))
+            except ConfigError as e:
+                raise ConfigError(f"LeaderSACConfig.train_{name} = {value:g}: {e}") from None
+    return env_cfg
 
 
 def first_episode_paths(rollout, n: int) -> list[dict]:
