@@ -22,6 +22,10 @@ FOLLOWERS = {"num_envs": 4, "frames_per_batch": 32, "updates_per_batch": 2, "max
              "batch_size": 16, "buffer_size": 4096, "eval_every_frames": 64, "eval_episodes": 4, "hidden": 16,
              "critic_warmup_updates": 2, "threads": 1}
 
+GENERAL = {"num_envs": 2, "n_max": 3, "frames_per_batch": 40, "updates_per_batch": 2, "max_frames": 240,
+           "max_minutes": 0.0, "batch_size": 16, "buffer_size": 2000, "eval_every_frames": 80, "eval_episodes": 2,
+           "validation_random": 1, "pool_size": 3, "hidden": 16, "critic_warmup_updates": 2, "threads": 1}
+
 CHILD = textwrap.dedent("""
     import os, signal, sys, json
     kind, run, cfg, kill, resume = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), sys.argv[4], sys.argv[5] == "1"
@@ -29,6 +33,14 @@ CHILD = textwrap.dedent("""
         from hhypidrl.config import LeaderSACConfig as Cfg
         from hhypidrl.training.leader import LeaderTrainer as Trainer
         extra = {}
+    elif kind == "general":
+        from hhypidrl.config.follower_sac import GeneralFollowerSACConfig as Cfg
+        from hhypidrl.agents.leader import formation_aware_leader_for
+        from hhypidrl.config import ControlConfig, FormationConfig, FormationEnvConfig
+        from hhypidrl.training.general import GeneralFollowerTrainer as Trainer
+        _, limit, _ = formation_aware_leader_for(FormationConfig(name="triangle"))
+        extra = {} if resume else {"env_cfg": FormationEnvConfig(feasibility=limit,
+                                                                 control=ControlConfig(ff_source="intent"))}
     else:
         from hhypidrl.agents.scripted import PursuitLeader
         from hhypidrl.config.follower_sac import FollowerSACConfig as Cfg
@@ -95,6 +107,7 @@ def _final(run, best_kind):
 @pytest.mark.parametrize("kind, cfg, kills", [
     ("leader", LEADER, ["update:9", "stage:state@3"]),
     ("followers", FOLLOWERS, ["update:5", "stage:published@2"]),
+    ("general", GENERAL, ["update:5", "stage:published@2"]),
 ])
 def test_killed_and_resumed_equals_uninterrupted(tmp_path, kind, cfg, kills):
     cfg = {**cfg, "keep_buffer": True}
