@@ -3,6 +3,10 @@
     python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \
         --leader formation-aware --disturbance disturbed --episodes 200 --seed 0 --out docs/results/x
 
+``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
+limited, the leader is the one shipped for that limit, and FF + PD runs each residual's own feedback law (the
+square-root law of ``recipes/sac_followers_per.py --follower-accel``).
+
 Each checkpoint (one per training seed) is tested on the same ``--episodes`` episodes from ``--seed`` with its own
 residual settings (``a_scaling``, ``residual_hold``, ``ff_source``), beside FF + PD with the same feed-forward on
 the same episodes. Writes ``seeds.json`` (every checkpoint's summary and paired differences, and the mean with a
@@ -19,7 +23,8 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
-from hhypidrl.config import DISTURBANCE_PRESETS, ControlConfig, FormationConfig, FormationEnvConfig, disturbance_preset
+from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig,
+                             disturbance_preset)
 from hhypidrl.follower_eval import evaluate_with_ff_pd
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
@@ -34,6 +39,8 @@ def parse_args(argv=None):
     p.add_argument("--formation", default="triangle")
     p.add_argument("--leader", choices=LEADER_KINDS, default="formation-aware")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
+    p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
+                   help=cli.FOLLOWER_ACCEL_HELP)
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
     p.add_argument("--seed", type=cli.seed_type, default=0)
     p.add_argument("--threads", type=cli.threads_type, default=1)
@@ -72,14 +79,24 @@ def main(argv=None) -> dict:
     for path in args.followers:
         if not path.exists():
             raise SystemExit(f"error: --followers: {path} does not exist")
-    leader = make_leader_policy(args.leader, device=args.device, formation=args.formation)
+    accel = args.follower_accel
+    leader = make_leader_policy(args.leader, device=args.device, formation=args.formation, follower_accel=accel)
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
-                              feasibility=leader_feasibility(args.leader, formation=args.formation),
+                              follower=FollowerConfig(max_accel=accel or 0.0),
+                              feasibility=leader_feasibility(args.leader, formation=args.formation,
+                                                             follower_accel=accel),
                               disturbance=disturbance_preset(args.disturbance))
     link = cli.link_fields(args, base.disturbance)
     t0, rows = time.perf_counter(), []
     for path in args.followers:
         policy = load_follower_policy(path, device=args.device)
+        trained_accel = ((policy.env_config or {}).get("follower") or {}).get("max_accel", 0.0) or None
+        if trained_accel != accel:
+            given = "no --follower-accel" if accel is None else f"--follower-accel {accel:g}"
+            was = ("without a follower acceleration limit" if trained_accel is None
+                   else f"for followers limited to {trained_accel:g} m/s^2")
+            raise SystemExit(f"error: {path} was trained {was}, and {given} asks for another (a residual only "
+                             "means what it was trained in)")
         cfg = base.replace(control=policy.residual_control(ControlConfig(**link)))
         if why := policy.mismatch(cfg):
             raise SystemExit(f"error: {path}: {why}")
@@ -94,7 +111,7 @@ def main(argv=None) -> dict:
                      "residual_hold": cfg.control.residual_hold, "trained_disturbance": trained.get("disturbance"),
                      **res, "paired": paired})
     summary = {"formation": args.formation, "leader": args.leader, "disturbance": args.disturbance,
-               "episodes": args.episodes, "seed": args.seed,
+               "follower_accel": accel, "episodes": args.episodes, "seed": args.seed,
                "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,
                "wall_s": time.perf_counter() - t0}
     write_json(summary, args.out / "seeds.json")
@@ -104,7 +121,8 @@ def main(argv=None) -> dict:
 
 
 def table(s: dict) -> str:
-    head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {s['leader']}, {s['disturbance']}, {s['episodes']} test "
+    limit = "" if s.get("follower_accel") is None else f", a_f = {s['follower_accel']:g} m/s²"
+    head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {s['leader']}, {s['disturbance']}{limit}, {s['episodes']} test "
             f"episodes from seed {s['seed']}\n\n"
             "| checkpoint | AvgPosErr [m] | AvgDistErr [m] | success | FF + PD AvgPosErr / AvgDistErr [m] | "
             "paired HM-DRL − FF + PD, AvgPosErr / AvgDistErr [m] |\n|---|---|---|---|---|---|\n")

@@ -26,6 +26,26 @@ def test_rows_match_evaluate_followers_and_the_mean_over_identical_seeds_is_exac
     assert (tmp_path / "seeds.json").exists() and "Over the 2 checkpoints" in (tmp_path / "seeds.md").read_text()
 
 
+def test_follower_accel_rows_match_evaluate_followers_and_a_residual_is_kept_to_its_limit(tmp_path):
+    """``--follower-accel 3``: the limited followers, the leader shipped for the limit, each residual's own
+    square-root law; the row equals evaluate_followers' on the same episodes, and a residual is refused under
+    another limit than the one it was trained for."""
+    ckpt = ASSETS / "followers_triangle_fa_a3.pt"
+    out = _recipe("seed_study").main(["--followers", str(ckpt), "--formation", "triangle", "--follower-accel", "3",
+                                      "--episodes", "4", "--out", str(tmp_path)])
+    ref = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "triangle",
+                                              "--follower-accel", "3", "--controller", "hm-drl", "--episodes", "4",
+                                              "--paired", "--no-figures"])
+    row = out["rows"][0]
+    assert out["follower_accel"] == 3.0 and row["hm-drl"]["accel_p95"] <= 3.0 + 1e-4
+    assert row["hm-drl"]["avg_pos_err"] == pytest.approx(ref["avg_pos_err"], rel=1e-6)
+    assert row["ff+pd"]["avg_pos_err"] == pytest.approx(ref["ff_pd"]["avg_pos_err"], rel=1e-6)
+    assert "a_f = 3 m/s²" in (tmp_path / "seeds.md").read_text()
+    with pytest.raises(SystemExit, match="was trained for followers limited to 3 m/s\\^2, and no --follower-accel"):
+        _recipe("seed_study").main(["--followers", str(ckpt), "--formation", "triangle", "--episodes", "2",
+                                    "--out", str(tmp_path / "o")])
+
+
 def test_missing_checkpoint_is_one_clear_line(tmp_path):
     with pytest.raises(SystemExit, match="--followers: .*nope.pt does not exist"):
         _recipe("seed_study").main(["--followers", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o")])
