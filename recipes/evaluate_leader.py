@@ -35,9 +35,17 @@ from hhypidrl.runs import write_json
 
 def evaluation_feasibility(args, trained: FeasibilityConfig) -> FeasibilityConfig:
     """The limit the leader drives under: the one it was trained with, or, for the paper leader with
-    ``--formation F``, formation F's (``--kappa``, ``--follower-accel``, keeping the checkpoint's ``observe``)."""
+    ``--formation F``, formation F's (``--kappa``, ``--follower-accel``, keeping the checkpoint's ``observe``).
+    A ``--checkpoint`` trained under another follower acceleration limit drives under ``--follower-accel``'s
+    (a leader trained without one cannot: its observation lacks the limit's features)."""
     if args.leader != "paper" or args.formation is None:
-        return trained
+        if args.follower_accel is None or args.follower_accel == trained.follower_max_accel:
+            return trained
+        if not trained.accel_enabled:
+            raise ConfigError(f"--follower-accel {args.follower_accel:g}: {args.checkpoint} was trained without a "
+                              "follower acceleration limit, so it does not observe one; run it under a limit with "
+                              "benchmarks/leader_under_accel.py")
+        return trained.replace(follower_max_accel=args.follower_accel)
     kappa = FeasibilityConfig().kappa if args.kappa is None else args.kappa
     return FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=args.formation),
                              observe=trained.observe, follower_max_accel=args.follower_accel or 0.0)
@@ -54,7 +62,8 @@ def main(argv=None) -> dict:
                    help=f"margin of --formation's limit for the paper leader (default {FeasibilityConfig().kappa})")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help="with --leader formation-aware: the leader shipped for this follower acceleration limit "
-                        "[m/s^2] (assets/leader_<formation>_a<A_F>.pt); with --leader paper --formation F: drive the "
+                        "[m/s^2] (assets/leader_<formation>_a<A_F>.pt), or --checkpoint's leader (trained under some "
+                        "follower acceleration limit) driven under this one; with --leader paper --formation F: drive the "
                         "paper leader under F's acceleration limit too")
     p.add_argument("--checkpoint", type=cli.input_path, default=None, help="policy file (default: the --leader's shipped one)")
     p.add_argument("--edge-starts", type=cli.float_in(0.0, 1.0), default=0.0, metavar="SHARE",
@@ -109,6 +118,9 @@ def main(argv=None) -> dict:
         f = config.feasibility
         accel = f", slot acceleration <= {f.max_slot_accel:g} m/s^2" if f.accel_enabled else ""
         print(f"  feasibility limit: formation {f.formation.name}, kappa {f.kappa:g}, {f.gives_way} gives way{accel}")
+        if f.follower_max_accel != trained.feasibility.follower_max_accel:
+            print(f"  driven under a_f = {f.follower_max_accel:g} m/s^2; trained under "
+                  f"{trained.feasibility.follower_max_accel:g} m/s^2")
     print(f"  average reward  {summary['avg_reward']:9.2f} ± {summary['avg_reward_ci']:.2f}   (paper Table 3: 1390.82)")
     print(f"  average steps   {summary['avg_steps']:9.2f} ± {summary['avg_steps_ci']:.2f}   (paper: 48.1)")
     print(f"  success rate    {100 * summary['success_rate']:8.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]   (paper: 100 %)")

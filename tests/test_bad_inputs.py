@@ -175,6 +175,8 @@ CLI = [
     ("evaluate_followers", "--leader-escape", "--leader-escape: the edge escape needs a leader that observes an acceleration limit"),
     ("evaluate_leader", "--edge-starts 1.5", "--edge-starts: must be a finite number in [0.0, 1.0], got 1.5"),
     ("evaluate_leader", "--follower-accel -2 --formation line", "--follower-accel: must be a finite number in (0.0"),
+    ("evaluate_leader", "--leader formation-aware --formation triangle --follower-accel 2 --checkpoint {leader}",
+     "was trained without a follower acceleration limit, so it does not observe one"),
     ("sac_leader", "--follower-accel 3", "--follower-accel needs --formation"),
     ("sac_leader", "--formation line --kappa-accel 0.5", "--kappa-accel needs --follower-accel"),
     ("sac_leader", "--formation line --follower-accel 1e9", "--follower-accel: must be a finite number in (0.0"),

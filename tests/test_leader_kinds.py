@@ -113,6 +113,12 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
     shipped_a3 = Path(leader_mod.__file__).parents[1] / "assets" / "leader_triangle_a3.pt"
     esc = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--escape", "--episodes", "2", "--device", "cpu"])
     assert esc["escape"] and esc["feasibility"]["accel_axis_fallback"] and not out["escape"]
+    own = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--episodes", "2", "--device", "cpu"])
+    harder = evaluate_leader.main(["--leader", "formation-aware", "--checkpoint", str(shipped_a3), "--formation",
+                                   "triangle", "--follower-accel", "2", "--episodes", "2", "--device", "cpu"])
+    assert own["feasibility"]["follower_max_accel"] == 3 and harder["feasibility"]["follower_max_accel"] == 2
+    assert {k: v for k, v in harder["feasibility"].items() if k != "follower_max_accel"} == \
+        {k: v for k, v in own["feasibility"].items() if k != "follower_max_accel"}      # the a_f = 3 leader under 2
     with pytest.raises(SystemExit):
         evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
     with pytest.raises(CheckpointError, match="formation 'square'"):
