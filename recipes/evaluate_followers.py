@@ -60,14 +60,20 @@ def resolve_leader(args) -> tuple[Path | None, FeasibilityConfig]:
     """The leader file and the limit it drives under. ``--leader formation-aware`` without ``--leader-checkpoint``
     takes the leader shipped for ``--formation``, or for a formation without one (explicit offsets, or a name with
     none shipped) the triangle's under that formation's own limit, said in one line; else the limit the trained
-    leader was trained with (none for the paper leader and the scripted ones)."""
+    leader was trained with (none for the paper leader and the scripted ones). A ``--leader-checkpoint`` trained
+    under another follower acceleration limit plans for ``--follower-accel``'s, said in one line."""
     if args.leader == "formation-aware" and args.leader_checkpoint is None:
         path, trained, note = formation_aware_leader_for(args.formation, args.follower_accel)
         if note:
             print(note)
         return path, trained
-    return args.leader_checkpoint, leader_feasibility(args.leader, args.leader_checkpoint, args.formation.name,
-                                                      args.follower_accel)
+    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation.name, args.follower_accel)
+    if args.leader_checkpoint and args.follower_accel and trained.accel_enabled \
+            and args.follower_accel != trained.follower_max_accel:
+        print(f"the leader plans for a_f = {args.follower_accel:g} m/s^2 (trained under "
+              f"{trained.follower_max_accel:g} m/s^2)")
+        trained = trained.replace(follower_max_accel=args.follower_accel)
+    return args.leader_checkpoint, trained
 
 
 def feasibility_from_args(args, trained: FeasibilityConfig) -> FeasibilityConfig:

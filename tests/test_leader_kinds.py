@@ -119,6 +119,10 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
     assert own["feasibility"]["follower_max_accel"] == 3 and harder["feasibility"]["follower_max_accel"] == 2
     assert {k: v for k, v in harder["feasibility"].items() if k != "follower_max_accel"} == \
         {k: v for k, v in own["feasibility"].items() if k != "follower_max_accel"}      # the a_f = 3 leader under 2
+    behind = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--leader-checkpoint", str(shipped_a3),
+                                                  "--formation", "triangle", "--follower-accel", "2", "--episodes", "2",
+                                                  "--no-figures"])       # the followers' limit and the leader's agree
+    assert behind["config"]["feasibility"]["follower_max_accel"] == 2 and behind["config"]["follower"]["max_accel"] == 2
     with pytest.raises(SystemExit):
         evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
     with pytest.raises(CheckpointError, match="formation 'square'"):
