@@ -26,7 +26,8 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
-from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
+from hhypidrl.agents.leader import (leader_checkpoint_path, load_leader_env_config, load_leader_policy,
+                                     replan_for_accel)
 from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
@@ -39,13 +40,7 @@ def evaluation_feasibility(args, trained: FeasibilityConfig) -> FeasibilityConfi
     A ``--checkpoint`` trained under another follower acceleration limit drives under ``--follower-accel``'s
     (a leader trained without one cannot: its observation lacks the limit's features)."""
     if args.leader != "paper" or args.formation is None:
-        if args.follower_accel is None or args.follower_accel == trained.follower_max_accel:
-            return trained
-        if not trained.accel_enabled:
-            raise ConfigError(f"--follower-accel {args.follower_accel:g}: {args.checkpoint} was trained without a "
-                              "follower acceleration limit, so it does not observe one; run it under a limit with "
-                              "benchmarks/leader_under_accel.py")
-        return trained.replace(follower_max_accel=args.follower_accel)
+        return replan_for_accel(trained, args.follower_accel, args.checkpoint)
     kappa = FeasibilityConfig().kappa if args.kappa is None else args.kappa
     return FeasibilityConfig(enabled=True, kappa=kappa, formation=FormationConfig(name=args.formation),
                              observe=trained.observe, follower_max_accel=args.follower_accel or 0.0)

@@ -26,6 +26,9 @@ authority: one open-loop action sequence per episode, optimised through the env'
 (:func:`hhypidrl.oracle.plan_residual`), then replayed in the env (:class:`OpenLoopResidual`, collisions
 on) and measured like every controller. An achievable AvgPosErr for any residual with ``a_scaling = 1 m/s``.
 
+``--leader-checkpoint F`` tests behind another learned leader (one trained under another follower acceleration limit
+plans for ``--follower-accel``'s), ``--leader-escape`` behind the scripted edge escape on top of it.
+
 ``--follower-accel A`` (SPEC §13, issue 19): the followers' actuator limits their acceleration to ``A`` m/s^2
 (``FollowerConfig.max_accel``) in every rollout (the FF + PD and its episodes, the preview residual's), and part 1
 adds the floor under that limit as well (:func:`hhypidrl.accel_floor.accel_tracking_bounds`: a second-order cone
@@ -43,7 +46,8 @@ from pathlib import Path
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.agents.escape import with_edge_escape
+from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy, replan_for_accel
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
 from hhypidrl.oracle import plan_residual
@@ -89,10 +93,26 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
             **{k: s[k] for k in ("avg_pos_err", "avg_pos_err_ci95", "avg_dist_err", "success_rate", "collided_rate")}}
 
 
-def bound(formation: str, args) -> dict:
+def test_leader(formation: str, args):
+    """The leader of the test episodes and the limit it drives under: ``--leader`` (with ``--accel-leader`` the one
+    shipped for ``--follower-accel``), or ``--leader-checkpoint`` planning for ``--follower-accel``; with
+    ``--leader-escape`` the scripted edge escape and the axis fallback on top."""
     leader_accel = args.follower_accel if args.accel_leader else None
-    leader = make_leader_policy(args.leader, formation=formation, follower_accel=leader_accel)
-    args.feasibility = leader_feasibility(args.leader, formation=formation, follower_accel=leader_accel)
+    leader = make_leader_policy(args.leader, args.leader_checkpoint, formation=formation, follower_accel=leader_accel)
+    feasibility = leader_feasibility(args.leader, args.leader_checkpoint, formation, leader_accel)
+    if args.leader_checkpoint is not None:
+        trained, feasibility = feasibility, replan_for_accel(feasibility, args.follower_accel, args.leader_checkpoint)
+        if feasibility != trained:
+            print(f"the leader plans for a_f = {args.follower_accel:g} m/s^2 (trained under "
+                  f"{trained.follower_max_accel:g} m/s^2)")
+    if args.leader_escape:
+        cfg = floor_config(formation, feasibility)
+        leader, feasibility = with_edge_escape(leader, cfg.world, cfg.leader, feasibility)
+    return leader, feasibility
+
+
+def bound(formation: str, args) -> dict:
+    leader, args.feasibility = test_leader(formation, args)
     ep = floor_episodes(floor_config(formation, args.feasibility, args.max_accel, ff_source=args.ff_source),
                         args.episodes, args.seed, leader)
     timings = {}
@@ -101,6 +121,8 @@ def bound(formation: str, args) -> dict:
     per_episode = {k: per_episode_mean(v, ep["valid"]) for k, v in b.items()}
     per_episode["ff_pd"] = (ep["pos_err"].double() * ep["valid"]).sum(-1) / ep["valid"].sum(-1)
     row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(),
+           "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
+           "leader_escape": args.leader_escape,
            "ff_source": args.ff_source, "episodes": args.episodes, "seed": args.seed, "iters": args.iters,
            "solve_wall_s": wall, "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
@@ -130,7 +152,12 @@ def markdown(rows: list[dict], command: str) -> str:
     accel = rows[0].get("follower_accel") if rows else None
     limit = (f" Followers limited to a_f = {accel:g} m/s² (FollowerConfig.max_accel) in every rollout: FF + PD, its "
              "episodes and the preview residual." if accel is not None else "")
-    lines = [f"Command: `{command}`; test episodes, leader {rows[0]['leader'] if rows else ''}, deterministic, "
+    who = ""
+    if rows:
+        r = rows[0]
+        who = r["leader"] + (f" ({r['leader_checkpoint']})" if r.get("leader_checkpoint") else "") + \
+            (" with the edge escape" if r.get("leader_escape") else "")
+    lines = [f"Command: `{command}`; test episodes, leader {who}, deterministic, "
              f"nominal; FF + PD with the {rows[0]['ff_source'] if rows else ''} feed-forward. AvgPosErr [m].{limit}",
              "",
              "| formation | episodes (seed) | lowest possible: certified lower bound | reached by a path "
@@ -200,6 +227,12 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--accel-leader", action="store_true",
                    help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
                         "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")
+    p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
+                   help="the policy file of a learned --leader (shipped or formation-aware) instead of the one shipped; "
+                        "trained under another follower acceleration limit, it plans for --follower-accel's")
+    p.add_argument("--leader-escape", action="store_true",
+                   help="the leader drives with the scripted edge escape and the limit's axis fallback on top "
+                        "(hhypidrl.agents.escape; a leader that observes an acceleration limit)")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, default=None)
     args = p.parse_args(argv)
@@ -207,6 +240,9 @@ def main(argv=None) -> list[dict]:
         raise SystemExit("error: --episodes and --iters must be >= 1, --plan-iters >= 0")
     if args.accel_leader and (args.leader != "formation-aware" or args.follower_accel is None):
         raise SystemExit("error: --accel-leader needs --leader formation-aware and --follower-accel")
+    if args.leader_checkpoint is not None and (args.accel_leader or args.leader not in ("shipped", "formation-aware")):
+        raise SystemExit("error: --leader-checkpoint replaces the shipped file of a learned --leader (shipped or "
+                         "formation-aware); it does not go with --accel-leader")
     args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]

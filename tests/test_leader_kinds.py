@@ -9,6 +9,7 @@ from _recipes import load_recipe as _recipe
 from hhypidrl.agents import leader as leader_mod
 from hhypidrl.agents.leader import (LEADER_KINDS, leader_feasibility, leader_policy_state, load_leader_env_config,
                                     make_leader_policy)
+from hhypidrl.agents.escape import EdgeEscape
 from hhypidrl.agents.sac import make_actor
 from hhypidrl.checkpoints import CheckpointError, save_checkpoint
 from hhypidrl.config import FeasibilityConfig, FormationConfig, LeaderEnvConfig
@@ -123,6 +124,15 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
                                                   "--formation", "triangle", "--follower-accel", "2", "--episodes", "2",
                                                   "--no-figures"])       # the followers' limit and the leader's agree
     assert behind["config"]["feasibility"]["follower_max_accel"] == 2 and behind["config"]["follower"]["max_accel"] == 2
+    tb, seen = _recipe("tracking_bound"), []                       # the floor behind the same leader, planning for 2
+    real = tb.make_formation_env
+    tb.make_formation_env = lambda cfg, **kw: seen.append((cfg.feasibility, kw["leader_policy"])) or real(cfg, **kw)
+    (row,) = tb.main(["--leader", "formation-aware", "--leader-checkpoint", str(shipped_a3), "--leader-escape",
+                      "--formations", "triangle", "--follower-accel", "2", "--episodes", "2", "--iters", "5",
+                      "--authority", "1", "--plan-iters", "0"])
+    assert row["leader_checkpoint"] == str(shipped_a3) and row["leader_escape"]
+    assert row["feasibility"] == {**harder["feasibility"], "accel_axis_fallback": True}
+    assert seen and all(f.follower_max_accel == 2 and isinstance(pol, EdgeEscape) for f, pol in seen)
     with pytest.raises(SystemExit):
         evaluate_leader.main(["--leader", "formation-aware", "--episodes", "2"])        # no --formation
     with pytest.raises(CheckpointError, match="formation 'square'"):

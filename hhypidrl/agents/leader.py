@@ -170,6 +170,21 @@ def leader_feasibility(kind: str, checkpoint: str | Path | None = None, formatio
     return FeasibilityConfig() if path is None else load_leader_env_config(path).feasibility
 
 
+def replan_for_accel(trained: FeasibilityConfig, follower_accel: float | None, source: str | Path | None
+                     ) -> FeasibilityConfig:
+    """The limit a leader trained under ``trained`` drives under for followers limited to ``follower_accel``
+    (``None``: its own): its acceleration limit moved to ``follower_accel``, so it plans for what those followers can
+    do. A :class:`ConfigError` naming ``source`` for a leader trained without an acceleration limit: its
+    observation lacks the limit's features."""
+    if follower_accel is None or follower_accel == trained.follower_max_accel:
+        return trained
+    if not trained.accel_enabled:
+        raise ConfigError(f"--follower-accel {follower_accel:g}: {source} was trained without a follower "
+                          "acceleration limit, so it does not observe one; run it under a limit with "
+                          "benchmarks/leader_under_accel.py")
+    return trained.replace(follower_max_accel=follower_accel)
+
+
 def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None,
                        formation: str | None = None, follower_accel: float | None = None):
     """A leader by name: ``shipped`` (the paper leader; ``checkpoint`` overrides the file), ``formation-aware``
