@@ -28,7 +28,7 @@ from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (leader_checkpoint_path, load_leader_env_config, load_leader_policy,
                                      replan_for_accel)
-from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
@@ -65,6 +65,9 @@ def main(argv=None) -> dict:
                    help="share of the starts drawn edge-facing (LeaderConfig.edge_start_share; default 0 = uniform)")
     p.add_argument("--escape", action="store_true",
                    help="the scripted edge escape on top of the policy (a leader that observes an acceleration limit)")
+    p.add_argument("--escape-zone", type=cli.float_in(0.0, 100.0, lo_open=True), default=None, metavar="M",
+                   help="with --escape: the distance [m] to the nearest edge within which it acts (default "
+                        "EdgeEscapeConfig.zone, 2.6)")
     p.add_argument("--axis-fallback", choices=("auto", "on", "off"), default="auto",
                    help="the acceleration limit's axis fallback (auto: on with --escape, else the leader file's own)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
@@ -79,6 +82,8 @@ def main(argv=None) -> dict:
         p.error("--leader formation-aware needs --formation (triangle, line, ...)")
     if args.kappa is not None and (args.leader != "paper" or args.formation is None):
         p.error("--kappa sets the limit for the paper leader: use it with --leader paper --formation F")
+    if args.escape_zone is not None and not args.escape:
+        p.error("--escape-zone sets the zone of --escape: give both")
     if args.follower_accel is not None and args.formation is None:
         p.error("--follower-accel needs --formation (the formation whose slots it limits)")
     path = leader_checkpoint_path("shipped" if args.leader == "paper" else args.leader, args.checkpoint, args.formation,
@@ -91,7 +96,8 @@ def main(argv=None) -> dict:
     feasibility = config.feasibility
     if args.escape:
         try:
-            policy, feasibility = with_edge_escape(policy, config.world, config.robot, feasibility)
+            escape = EdgeEscapeConfig() if args.escape_zone is None else EdgeEscapeConfig(zone=args.escape_zone)
+            policy, feasibility = with_edge_escape(policy, config.world, config.robot, feasibility, escape)
         except ConfigError as e:
             p.error(f"--escape: {e} ({path} does not)")
     if args.axis_fallback != "auto":
@@ -105,7 +111,8 @@ def main(argv=None) -> dict:
     summary["checkpoint"] = str(path)
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
-    summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape)
+    summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape,
+                   escape_zone=(args.escape_zone or EdgeEscapeConfig().zone) if args.escape else None)
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")

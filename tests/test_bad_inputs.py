@@ -170,6 +170,8 @@ CLI = [
     ("evaluate_followers", '--formation {{"offsets":[[0,0],[-2,1]]}}', "formation slot 0 [0.0, 0.0] is 0.000 m from the leader"),
     ("evaluate_leader", "--follower-accel 3", "--follower-accel needs --formation"),
     ("evaluate_leader", "--escape", "--escape: the edge escape needs a leader that observes an acceleration limit"),
+    ("evaluate_leader", "--escape-zone 3", "--escape-zone sets the zone of --escape: give both"),
+    ("evaluate_leader", "--escape --escape-zone 0", "--escape-zone: must be"),
     ("evaluate_leader", "--axis-fallback on", "--axis-fallback needs a leader that observes an acceleration limit"),
     ("evaluate_leader", "--axis-fallback maybe", "argument --axis-fallback: invalid choice: 'maybe'"),
     ("evaluate_followers", "--leader-escape", "--leader-escape: the edge escape needs a leader that observes an acceleration limit"),

@@ -114,6 +114,12 @@ def test_evaluate_leader_leader_and_formation_flags(assets):
     shipped_a3 = Path(leader_mod.__file__).parents[1] / "assets" / "leader_triangle_a3.pt"
     esc = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--escape", "--episodes", "2", "--device", "cpu"])
     assert esc["escape"] and esc["feasibility"]["accel_axis_fallback"] and not out["escape"]
+    assert esc["escape_zone"] == 2.6 and out["escape_zone"] is None
+    zones, real_escape = [], evaluate_leader.with_edge_escape
+    evaluate_leader.with_edge_escape = lambda *a: zones.append(a[-1].zone) or real_escape(*a)
+    wide = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--escape", "--escape-zone", "3.6", "--episodes", "2",
+                                 "--device", "cpu", "--edge-starts", "1"])
+    assert wide["escape_zone"] == 3.6 and zones == [3.6]                       # the escape built acts within 3.6 m
     own = evaluate_leader.main(["--checkpoint", str(shipped_a3), "--episodes", "2", "--device", "cpu"])
     harder = evaluate_leader.main(["--leader", "formation-aware", "--checkpoint", str(shipped_a3), "--formation",
                                    "triangle", "--follower-accel", "2", "--episodes", "2", "--device", "cpu"])
