@@ -25,7 +25,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import gains_tag, link_tag
 from hhypidrl.agents.escape import with_edge_escape
-from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_feasibility,
+from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_and_limit,
                                    make_leader_policy)
 from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FeasibilityConfig, FollowerConfig,
                              FormationConfig, FormationEnvConfig, disturbance_preset)
@@ -56,24 +56,22 @@ def load_residual_policy(path: Path | None, formation: str, leader: str, device,
     return load_follower_policy(path, device=device)
 
 
-def resolve_leader(args) -> tuple[Path | None, FeasibilityConfig]:
-    """The leader file and the limit it drives under. ``--leader formation-aware`` without ``--leader-checkpoint``
+def resolve_leader(args) -> tuple:
+    """The leader policy and the limit it drives under. ``--leader formation-aware`` without ``--leader-checkpoint``
     takes the leader shipped for ``--formation``, or for a formation without one (explicit offsets, or a name with
     none shipped) the triangle's under that formation's own limit, said in one line; else the limit the trained
     leader was trained with (none for the paper leader and the scripted ones). A ``--leader-checkpoint`` trained
-    under another follower acceleration limit plans for ``--follower-accel``'s, said in one line."""
+    under another follower acceleration limit plans for ``--follower-accel``'s, said in one line
+    (:func:`hhypidrl.agents.leader.leader_and_limit`)."""
     if args.leader == "formation-aware" and args.leader_checkpoint is None:
         path, trained, note = formation_aware_leader_for(args.formation, args.follower_accel)
-        if note:
-            print(note)
-        return path, trained
-    trained = leader_feasibility(args.leader, args.leader_checkpoint, args.formation.name, args.follower_accel)
-    if args.leader_checkpoint and args.follower_accel and trained.accel_enabled \
-            and args.follower_accel != trained.follower_max_accel:
-        print(f"the leader plans for a_f = {args.follower_accel:g} m/s^2 (trained under "
-              f"{trained.follower_max_accel:g} m/s^2)")
-        trained = trained.replace(follower_max_accel=args.follower_accel)
-    return args.leader_checkpoint, trained
+        leader = make_leader_policy(args.leader, path, args.device)
+    else:
+        leader, trained, note = leader_and_limit(args.leader, args.leader_checkpoint, args.formation.name,
+                                                 args.follower_accel, args.device)
+    if note:
+        print(note)
+    return leader, trained
 
 
 def feasibility_from_args(args, trained: FeasibilityConfig) -> FeasibilityConfig:
@@ -182,7 +180,7 @@ def main(argv=None) -> dict:
                              f"trained on K_p = {trained.kp:g}, K_d = {trained.kd:g} (a residual only means what it was "
                              "trained on top of): drop the flag or give a residual trained with it")
         control = trained
-    leader_path, trained = resolve_leader(args)
+    leader, trained = resolve_leader(args)
     config = FormationEnvConfig(formation=args.formation, control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,
                                                         max_accel=args.follower_accel or 0.0),
@@ -190,8 +188,6 @@ def main(argv=None) -> dict:
                                 disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")
-    leader = make_leader_policy(args.leader, leader_path, args.device, formation=label,
-                                follower_accel=args.follower_accel)
     if args.leader_escape:
         try:
             leader, feasibility = with_edge_escape(leader, config.world, config.leader, config.feasibility)

@@ -7,6 +7,8 @@
     python recipes/sac_followers_per.py --run-dir runs/x --resume
     python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
     python recipes/sac_followers_per.py --leader formation-aware --follower-accel 3   # issue 19: a_f = 3 m/s^2
+    python recipes/sac_followers_per.py --leader formation-aware --formation line --follower-accel 2 \
+        --leader-checkpoint hhypidrl/assets/leader_line_a3.pt      # behind the a_f = 3 leader, planning for 2
 
 The followers' learners are updated in one batched step by default (``learner=team``,
 ``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
@@ -28,7 +30,7 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
-from hhypidrl.agents.leader import leader_feasibility, make_leader_policy
+from hhypidrl.agents.leader import leader_and_limit
 from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
 from hhypidrl.config.base import parse_overrides, with_overrides
@@ -48,6 +50,10 @@ def parse_args(argv=None):
     p.add_argument("--leader", choices=("shipped", "formation-aware"), default=None,
                    help="the frozen leader: the paper's (default) or the one shipped for --formation, trained with "
                         "its feasibility limit, which the env then applies (a resumed run keeps its leader)")
+    p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
+                   help="the frozen leader's policy file instead of the one shipped for --leader; one trained under "
+                        "another follower acceleration limit plans for --follower-accel's (kept in the run folder's "
+                        "leader.json for --resume)")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
                    help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -69,6 +75,9 @@ def parse_args(argv=None):
                    help="csv: logs/scalars/*.csv; tensorboard: also TensorBoard events (same scalars, figures)")
     return p.parse_args(argv)
 
+
+#: the run folder's record of ``--leader-checkpoint``, read back by ``--resume``
+LEADER_FILE = "leader.json"
 
 #: the ``FormationEnvConfig`` fields each flag sets: an ``--env-set`` that changes one of them contradicts the flag
 FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
@@ -123,7 +132,16 @@ def main(argv=None) -> dict:
     run_dir = args.run_dir or Path("runs") / f"followers_{preset}_{formation}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
-    leader_kind, accel = args.leader or "shipped", args.follower_accel
+    leader_kind, accel, leader_file = args.leader or "shipped", args.follower_accel, args.leader_checkpoint
+    if args.resume and (run_dir / LEADER_FILE).exists():             # the run's own leader file
+        saved_file = Path(json.loads((run_dir / LEADER_FILE).read_text())["checkpoint"])
+        if leader_file is not None and leader_file.resolve() != saved_file.resolve():
+            raise ConfigError(f"--leader-checkpoint {leader_file}: {run_dir} was trained behind {saved_file}; "
+                              "a resumed run keeps its leader")
+        leader_file = saved_file
+    elif args.resume and leader_file is not None and (run_dir / "config.json").exists():
+        raise ConfigError(f"--leader-checkpoint {leader_file}: {run_dir} was trained behind its --leader's shipped "
+                          "file; a resumed run keeps its leader")
     if args.resume and (run_dir / "config.json").exists():          # the run's own leader, formation, limit
         saved = json.loads((run_dir / "config.json").read_text())["env"]
         formation = args.formation or saved.get("formation", {}).get("name", formation)
@@ -134,8 +152,11 @@ def main(argv=None) -> dict:
     if args.feedback == "sqrt" and accel is None:
         raise ConfigError("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     disturbance = disturbance_preset(args.disturbance or "nominal")
+    leader, limit, note = leader_and_limit(leader_kind, leader_file, formation, accel, args.device)
+    if note:
+        print(note)
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
-                              feasibility=leader_feasibility(leader_kind, formation=formation, follower_accel=accel),
+                              feasibility=limit,
                               disturbance=disturbance,
                               follower=FollowerConfig(max_accel=accel or 0.0),
                               control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
@@ -153,7 +174,6 @@ def main(argv=None) -> dict:
             raise ConfigError(f"--env-set {given}: {what}, so this recipe would train a residual that is never "
                               "applied (a no-learning controller needs no training: recipes/evaluate_followers.py "
                               "--controller)")
-    leader = make_leader_policy(leader_kind, device=args.device, formation=formation, follower_accel=accel)
     if args.resume:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
@@ -165,6 +185,8 @@ def main(argv=None) -> dict:
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress, logger=args.logger, leader_policy=leader)
+    if leader_file is not None and not args.resume:
+        write_json({"checkpoint": str(leader_file)}, run_dir / LEADER_FILE)
     if args.resume and overrides:
         trainer.extend_budget(**overrides)
     result = trainer.run()

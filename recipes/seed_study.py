@@ -3,7 +3,8 @@
     python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \
         --leader formation-aware --disturbance disturbed --episodes 200 --seed 0 --out docs/results/x
 
-``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
+``--leader-checkpoint F`` tests behind another learned leader (one trained under another acceleration limit plans for
+``--follower-accel``'s). ``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
 limited, the leader is the one shipped for that limit, and FF + PD runs each residual's own feedback law (the
 square-root law of ``recipes/sac_followers_per.py --follower-accel``).
 
@@ -22,7 +23,7 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
-from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy
+from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
 from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig,
                              disturbance_preset)
 from hhypidrl.follower_eval import evaluate_with_ff_pd
@@ -38,6 +39,9 @@ def parse_args(argv=None):
                    help="one best.pt per training seed (each file once)")
     p.add_argument("--formation", default="triangle")
     p.add_argument("--leader", choices=LEADER_KINDS, default="formation-aware")
+    p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
+                   help="the leader's policy file instead of the one shipped for --leader; one trained under another "
+                        "follower acceleration limit plans for --follower-accel's")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
@@ -80,11 +84,11 @@ def main(argv=None) -> dict:
         if not path.exists():
             raise SystemExit(f"error: --followers: {path} does not exist")
     accel = args.follower_accel
-    leader = make_leader_policy(args.leader, device=args.device, formation=args.formation, follower_accel=accel)
+    leader, limit, note = leader_and_limit(args.leader, args.leader_checkpoint, args.formation, accel, args.device)
+    if note:
+        print(note)
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
-                              follower=FollowerConfig(max_accel=accel or 0.0),
-                              feasibility=leader_feasibility(args.leader, formation=args.formation,
-                                                             follower_accel=accel),
+                              follower=FollowerConfig(max_accel=accel or 0.0), feasibility=limit,
                               disturbance=disturbance_preset(args.disturbance))
     link = cli.link_fields(args, base.disturbance)
     t0, rows = time.perf_counter(), []
@@ -111,6 +115,7 @@ def main(argv=None) -> dict:
                      "residual_hold": cfg.control.residual_hold, "trained_disturbance": trained.get("disturbance"),
                      **res, "paired": paired})
     summary = {"formation": args.formation, "leader": args.leader, "disturbance": args.disturbance,
+               "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
                "follower_accel": accel, "episodes": args.episodes, "seed": args.seed,
                "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,
                "wall_s": time.perf_counter() - t0}
@@ -122,7 +127,8 @@ def main(argv=None) -> dict:
 
 def table(s: dict) -> str:
     limit = "" if s.get("follower_accel") is None else f", a_f = {s['follower_accel']:g} m/s²"
-    head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {s['leader']}, {s['disturbance']}{limit}, {s['episodes']} test "
+    leader = s["leader"] + (f" ({s['leader_checkpoint']})" if s.get("leader_checkpoint") else "")
+    head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {leader}, {s['disturbance']}{limit}, {s['episodes']} test "
             f"episodes from seed {s['seed']}\n\n"
             "| checkpoint | AvgPosErr [m] | AvgDistErr [m] | success | FF + PD AvgPosErr / AvgDistErr [m] | "
             "paired HM-DRL − FF + PD, AvgPosErr / AvgDistErr [m] |\n|---|---|---|---|---|---|\n")

@@ -47,7 +47,7 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
-from hhypidrl.agents.leader import LEADER_KINDS, leader_feasibility, make_leader_policy, replan_for_accel
+from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
 from hhypidrl.oracle import plan_residual
@@ -97,14 +97,10 @@ def test_leader(formation: str, args):
     """The leader of the test episodes and the limit it drives under: ``--leader`` (with ``--accel-leader`` the one
     shipped for ``--follower-accel``), or ``--leader-checkpoint`` planning for ``--follower-accel``; with
     ``--leader-escape`` the scripted edge escape and the axis fallback on top."""
-    leader_accel = args.follower_accel if args.accel_leader else None
-    leader = make_leader_policy(args.leader, args.leader_checkpoint, formation=formation, follower_accel=leader_accel)
-    feasibility = leader_feasibility(args.leader, args.leader_checkpoint, formation, leader_accel)
-    if args.leader_checkpoint is not None:
-        trained, feasibility = feasibility, replan_for_accel(feasibility, args.follower_accel, args.leader_checkpoint)
-        if feasibility != trained:
-            print(f"the leader plans for a_f = {args.follower_accel:g} m/s^2 (trained under "
-                  f"{trained.follower_max_accel:g} m/s^2)")
+    accel = args.follower_accel if args.accel_leader or args.leader_checkpoint is not None else None
+    leader, feasibility, note = leader_and_limit(args.leader, args.leader_checkpoint, formation, accel)
+    if note:
+        print(note)
     if args.leader_escape:
         cfg = floor_config(formation, feasibility)
         leader, feasibility = with_edge_escape(leader, cfg.world, cfg.leader, feasibility)

@@ -191,8 +191,6 @@ CLI = [
     ("tracking_bound", "--accel-leader", "--accel-leader needs --leader formation-aware and --follower-accel"),
     ("tracking_bound", "--leader pursuit --leader-checkpoint {leader}",
      "--leader-checkpoint replaces the shipped file of a learned --leader"),
-    ("tracking_bound", "--leader-checkpoint {leader} --follower-accel 2",
-     "was trained without a follower acceleration limit"),
     ("tracking_bound", "--leader-escape", "the edge escape needs a leader that observes an acceleration limit"),
     ("sac_followers_per", "--env-set control.feedback=sqrt", "ControlConfig.feedback = 'sqrt' needs an acceleration"),
     ("sac_followers_per", "--env-set follower.max_accel=-3", "FollowerConfig.max_accel = -3.0 is outside"),

@@ -123,3 +123,34 @@ def test_accel_sweep_figures_draw_every_hierarchy(tmp_path):
     short = {k: (v[:3] if k != "target" else v) for k, v in traj.items()}
     assert fig_formations_side_by_side({"a": traj, "b": short}, tmp_path / "t.png").stat().st_size > 0
     assert animate_formations({"a": traj, "b": short}, tmp_path / "t.gif").stat().st_size > 0
+
+
+def test_a_residual_trained_behind_a_leader_file_planning_for_another_limit_is_tested_behind_it(tmp_path):
+    """``--leader-checkpoint`` (the a_f = 3 leader) with ``--follower-accel 2``: the residual trains behind that file
+    planning for 2 (kept in ``leader.json``), seed_study tests it behind the same leader and limit as
+    evaluate_followers does, and a resumed run refuses another leader file."""
+    leader, run = ASSETS / "leader_triangle_a3.pt", tmp_path / "r"
+    tiny = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
+            "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
+    _recipe("sac_followers_per").main(["--leader", "formation-aware", "--leader-checkpoint", str(leader),
+                                       "--follower-accel", "2", "--run-dir", str(run), "--no-progress",
+                                       "--test-episodes", "2", *tiny])
+    import json
+    assert json.loads((run / "leader.json").read_text()) == {"checkpoint": str(leader)}
+    env = json.loads((run / "config.json").read_text())["env"]
+    assert env["feasibility"]["follower_max_accel"] == 2 and env["follower"]["max_accel"] == 2
+    out = _recipe("seed_study").main(["--followers", str(run / "best.pt"), "--formation", "triangle",
+                                      "--leader-checkpoint", str(leader), "--follower-accel", "2", "--episodes", "3",
+                                      "--out", str(tmp_path / "s")])
+    ref = _recipe("evaluate_followers").main(["--leader", "formation-aware", "--leader-checkpoint", str(leader),
+                                              "--formation", "triangle", "--follower-accel", "2", "--controller",
+                                              "hm-drl", "--followers", str(run / "best.pt"), "--episodes", "3",
+                                              "--paired", "--no-figures"])
+    row = out["rows"][0]
+    assert out["leader_checkpoint"] == str(leader) and row["hm-drl"]["accel_p95"] <= 2.0 + 1e-4
+    assert row["hm-drl"]["avg_pos_err"] == pytest.approx(ref["avg_pos_err"], rel=1e-6)
+    assert row["ff+pd"]["avg_pos_err"] == pytest.approx(ref["ff_pd"]["avg_pos_err"], rel=1e-6)
+    from hhypidrl.config import ConfigError
+    with pytest.raises(ConfigError, match="a resumed run keeps its leader"):
+        _recipe("sac_followers_per").main(["--run-dir", str(run), "--resume", "--no-progress", "--leader-checkpoint",
+                                           str(ASSETS / "leader_line_a3.pt")])

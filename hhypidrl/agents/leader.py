@@ -185,6 +185,25 @@ def replan_for_accel(trained: FeasibilityConfig, follower_accel: float | None, s
     return trained.replace(follower_max_accel=follower_accel)
 
 
+def leader_and_limit(kind: str, checkpoint: str | Path | None = None, formation: str | None = None,
+                     follower_accel: float | None = None, device=None) -> tuple[nn.Module, FeasibilityConfig, str | None]:
+    """A leader by name and the limit its env must apply: ``(policy, limit, note)``.
+
+    Without ``checkpoint``: the file shipped for ``kind`` (for ``formation`` and ``follower_accel``, see
+    :func:`formation_aware_leader_path`) under the limit it was trained with. With ``checkpoint``: that file, and a
+    leader trained under another follower acceleration limit plans for ``follower_accel``'s
+    (:func:`replan_for_accel`); ``note`` then says so in one line (else ``None``). A leader trained without one
+    keeps its own limit: it cannot observe another, and followers limited behind it are a hierarchy of their own."""
+    policy = make_leader_policy(kind, checkpoint, device, formation, follower_accel)
+    trained = leader_feasibility(kind, checkpoint, formation, follower_accel)
+    if checkpoint is None or not trained.accel_enabled:
+        return policy, trained, None
+    limit = replan_for_accel(trained, follower_accel, checkpoint)
+    note = None if limit == trained else (f"the leader plans for a_f = {follower_accel:g} m/s^2 (trained under "
+                                          f"{trained.follower_max_accel:g} m/s^2)")
+    return policy, limit, note
+
+
 def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None,
                        formation: str | None = None, follower_accel: float | None = None):
     """A leader by name: ``shipped`` (the paper leader; ``checkpoint`` overrides the file), ``formation-aware``
