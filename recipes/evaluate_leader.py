@@ -28,7 +28,8 @@ from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (leader_checkpoint_path, load_leader_env_config, load_leader_policy,
                                      replan_for_accel)
-from hhypidrl.config import ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderRewardConfig
+from hhypidrl.config import (ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderEnvConfig,
+                             LeaderRewardConfig)
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json

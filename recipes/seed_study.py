@@ -3,10 +3,10 @@
     python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \
         --leader formation-aware --disturbance disturbed --episodes 200 --seed 0 --out docs/results/x
 
-``--leader-checkpoint F`` tests behind another learned leader (one trained under another acceleration limit plans for
-``--follower-accel``'s). ``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
+``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
 limited, the leader is the one shipped for that limit, and FF + PD runs each residual's own feedback law (the
-square-root law of ``recipes/sac_followers_per.py --follower-accel``).
+square-root law of ``recipes/sac_followers_per.py --follower-accel``). ``--leader-checkpoint F`` tests behind another
+learned leader (one trained under another acceleration limit plans for ``--follower-accel``'s).
 
 Each checkpoint (one per training seed) is tested on the same ``--episodes`` episodes from ``--seed`` with its own
 residual settings (``a_scaling``, ``residual_hold``, ``ff_source``), beside FF + PD with the same feed-forward on

@@ -224,8 +224,8 @@ def main(argv=None) -> list[dict]:
                    help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
                         "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")
     p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
-                   help="the policy file of a learned --leader (shipped or formation-aware) instead of the one shipped; "
-                        "trained under another follower acceleration limit, it plans for --follower-accel's")
+                   help="the policy file of a learned --leader (shipped or formation-aware) instead of the one "
+                        "shipped; trained under another follower acceleration limit, it plans for --follower-accel's")
     p.add_argument("--leader-escape", action="store_true",
                    help="the leader drives with the scripted edge escape and the limit's axis fallback on top "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit)")

@@ -186,7 +186,8 @@ def replan_for_accel(trained: FeasibilityConfig, follower_accel: float | None, s
 
 
 def leader_and_limit(kind: str, checkpoint: str | Path | None = None, formation: str | None = None,
-                     follower_accel: float | None = None, device=None) -> tuple[nn.Module, FeasibilityConfig, str | None]:
+                     follower_accel: float | None = None, device=None
+                     ) -> tuple[nn.Module, FeasibilityConfig, str | None]:
     """A leader by name and the limit its env must apply: ``(policy, limit, note)``.
 
     Without ``checkpoint``: the file shipped for ``kind`` (for ``formation`` and ``follower_accel``, see
