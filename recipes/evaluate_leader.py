@@ -95,9 +95,9 @@ def main(argv=None) -> dict:
                              reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
     feasibility = config.feasibility
+    escape = EdgeEscapeConfig() if args.escape_zone is None else EdgeEscapeConfig(zone=args.escape_zone)
     if args.escape:
         try:
-            escape = EdgeEscapeConfig() if args.escape_zone is None else EdgeEscapeConfig(zone=args.escape_zone)
             policy, feasibility = with_edge_escape(policy, config.world, config.robot, feasibility, escape)
         except ConfigError as e:
             p.error(f"--escape: {e} ({path} does not)")
@@ -113,7 +113,7 @@ def main(argv=None) -> dict:
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
     summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape,
-                   escape_zone=(args.escape_zone or EdgeEscapeConfig().zone) if args.escape else None)
+                   escape_zone=escape.zone if args.escape else None)
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")
