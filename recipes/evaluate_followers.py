@@ -37,13 +37,13 @@ from hhypidrl.runs import write_json
 def load_residual_policy(path: Path | None, formation: str, leader: str, device, disturbance: str = "nominal",
                          follower_accel: float | None = None, link: str = ""):
     """The trained follower residual: ``path`` (``--followers general``: the general one shipped for
-    ``disturbance``, where there is one, else the nominal one), else the one shipped for ``formation`` behind ``leader`` (the
+    ``disturbance`` and the link stack ``link``, where there is one, else the nominal one), else the one shipped for ``formation`` behind ``leader`` (the
     paper leader's triangle residual for any formation of 3 followers; formation-aware leaders: their own, the one
     trained under ``disturbance`` where one is shipped; with ``follower_accel`` the one trained for that limit; with
     a link stack (``agents.followers.link_tag``) the one trained on it, which must be shipped)."""
     from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
     from hhypidrl.agents.general import resolve_general
-    path = resolve_general(path, disturbance)
+    path = resolve_general(path, disturbance, link)
     if path is None:
         path = shipped_followers_path("triangle")
         if leader == "formation-aware":

@@ -226,6 +226,13 @@ def test_followers_flag_reads_general_as_the_shipped_file():
     assert resolve_general(GENERAL, "disturbed") == shipped_general_path("disturbed")
     assert resolve_general(GENERAL, "harsh") == shipped_general_path()                # none shipped for it
     assert resolve_general(shipped_general_path(), "disturbed") == shipped_general_path()  # a file is a file
+    link = "_kalman_plan_dob"
+    assert shipped_general_path("disturbed", link).name == "followers_general_disturbed_kalman_plan_dob.pt"
+    # on a link stack with none trained for it (none is shipped): the nominal one, never the one trained under the
+    # preset without the stack, which leads its slots for a delay the stack already undoes
+    assert not shipped_general_path("disturbed", link).exists()
+    for disturbance in ("disturbed", "harsh", "nominal"):
+        assert resolve_general(GENERAL, disturbance, link) == shipped_general_path()
     assert str(cli.followers_file("runs/x/best.pt")) == "runs/x/best.pt"
 
 
@@ -254,6 +261,19 @@ def test_evaluate_followers_runs_the_shipped_general_residual_on_a_users_formati
     for key in ("avg_pos_err", "success_rate", "paired_vs_ff_pd", "ff_pd"):
         assert key in saved
     assert summary["episodes"] == 4 and saved["paired_vs_ff_pd"]["avg_pos_err"][0] < 0
+
+
+def test_evaluate_followers_on_the_link_stack_takes_the_nominal_general_residual():
+    """``--followers general --disturbance disturbed`` with the link stack loads the nominal general residual (trained
+    without disturbances), not the ``disturbed`` one, whose lead for the delay the stack has already undone."""
+    from hhypidrl.agents.general import GENERAL, shipped_general_path
+    mod = load_recipe("evaluate_followers")
+    link = mod.load_residual_policy(GENERAL, "triangle", "formation-aware", "cpu", "disturbed", None, "_kalman_plan_dob")
+    plain = mod.load_residual_policy(GENERAL, "triangle", "formation-aware", "cpu", "disturbed")
+    weights = lambda policy: torch.cat([w.flatten() for w in policy.actors[0].parameters()])  # noqa: E731
+    assert torch.equal(weights(link), weights(load_follower_policy(shipped_general_path())))
+    assert torch.equal(weights(plain), weights(load_follower_policy(shipped_general_path("disturbed"))))
+    assert not torch.equal(weights(link), weights(plain))
 
 
 def test_general_recipe_under_an_acceleration_limit_uses_the_leaders_and_law_shipped_for_it():

@@ -103,19 +103,23 @@ class SharedResidual:
 GENERAL = "general"
 
 
-def shipped_general_path(disturbance: str = "nominal") -> Path:
+def shipped_general_path(disturbance: str = "nominal", link: str = "") -> Path:
     """Where the shipped formation-general residual lives: ``assets/followers_general.pt``; the one trained for a
-    disturbance preset other than ``nominal`` has its name appended (``followers_general_disturbed.pt``)."""
-    return SHIPPED_FOLLOWERS / ("followers_general.pt" if disturbance == "nominal" else
-                                f"followers_general_{disturbance}.pt")
+    disturbance preset other than ``nominal`` has its name appended (``followers_general_disturbed.pt``), the one
+    trained on a link stack its tag too (``followers_general_disturbed_kalman_plan_dob.pt``,
+    :func:`~.followers.link_tag`)."""
+    suffix = ("" if disturbance == "nominal" else f"_{disturbance}") + link
+    return SHIPPED_FOLLOWERS / f"followers_general{suffix}.pt"
 
 
-def resolve_general(path, disturbance: str = "nominal"):
-    """``path`` as given, or for :data:`GENERAL` the shipped formation-general residual for ``disturbance``: the one
-    trained for it where one is shipped, else the nominal one."""
+def resolve_general(path, disturbance: str = "nominal", link: str = ""):
+    """``path`` as given, or for :data:`GENERAL` the shipped formation-general residual for ``disturbance`` and the
+    link stack ``link``: the one trained for both where one is shipped, else the nominal one. On a link stack the one
+    trained for ``disturbance`` without it is never taken: it learnt to lead its slots for the delay, which the stack
+    already undoes (0.186 m against the nominal one's 0.047 m on the triangle under ``disturbed``, docs/link.md)."""
     if path != GENERAL:
         return path
-    own = shipped_general_path(disturbance)
+    own = shipped_general_path(disturbance, link)
     return own if own.exists() else shipped_general_path()
 
 
