@@ -69,6 +69,11 @@ def main(argv=None) -> dict:
     p.add_argument("--escape-zone", type=cli.float_in(0.0, 100.0, lo_open=True), default=None, metavar="M",
                    help="with --escape: the distance [m] to the nearest edge within which it acts (default "
                         "EdgeEscapeConfig.zone, 2.6)")
+    p.add_argument("--escape-trigger", choices=("zone", "predict"), default=None,
+                   help="with --escape: where it acts, within the zone of an edge heading out (zone, the default) or "
+                        "where the policy's own rollout leaves the world (predict; EdgeEscapeConfig.trigger)")
+    p.add_argument("--escape-horizon", type=cli.int_in(1, 1000), default=None, metavar="STEPS",
+                   help="with --escape-trigger predict: the rollout's length (default EdgeEscapeConfig.horizon, 60)")
     p.add_argument("--axis-fallback", choices=("auto", "on", "off"), default="auto",
                    help="the acceleration limit's axis fallback (auto: on with --escape, else the leader file's own)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)
@@ -85,6 +90,12 @@ def main(argv=None) -> dict:
         p.error("--kappa sets the limit for the paper leader: use it with --leader paper --formation F")
     if args.escape_zone is not None and not args.escape:
         p.error("--escape-zone sets the zone of --escape: give both")
+    if args.escape_trigger is not None and not args.escape:
+        p.error("--escape-trigger sets where --escape acts: give both")
+    if args.escape_horizon is not None and args.escape_trigger != "predict":
+        p.error("--escape-horizon is the rollout of --escape-trigger predict: give both")
+    if args.escape_zone is not None and args.escape_trigger == "predict":
+        p.error("--escape-zone is the zone rule's: --escape-trigger predict has no zone")
     if args.follower_accel is not None and args.formation is None:
         p.error("--follower-accel needs --formation (the formation whose slots it limits)")
     path = leader_checkpoint_path("shipped" if args.leader == "paper" else args.leader, args.checkpoint, args.formation,
@@ -95,7 +106,8 @@ def main(argv=None) -> dict:
                              reward=LeaderRewardConfig(mode=args.reward),
                              feasibility=evaluation_feasibility(args, trained.feasibility))
     feasibility = config.feasibility
-    escape = EdgeEscapeConfig() if args.escape_zone is None else EdgeEscapeConfig(zone=args.escape_zone)
+    escape = EdgeEscapeConfig(**{k: v for k, v in (("zone", args.escape_zone), ("trigger", args.escape_trigger),
+                                                    ("horizon", args.escape_horizon)) if v is not None})
     if args.escape:
         try:
             policy, feasibility = with_edge_escape(policy, config.world, config.robot, feasibility, escape)
@@ -113,7 +125,9 @@ def main(argv=None) -> dict:
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
     summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape,
-                   escape_zone=escape.zone if args.escape else None)
+                   escape_zone=escape.zone if args.escape and escape.trigger == "zone" else None,
+                   escape_trigger=escape.trigger if args.escape else None,
+                   escape_horizon=escape.horizon if args.escape and escape.trigger == "predict" else None)
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")

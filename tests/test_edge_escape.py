@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hhypidrl.agents.escape import EdgeEscape, edge_escape_action, with_edge_escape
+from hhypidrl.agents.escape import EdgeEscape, edge_escape_action, rollout_leaves_world, with_edge_escape
 from hhypidrl.config import (ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderConfig,
                              LeaderEnvConfig, WorldConfig)
 from hhypidrl.spawn import EDGE_NORMALS, nearest_edge
@@ -59,6 +59,50 @@ def test_wrapper_replaces_the_action_only_where_it_acts():
         EdgeEscape(Zero(), LeaderEnvConfig())
 
 
+class Constant(torch.nn.Module):
+    """A policy that always commands ``action``, whatever it observes."""
+
+    def __init__(self, action):
+        super().__init__()
+        self.action = action
+
+    def forward(self, td):
+        td.set("action", torch.tensor([self.action]).expand(td.shape[0], 2).clone())
+        return td
+
+
+def test_rollout_leaves_the_world_at_the_closed_form_step():
+    """Full throttle from rest, straight at the left edge 1 m away: ``v_k = a_max dt k`` (0.2 k m/s, below
+    ``v_max`` for k <= 15), so ``x_k = 1 - dt sum v_i = 1 - 0.01 k (k + 1)``, first below 0 at k = 10 (x = -0.1;
+    x_9 = +0.1). A target 0.7 m ahead on the way is reached (D < 0.5 m, at k = 6: x = 0.58) before the edge."""
+    env_cfg = LeaderEnvConfig()
+    policy = Constant((1.0, 0.0))
+    o = torch.cat((obs(1.0, 10.0, math.pi, 0.0, 15.0, 10.0, 0.0), obs(1.0, 10.0, math.pi, 0.0, 0.3, 10.0, 0.0)))
+    assert rollout_leaves_world(policy, o, env_cfg, horizon=10).tolist() == [True, False]
+    assert rollout_leaves_world(policy, o, env_cfg, horizon=9).tolist() == [False, False]
+    assert rollout_leaves_world(policy, o, env_cfg, horizon=300).tolist() == [True, False]
+    # braking from rest never moves: nothing leaves, however long the rollout
+    assert rollout_leaves_world(Constant((-1.0, 0.0)), o, env_cfg, horizon=300).tolist() == [False, False]
+
+
+def test_predict_trigger_acts_where_the_policy_would_leave_the_world():
+    """Trigger ``predict``, horizon 20, a policy that drives straight at full throttle: it acts at the left edge
+    heading out with the target behind (out within ~11 steps under the limit), not 10 m from that edge (still
+    inside after 20 steps: at most 0.02 * 210 = 4.2 m), not where it is too fast or the target is ahead — and it
+    commands what the zone rule commands."""
+    env_cfg = LeaderEnvConfig(feasibility=FeasibilityConfig(enabled=True, observe=True, follower_max_accel=3.0,
+                                                            formation=FormationConfig(name="triangle")))
+    cases = [(1.0, 10.0, math.pi, 0.0, 15.0, 11.0, 0.0), (10.0, 10.0, math.pi, 0.0, 15.0, 11.0, 0.0),
+             (1.0, 10.0, math.pi, 1.0, 15.0, 11.0, 0.0), (1.0, 10.0, math.pi, 0.0, 0.3, 10.0, 0.0)]
+    escape = EdgeEscape(Constant((1.0, 0.0)), env_cfg, EdgeEscapeConfig(trigger="predict", horizon=20))
+    o = torch.cat([obs(*c) for c in cases])
+    o = torch.cat((o, escape.features.features(o[:, 3] * ROBOT.max_speed, o[:, 8] * ROBOT.max_steer)), -1)
+    assert escape.where(o).tolist() == [True, False, False, False]
+    td = escape(TensorDict({"observation": o}, [4]))
+    assert td["action"].tolist() == [[-1.0, -1.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]
+    assert not EdgeEscape(Constant((1.0, 0.0)), env_cfg, EdgeEscapeConfig(trigger="predict", horizon=5)).where(o).any()
+
+
 def test_nearest_edge_known_geometry():
     """Distances to the four edges of a 39 x 39 m region (and of its 2 m inset) and the outward normal of the nearest."""
     x, y = torch.tensor([1.5, 37.0, 20.0, 20.0]), torch.tensor([10.0, 20.0, 0.5, 38.0])
@@ -83,6 +127,10 @@ def test_bad_config():
         EdgeEscapeConfig(cruise_speed=0.8)
     with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.zone = -1.0 is outside the allowed range"):
         EdgeEscapeConfig(zone=-1.0)
+    with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.trigger must be one of"):
+        EdgeEscapeConfig(trigger="near")
+    with pytest.raises(ConfigError, match=r"EdgeEscapeConfig.horizon = 0 is outside the allowed range"):
+        EdgeEscapeConfig(horizon=0)
 
 
 def test_evaluate_followers_drives_the_formation_behind_the_escaped_leader():
@@ -94,3 +142,45 @@ def test_evaluate_followers_drives_the_formation_behind_the_escaped_leader():
                                                   "--device", "cpu"])
     assert out["leader_escape"] and out["config"]["feasibility"]["accel_axis_fallback"]
     assert out["config"]["feasibility"]["follower_max_accel"] == 3.0 and out["episodes"] == 2
+    out = load_recipe("evaluate_followers").main(["--leader", "formation-aware", "--formation", "line",
+                                                  "--follower-accel", "3", "--leader-escape", "predict",
+                                                  "--episodes", "2", "--device", "cpu"])
+    assert out["leader_escape"] == "predict" and out["config"]["feasibility"]["accel_axis_fallback"]
+
+
+def test_the_predicted_rollout_is_the_env_s_own_motion():
+    """The shipped ``a_f = 3`` triangle leader with its steering command mirrored (so that many starts end out of
+    bounds), from 64 edge-facing starts: ``rollout_leaves_world`` over 120 steps says exactly which of them the env,
+    run with the same policy under the same limit, ends out of bounds within those steps."""
+    from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy
+    from hhypidrl.envs import make_leader_env
+    from hhypidrl.transforms import FeasibilityObservation, LeaderFeasibility
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    path = leader_checkpoint_path("formation-aware", None, "triangle", 3.0)
+    leader, cfg = load_leader_policy(path), load_leader_env_config(path)
+
+    def policy(td):
+        td = leader(td)
+        td.set("action", td["action"] * torch.tensor([1.0, -1.0]))
+        return td
+    cfg = cfg.replace(robot=cfg.robot.replace(edge_start_share=1.0))
+    env = make_leader_env(cfg, num_envs=64, seed=7)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        start = td["observation"].clone()
+        out = torch.zeros(64, dtype=torch.bool)
+        done = torch.zeros(64, dtype=torch.bool)
+        for _ in range(120):
+            td = env.step(policy(td))
+            nxt = td["next"]
+            end = nxt["done"][:, 0] & ~done
+            out |= end & ~nxt["reached"][:, 0] & nxt["terminated"][:, 0]
+            done |= end
+            td = td["next"] if done.all() else env.step_mdp(td)
+            if done.all():
+                break
+    f = cfg.feasibility
+    predicted = rollout_leaves_world(policy, start, cfg, 120, LeaderFeasibility(f, cfg.robot, cfg.world),
+                                     FeasibilityObservation(f, cfg.robot, cfg.world))
+    assert 4 <= int(out.sum()) <= 60
+    assert predicted.tolist() == out.tolist()

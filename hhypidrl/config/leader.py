@@ -49,7 +49,8 @@ class LeaderConfig(Config):
 @dataclass(frozen=True)
 class EdgeEscapeConfig(Config):
     """A scripted escape for the leader's hard starts under its followers' acceleration limit
-    (:mod:`hhypidrl.agents.escape`): near an edge, heading out, slow, with the target behind, it stops while
+    (:mod:`hhypidrl.agents.escape`): near an edge, heading out (``trigger='zone'``) or wherever the policy itself
+    would leave the world within ``horizon`` steps (``'predict'``), slow, with the target behind, it stops while
     steering to full lock toward the target's side, then turns at ``cruise_speed``; the learned policy drives
     everywhere else."""
 
@@ -62,6 +63,11 @@ class EdgeEscapeConfig(Config):
                                                                 "[fraction of a_max]")
     lock_share: float = param(0.95, lo=0.0, hi=1.0, lo_open=True, doc="below this share of max_steer the steering "
                                                                       "is still turning: brake (command -1) meanwhile")
+    trigger: str = param("zone", choices=("zone", "predict"),
+                         doc="where it acts: 'zone' = within zone of an edge, heading out (the rule of session 16); "
+                             "'predict' = wherever the policy's own deterministic rollout over horizon steps leaves "
+                             "the world before it reaches the target (no zone, no cone)")
+    horizon: int = param(60, lo=1, hi=1000, doc="with trigger='predict': steps [dt each] the policy is rolled forward")
 
     def validate(self) -> None:
         if self.cruise_speed > self.max_speed:
