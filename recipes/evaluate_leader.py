@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
                    help="with --escape: where it acts, within the zone of an edge heading out (zone, the default) or "
                         "where the policy's own rollout leaves the world (predict; EdgeEscapeConfig.trigger)")
     p.add_argument("--escape-horizon", type=cli.int_in(1, 1000), default=None, metavar="STEPS",
-                   help="with --escape-trigger predict: the rollout's length (default EdgeEscapeConfig.horizon, 60)")
+                   help="with --escape-trigger predict: the rollout's length (default EdgeEscapeConfig.horizon, 150)")
     p.add_argument("--axis-fallback", choices=("auto", "on", "off"), default="auto",
                    help="the acceleration limit's axis fallback (auto: on with --escape, else the leader file's own)")
     p.add_argument("--episodes", type=cli.episodes_type, default=200)

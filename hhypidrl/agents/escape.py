@@ -78,7 +78,7 @@ def rollout_leaves_world(policy: nn.Module, obs: torch.Tensor, env_cfg: LeaderEn
     target = torch.stack((x + raw[:, 4], y + raw[:, 5]), -1)
     phi = obs[:, 8] * robot.max_steer
     left = torch.zeros_like(x, dtype=torch.bool)
-    live = torch.ones_like(left)
+    rows = torch.arange(x.shape[0], device=obs.device)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(horizon):
             action = policy(TensorDict({"observation": obs}, batch_size=obs.shape[:1], device=obs.device))
@@ -91,10 +91,12 @@ def rollout_leaves_world(policy: nn.Module, obs: torch.Tensor, env_cfg: LeaderEn
                                               max_steer_rate=robot.max_steer_rate)
             lobs = leader_raw_observation(x, y, th, v, target)
             out = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
-            left |= live & out
-            live &= ~(out | (lobs[:, 6] < robot.target_radius))
-            if not bool(live.any()):
-                break
+            left[rows[out]] = True
+            live = ~(out | (lobs[:, 6] < robot.target_radius))
+            if not bool(live.all()):
+                if not bool(live.any()):
+                    break
+                rows, x, y, th, v, phi, target, lobs = (t[live] for t in (rows, x, y, th, v, phi, target, lobs))
             obs = normalize_leader_observation(lobs, world, robot)
             if features is not None:
                 obs = torch.cat((obs, features.features(v, phi)), -1)

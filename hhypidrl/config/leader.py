@@ -67,7 +67,9 @@ class EdgeEscapeConfig(Config):
                          doc="where it acts: 'zone' = within zone of an edge, heading out (the rule of session 16); "
                              "'predict' = wherever the policy's own deterministic rollout over horizon steps leaves "
                              "the world before it reaches the target (no zone, no cone)")
-    horizon: int = param(60, lo=1, hi=1000, doc="with trigger='predict': steps [dt each] the policy is rolled forward")
+    horizon: int = param(150, lo=1, hi=1000, doc="with trigger='predict': steps [dt each] the policy is rolled "
+                                                 "forward (150: every exit of the a_f = 3 leaders on validation "
+                                                 "starts, 30-134 steps; docs/acceleration.md)")
 
     def validate(self) -> None:
         if self.cruise_speed > self.max_speed:
