@@ -162,3 +162,24 @@ def test_leader_escape_holds_still_while_steering_and_lists_the_failed_episodes(
     saved = json.loads((tmp_path / "e.json").read_text())
     assert len(saved["failed"]) == round((1 - out["success_rate"]) * 20)
     assert saved["saved_by_scripted_turn"] <= len(saved["failed"])
+
+
+def test_leader_exit_steps_lists_the_episodes_the_env_ends_out_of_bounds(tmp_path):
+    """The exit-step benchmark's episodes are the ones the leader evaluator counts as neither reached nor timed out,
+    and each is listed with a step inside the episode."""
+    from leader_exit_steps import main as exits
+
+    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config, load_leader_policy
+    from hhypidrl.leader_eval import evaluate_leader
+    out = exits(["--formations", "line", "--edge-starts", "1", "--episodes", "40", "--seed", "12345",
+                 "--json", str(tmp_path / "x.json")])
+    row = out["line_edge1"]
+    assert json.loads((tmp_path / "x.json").read_text())["line_edge1"] == row
+    assert row["exits"] == len(row["exit_steps"]) == len(row["gated"]) >= 1
+    assert all(1 <= s <= 300 for s in row["exit_steps"])
+    path = formation_aware_leader_path("line", 3.0)
+    cfg = load_leader_env_config(path)
+    cfg = cfg.replace(robot=cfg.robot.replace(edge_start_share=1.0),
+                      feasibility=cfg.feasibility.replace(accel_axis_fallback=True))
+    summary, _ = evaluate_leader(load_leader_policy(path), episodes=40, seed=12345, config=cfg)
+    assert row["exits"] + row["timeouts"] == round((1 - summary["success_rate"]) * 40)
