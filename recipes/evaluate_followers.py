@@ -27,8 +27,8 @@ from hhypidrl.agents.followers import gains_tag, link_tag
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_and_limit,
                                    make_leader_policy)
-from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, EdgeEscapeConfig, FeasibilityConfig,
-                             FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset)
+from hhypidrl.config import (DISTURBANCE_PRESETS, ESCAPE_TRIGGERS, ConfigError, ControlConfig, EdgeEscapeConfig,
+                             FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
 from hhypidrl.runs import write_json
@@ -122,7 +122,7 @@ def main(argv=None) -> dict:
                         f"{FeasibilityConfig().gives_way})")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal",
                    help="disturbance preset of the test episodes (docs/disturbances.md)")
-    p.add_argument("--leader-escape", nargs="?", const="zone", default=None, choices=("zone", "predict"),
+    p.add_argument("--leader-escape", nargs="?", const="zone", default=None, choices=ESCAPE_TRIGGERS,
                    help="the leader drives with the scripted edge escape on top and the limit's axis fallback "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit); its trigger: zone "
                         "(the default) or predict (where the policy's own rollout leaves the world)")

@@ -28,8 +28,8 @@ from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (leader_checkpoint_path, load_leader_env_config, load_leader_policy,
                                      replan_for_accel)
-from hhypidrl.config import (ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig, LeaderEnvConfig,
-                             LeaderRewardConfig)
+from hhypidrl.config import (ESCAPE_TRIGGERS, ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig,
+                             LeaderEnvConfig, LeaderRewardConfig)
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.plotting.leader import fig_test_trajectories
 from hhypidrl.runs import write_json
@@ -69,7 +69,7 @@ def main(argv=None) -> dict:
     p.add_argument("--escape-zone", type=cli.float_in(0.0, 100.0, lo_open=True), default=None, metavar="M",
                    help="with --escape: the distance [m] to the nearest edge within which it acts (default "
                         "EdgeEscapeConfig.zone, 2.6)")
-    p.add_argument("--escape-trigger", choices=("zone", "predict"), default=None,
+    p.add_argument("--escape-trigger", choices=ESCAPE_TRIGGERS, default=None,
                    help="with --escape: where it acts, within the zone of an edge heading out (zone, the default) or "
                         "where the policy's own rollout leaves the world (predict; EdgeEscapeConfig.trigger)")
     p.add_argument("--escape-horizon", type=cli.int_in(1, 1000), default=None, metavar="STEPS",

@@ -46,6 +46,9 @@ class LeaderConfig(Config):
                                    doc="edge-facing headings: the nearest edge's outward normal +- this [rad]")
 
 
+ESCAPE_TRIGGERS = ("zone", "predict")
+
+
 @dataclass(frozen=True)
 class EdgeEscapeConfig(Config):
     """A scripted escape for the leader's hard starts under its followers' acceleration limit
@@ -63,7 +66,7 @@ class EdgeEscapeConfig(Config):
                                                                 "[fraction of a_max]")
     lock_share: float = param(0.95, lo=0.0, hi=1.0, lo_open=True, doc="below this share of max_steer the steering "
                                                                       "is still turning: brake (command -1) meanwhile")
-    trigger: str = param("zone", choices=("zone", "predict"),
+    trigger: str = param("zone", choices=ESCAPE_TRIGGERS,
                          doc="where it acts: 'zone' = within zone of an edge, heading out (the rule of session 16); "
                              "'predict' = wherever the policy's own deterministic rollout over horizon steps leaves "
                              "the world before it reaches the target (no zone, no cone)")
