@@ -169,6 +169,21 @@ def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation)
     assert feas.enabled and feas.formation.name == formation and feas.observe
 
 
+@pytest.mark.parametrize("formation, accel", [("triangle", 3.0), ("line", 3.0), ("line", 2.0)])
+def test_shipped_accel_leaders_carry_the_limit_they_are_picked_for(formation, accel):
+    """``--follower-accel A --formation F`` picks ``leader_F_aA.pt``, whose env config carries F's slots, A and the
+    observed limit (15 inputs); where none is shipped for A (the triangle at 2) the error lists those that are."""
+    path = leader_mod.formation_aware_leader_path(formation, accel)
+    assert path.name == f"leader_{formation}_a{accel:g}.pt"
+    feas = load_leader_env_config(path).feasibility
+    assert feas.formation.name == formation and feas.follower_max_accel == accel and feas.observe
+    assert make_leader_policy("formation-aware", formation=formation,
+                              follower_accel=accel).module[0].module[0][0].in_features == 15
+    with pytest.raises(CheckpointError, match=r"triangle' and a follower acceleration of 2 m/s\^2 \(shipped for: "
+                                              r".*line_a2.*\)"):
+        leader_mod.formation_aware_leader_path("triangle", 2.0)
+
+
 @pytest.mark.parametrize("formation", ["triangle", "line"])
 def test_formation_aware_hm_drl_picks_its_residual_and_feed_forward(formation, tmp_path):
     """``--leader formation-aware --controller hm-drl`` uses the residual shipped for that formation and leader,
