@@ -25,7 +25,7 @@ import time
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.escape import with_edge_escape
+from hhypidrl.agents.escape import escape_summary, with_edge_escape
 from hhypidrl.agents.leader import (leader_checkpoint_path, load_leader_env_config, load_leader_policy,
                                      replan_for_accel)
 from hhypidrl.config import (ESCAPE_TRIGGERS, ConfigError, EdgeEscapeConfig, FeasibilityConfig, FormationConfig,
@@ -124,10 +124,7 @@ def main(argv=None) -> dict:
     summary["checkpoint"] = str(path)
     summary.update(leader=args.leader, formation=config.feasibility.formation.name if config.feasibility.enabled
                    else None, feasibility=config.feasibility.to_dict())
-    summary.update(seed=args.seed, edge_starts=args.edge_starts, escape=args.escape,
-                   escape_zone=escape.zone if args.escape and escape.trigger == "zone" else None,
-                   escape_trigger=escape.trigger if args.escape else None,
-                   escape_horizon=escape.horizon if args.escape and escape.trigger == "predict" else None)
+    summary.update(seed=args.seed, edge_starts=args.edge_starts, **escape_summary(escape if args.escape else None))
     lo, hi = summary["success_rate_ci"]
     label = args.leader if args.checkpoint is None else "checkpoint"
     print(f"{summary['episodes']} episodes, seed {args.seed}, {summary['wall_s']:.1f} s, leader {label} ({path})")

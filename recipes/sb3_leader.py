@@ -35,6 +35,7 @@ from stable_baselines3.common.logger import configure
 from tqdm.auto import tqdm
 
 from hhypidrl import cli
+from hhypidrl.agents.escape import escape_summary
 from hhypidrl.checkpoints import sha256_file
 from hhypidrl.config import LeaderEnvConfig
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats, leader_rollout, summarize_leader
@@ -189,7 +190,7 @@ def main(argv=None) -> dict:
     summary["checkpoint"] = str(run_dir / "best_model.zip")
     summary["seed"] = 0
     summary.update(leader="sb3", formation=None, feasibility=config.feasibility.to_dict(), edge_starts=0.0,
-                   escape=False, escape_zone=None, escape_trigger=None, escape_horizon=None)  # evaluate_leader's keys
+                   **escape_summary(None))                                          # evaluate_leader's keys
     summary.update(train_wall_s=train_wall, train_timesteps=int(model.num_timesteps), train_seed=args.seed,
                    best_validation={"success_rate": callback.best[0], "avg_steps": -callback.best[1]},
                    validation=callback.history, loadavg=load, learner="stable-baselines3 SAC",

@@ -162,23 +162,21 @@ def test_baselines_and_tracking_bound_apply_the_formation_leaders_limit(assets, 
     assert seen and all(f.enabled and f.kappa == KAPPA["triangle"] and f.formation.name == "triangle" for f in seen)
 
 
-@pytest.mark.parametrize("formation", ["triangle", "line"])
-def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation):
-    path = leader_mod.ASSETS / f"leader_{formation}.pt"
+@pytest.mark.parametrize("formation, accel", [("triangle", None), ("line", None), ("triangle", 3.0), ("line", 3.0),
+                                             ("line", 2.0)])
+def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation, accel):
+    """``--formation F [--follower-accel A]`` picks ``leader_F[_aA].pt``, whose env config carries F's slots, A and
+    the observed limit (11 inputs, 15 with an acceleration limit)."""
+    path = leader_mod.formation_aware_leader_path(formation, accel)
+    assert path.name == f"leader_{formation}" + ("" if accel is None else f"_a{accel:g}") + ".pt"
     feas = load_leader_env_config(path).feasibility
     assert feas.enabled and feas.formation.name == formation and feas.observe
+    assert feas.follower_max_accel == (accel or 0.0)
+    assert make_leader_policy("formation-aware", formation=formation, follower_accel=accel
+                              ).module[0].module[0][0].in_features == (11 if accel is None else 15)
 
 
-@pytest.mark.parametrize("formation, accel", [("triangle", 3.0), ("line", 3.0), ("line", 2.0)])
-def test_shipped_accel_leaders_carry_the_limit_they_are_picked_for(formation, accel):
-    """``--follower-accel A --formation F`` picks ``leader_F_aA.pt``, whose env config carries F's slots, A and the
-    observed limit (15 inputs); where none is shipped for A (the triangle at 2) the error lists those that are."""
-    path = leader_mod.formation_aware_leader_path(formation, accel)
-    assert path.name == f"leader_{formation}_a{accel:g}.pt"
-    feas = load_leader_env_config(path).feasibility
-    assert feas.formation.name == formation and feas.follower_max_accel == accel and feas.observe
-    assert make_leader_policy("formation-aware", formation=formation,
-                              follower_accel=accel).module[0].module[0][0].in_features == 15
+def test_a_follower_acceleration_with_no_shipped_leader_lists_those_shipped():
     with pytest.raises(CheckpointError, match=r"triangle' and a follower acceleration of 2 m/s\^2 \(shipped for: "
                                               r".*line_a2.*\)"):
         leader_mod.formation_aware_leader_path("triangle", 2.0)

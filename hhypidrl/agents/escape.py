@@ -143,6 +143,15 @@ class EdgeEscape(nn.Module):
         return tensordict
 
 
+def escape_summary(cfg: EdgeEscapeConfig | None) -> dict:
+    """The escape's keys of a leader evaluation's summary: ``escape`` and the fields of its trigger (``None`` for the
+    other trigger's and, with ``cfg = None``, no escape, for all)."""
+    on = cfg is not None
+    return {"escape": on, "escape_zone": cfg.zone if on and cfg.trigger == "zone" else None,
+            "escape_trigger": cfg.trigger if on else None,
+            "escape_horizon": cfg.horizon if on and cfg.trigger == "predict" else None}
+
+
 def with_edge_escape(policy: nn.Module, world: WorldConfig, robot: LeaderConfig, feasibility: FeasibilityConfig,
                      cfg: EdgeEscapeConfig | None = None) -> tuple[EdgeEscape, FeasibilityConfig]:
     """``policy`` with the escape on top, and the limit to drive it under: ``feasibility`` with its axis fallback on
