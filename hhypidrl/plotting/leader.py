@@ -148,3 +148,26 @@ def fig_test_trajectories(rollout, stats: dict, path, n: int = 12, world=(20.0, 
     plot_paths(ax, paths, world)
     ax.set_title(f"Leader test episodes (first {len(paths)}; dashed = failed)")
     return _save(fig, path)
+
+
+def fig_relaxed_steps(psi0, learned, success, relaxed: dict, path, title: str = "") -> Path:
+    """Per test episode, steps against the start's heading off the line of sight ``|psi_0|`` [deg]: the leader's
+    (successful episodes) and each relaxation's (``relaxed``: label -> steps ``[B]``,
+    :mod:`hhypidrl.leader_relaxation`); right, the leader's steps against each relaxation's, paired."""
+    deg = np.degrees(np.abs(np.asarray(psi0)))
+    learned, ok = np.asarray(learned), np.asarray(success, dtype=bool)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    a.scatter(deg[ok], learned[ok], s=5, c="k", alpha=0.5, label="leader (successful episodes)")
+    top = learned[ok].max() if ok.any() else 1.0
+    for (label, steps), colour in zip(relaxed.items(), ("tab:blue", "tab:orange", "tab:green")):
+        steps = np.asarray(steps)
+        a.scatter(deg, steps, s=5, alpha=0.5, color=colour, label=f"relaxation: {label}")
+        b.scatter(steps[ok], learned[ok], s=5, alpha=0.5, color=colour, label=label)
+        if np.isfinite(steps).any():
+            top = max(top, steps[np.isfinite(steps)].max())
+    b.plot([0, top], [0, top], "k--", lw=1, label="equal")
+    a.set(xlabel="|psi_0| [deg]", ylabel="steps to the target", title=title)
+    b.set(xlabel="relaxation's steps", ylabel="leader's steps", title="paired, successful episodes")
+    a.legend(fontsize=8, markerscale=3)
+    b.legend(fontsize=8, markerscale=3)
+    return _save(fig, path)

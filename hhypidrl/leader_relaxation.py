@@ -1,0 +1,123 @@
+"""How fast could any leader reach its target under a follower acceleration limit? A relaxation (issue 19).
+
+Reaching the target (``D < r``) from a start at distance ``D_0`` implies that the leader's displacement along the
+start's line of sight exceeds ``D_0 - r``. Dropping everything else (the lateral offset, the walls, the target's
+exact position) leaves a problem in the leader's speed ``v``, steering angle ``phi`` and heading relative to the line
+of sight ``psi`` alone, the same for every start: the largest displacement ``H[T](psi_0)`` along the line of sight
+after ``T`` steps from rest, by dynamic programming
+
+    H[T](v, phi, psi) = max over feasible (v', phi') of  v' cos(psi) dt + H[T-1](v', phi', psi + omega' dt),
+
+with the env's Euler step (:func:`hhypidrl.kinematics.ackermann_step`: the pose moves along the old heading with the
+new speed, then turns by ``omega' = v' tan(phi') / L_d``). A move is feasible when it is within the leader's own
+limits (``|v' - v| <= a_max dt``, ``|phi' - phi| <= steer rate dt``, the ranges) and keeps every slot's velocity
+change within ``max_change`` (:func:`hhypidrl.accel_feasibility.slot_velocity_change`), and, optionally, the hold
+bound and the slot speed limit of the library's design (:class:`hhypidrl.config.FeasibilityConfig`). A start then
+needs at least ``min{T : H[T](psi_0) > D_0 - r}`` steps in the relaxation.
+
+This is an *estimate*, not a certificate: the moves are a grid (``speed_steps`` x ``steer_steps`` per step's reach),
+which can only make the relaxation slower than its continuous optimum, and ``psi`` is interpolated linearly
+between ``heading_bins`` bins. Its use is the other direction: where even this estimate is below a step target, the
+relaxation cannot prove the target out of reach.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .accel_feasibility import _Violation
+from .config import LeaderConfig, WorldConfig
+
+
+@dataclass(frozen=True)
+class SlotLimit:
+    """What a move may ask of the slots: ``|u' - u| <= max_change`` [m/s per step] for every slot; with
+    ``hold_share`` also ``|u_hold(v', phi')| <= hold_share max_change`` (the library's hold bound); with
+    ``max_slot_speed`` every slot's speed after the move within it [m/s]."""
+
+    max_change: float
+    hold_share: float | None = None
+    max_slot_speed: float | None = None
+
+
+def physical_limit(follower_max_accel: float, follower_max_speed: float, dt: float) -> SlotLimit:
+    """Only what followers on their slots physically need: velocity changes within ``a_f dt``, speeds within
+    ``v_f,max`` (no margin, no hold bound)."""
+    return SlotLimit(follower_max_accel * dt, None, follower_max_speed)
+
+
+def design_limit(feasibility, dt: float) -> SlotLimit:
+    """The limit a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration limit applies: the margins
+    ``kappa_accel``, ``kappa`` and the hold share ``accel_hold_share``."""
+    return SlotLimit(feasibility.max_slot_accel * dt, feasibility.accel_hold_share, feasibility.max_slot_speed)
+
+
+def _moves(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: float, speed_steps: int,
+           steer_steps: int):
+    """The ``(v, phi)`` grid (spacing ``a_max dt / speed_steps``, ``steer rate dt / steer_steps``) and, per grid
+    point ``[S]``, its feasible moves ``[S, K]`` as grid indices, with a mask, the new speed and the turn
+    ``omega' dt``."""
+    dv, dp = robot.max_accel * dt / speed_steps, robot.max_steer_rate * dt / steer_steps
+    nv, half = math.floor(robot.max_speed / dv + 1e-9) + 1, math.floor(robot.max_steer / dp + 1e-9)
+    npf = 2 * half + 1
+    vg = torch.arange(nv, dtype=torch.float64) * dv
+    pg = (torch.arange(npf, dtype=torch.float64) - half) * dp
+    kv, kp = torch.arange(-speed_steps, speed_steps + 1), torch.arange(-steer_steps, steer_steps + 1)
+    iv = (torch.arange(nv)[:, None, None, None] + kv[None, None, :, None]).expand(nv, npf, kv.numel(), kp.numel())
+    ip = (torch.arange(npf)[None, :, None, None] + kp[None, None, None, :]).expand_as(iv)
+    inside = (iv >= 0) & (iv < nv) & (ip >= 0) & (ip < npf)
+    iv, ip = iv.clamp(0, nv - 1), ip.clamp(0, npf - 1)
+    S = nv * npf
+    v0, p0 = vg[:, None].expand(nv, npf).reshape(S), pg[None, :].expand(nv, npf).reshape(S)
+    v1, p1 = vg[iv].reshape(S, -1), pg[ip].reshape(S, -1)
+    hold = math.inf if limit.hold_share is None else limit.hold_share
+    violation = _Violation(v0, p0, offsets.to(torch.float64), limit.max_change, hold, limit.max_slot_speed, robot, dt)
+    ok = inside.reshape(S, -1) & (violation(v1, p1) <= 1e-12)
+    return (vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt,
+            int(half))
+
+
+def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: LeaderConfig | None = None,
+                           world: WorldConfig | None = None, max_steps: int = 160, speed_steps: int = 4,
+                           steer_steps: int = 4, heading_bins: int = 360, chunk: int = 512) -> dict:
+    """``H [max_steps + 1, heading_bins]``: the largest displacement [m] along the line of sight after ``T`` steps
+    from rest (``v = phi = 0``) for a start heading ``psi_0`` (``psi [heading_bins]``, ``[-pi, pi)``) relative to
+    it, for a formation ``offsets [N, 2]`` under ``limit`` (the module docstring's relaxation). Also returns the
+    grid's size and the share of its moves that are feasible."""
+    robot, world = robot or LeaderConfig(), world or WorldConfig()
+    dt = world.dt
+    vg, pg, succ, ok, v1, turn, half = _moves(offsets, limit, robot, dt, speed_steps, steer_steps)
+    psi = torch.arange(heading_bins, dtype=torch.float64) * (2 * math.pi / heading_bins) - math.pi
+    shift = turn / (2 * math.pi / heading_bins)
+    lo = torch.floor(shift)
+    frac, lo = (shift - lo).unsqueeze(-1), lo.long()
+    bins = torch.arange(heading_bins)
+    step = v1.unsqueeze(-1) * torch.cos(psi) * dt                              # [S, K, bins]: along the old heading
+    H = torch.zeros(succ.shape[0], heading_bins, dtype=torch.float64)
+    start = half                                                                # v = 0, phi = 0
+    out = [H[start].clone()]
+    for _ in range(max_steps):
+        new = torch.empty_like(H)
+        for a in range(0, H.shape[0], chunk):
+            b = min(a + chunk, H.shape[0])
+            nxt = H[succ[a:b]]                                                  # [s, K, bins]
+            i0 = (bins + lo[a:b].unsqueeze(-1)) % heading_bins
+            val = torch.gather(nxt, 2, i0) * (1 - frac[a:b]) + torch.gather(nxt, 2, (i0 + 1) % heading_bins) * frac[a:b]
+            val = torch.where(ok[a:b].unsqueeze(-1), step[a:b] + val, torch.full_like(val, -math.inf))
+            new[a:b] = val.amax(1)
+        H = new
+        out.append(H[start].clone())
+    return {"H": torch.stack(out), "psi": psi, "grid": [int(vg.numel()), int(pg.numel())],
+            "feasible_share": float(ok.float().mean())}
+
+
+def relaxed_steps(H: torch.Tensor, psi0: torch.Tensor, dist0: torch.Tensor, target_radius: float) -> torch.Tensor:
+    """Per start, the first ``T`` with ``H[T](psi_0) > D_0 - r`` (``psi_0`` rounded to the nearest bin of ``H``'s
+    ``[-pi, pi)`` grid), as float ``[B]``; ``inf`` where ``H`` ends first."""
+    bins = H.shape[1]
+    idx = torch.round((psi0.double() + math.pi) / (2 * math.pi / bins)).long() % bins
+    reach = H[:, idx] > (dist0.double() - target_radius).unsqueeze(0)           # [T + 1, B]
+    first = reach.float().argmax(0).double()
+    return torch.where(reach.any(0), first, torch.full_like(first, math.inf))
