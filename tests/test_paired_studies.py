@@ -46,6 +46,24 @@ def test_follower_accel_rows_match_evaluate_followers_and_a_residual_is_kept_to_
                                     "--out", str(tmp_path / "o")])
 
 
+
+def test_the_line_residual_for_a_f_2_is_picked_behind_the_leader_trained_for_2():
+    """``--follower-accel 2 --formation line``: the residual trained behind ``leader_line_a2.pt`` under that limit, on
+    the square-root law with the intent feed-forward, not the one trained for 3."""
+    from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
+    path = shipped_followers_path("line", "formation-aware", follower_accel=2.0)
+    assert path.name == "followers_line_fa_a2.pt"
+    cfg = load_follower_policy(path).env_config
+    assert cfg["follower"]["max_accel"] == 2.0 and cfg["feasibility"]["follower_max_accel"] == 2.0
+    assert cfg["control"]["feedback"] == "sqrt" and cfg["control"]["ff_source"] == "intent"
+    args = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--controller", "hm-drl",
+            "--episodes", "3", "--no-figures"]
+    picked = _recipe("evaluate_followers").main(args)
+    direct = _recipe("evaluate_followers").main(args + ["--followers", str(path)])
+    other = _recipe("evaluate_followers").main(args + ["--followers", str(ASSETS / "followers_line_fa_a3.pt")])
+    assert picked["avg_pos_err"] == direct["avg_pos_err"] != other["avg_pos_err"]
+    assert picked["accel_p95"] <= 2.0 + 1e-4
+
 def test_missing_checkpoint_is_one_clear_line(tmp_path):
     with pytest.raises(SystemExit, match="--followers: .*nope.pt does not exist"):
         _recipe("seed_study").main(["--followers", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o")])
