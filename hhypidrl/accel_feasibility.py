@@ -99,6 +99,15 @@ class _Violation:
         return out
 
 
+def move_violation(v, phi, v_next, phi_next, offsets, *, max_change: float, hold_share: float,
+                   max_slot_speed: float | None, robot: LeaderConfig, dt: float) -> torch.Tensor:
+    """How far the moves to ``(v_next, phi_next)`` (``[..., K]``) from ``(v, phi)`` (``[...]``) are from feasible
+    [m/s], ``<= 0`` where feasible: the step's slot velocity change within ``max_change``, the hold of the next state
+    within ``hold_share max_change`` (``math.inf`` turns that bound off) and, if given, slot speeds within
+    ``max_slot_speed``. The condition :func:`limit_leader_accel` limits the action to."""
+    return _Violation(v, phi, offsets, max_change, hold_share, max_slot_speed, robot, dt)(v_next, phi_next)
+
+
 def _line_search(anchor, goal, violation: _Violation) -> tuple[torch.Tensor, torch.Tensor]:
     """The point ``anchor + lam (goal - anchor)`` (pairs ``(v', phi')`` of ``[...]``) with the largest feasible
     ``lam`` found on a grid of ``LINE_POINTS`` and a second grid after the best point (resolution ``1 / 32^2``);

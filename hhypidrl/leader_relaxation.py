@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .accel_feasibility import _Violation
+from .accel_feasibility import move_violation
 from .config import LeaderConfig, WorldConfig
 
 
@@ -73,8 +73,9 @@ def _moves(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: flo
     v0, p0 = vg[:, None].expand(nv, npf).reshape(S), pg[None, :].expand(nv, npf).reshape(S)
     v1, p1 = vg[iv].reshape(S, -1), pg[ip].reshape(S, -1)
     hold = math.inf if limit.hold_share is None else limit.hold_share
-    violation = _Violation(v0, p0, offsets.to(torch.float64), limit.max_change, hold, limit.max_slot_speed, robot, dt)
-    ok = inside.reshape(S, -1) & (violation(v1, p1) <= 1e-12)
+    violation = move_violation(v0, p0, v1, p1, offsets.to(torch.float64), max_change=limit.max_change,
+                               hold_share=hold, max_slot_speed=limit.max_slot_speed, robot=robot, dt=dt)
+    ok = inside.reshape(S, -1) & (violation <= 1e-12)
     return (vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt,
             int(half))
 
