@@ -12,8 +12,9 @@ slots need: velocity changes within ``a_f dt``, speeds within ``v_f,max``) and `
 drives under: ``kappa_accel``, ``kappa`` and the hold share). The relaxation drops the lateral offset and the walls,
 so its continuous optimum is below every leader's steps; its estimate here is on a grid of moves, which can only make
 it slower, so where the estimate is below a step target, the relaxation cannot prove that target out of reach.
-Each relaxation costs minutes on a CPU at the default resolution (``--speed-steps 2 --steer-steps 2
---heading-bins 180``: seconds, and slower still).
+Each relaxation takes minutes on a CPU at the default resolution; ``--speed-steps 2 --steer-steps 2 --heading-bins
+180`` takes seconds, but its coarser moves cannot steer at speed and overstate the steps (docs/acceleration.md).
+The leader runs on ``--device``; the relaxation on the CPU, in float64.
 """
 from __future__ import annotations
 
@@ -50,6 +51,8 @@ def main(argv=None) -> dict:
                    help="steering moves per steer-rate dt (default 4)")
     p.add_argument("--heading-bins", type=cli.int_in(8, 1440), default=360, help="heading bins over 2 pi (default 360)")
     p.add_argument("--max-steps", type=cli.int_in(1, 300), default=160, help="horizon of the relaxation (default 160)")
+    p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu",
+                   help="where the leader's episodes run")
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
     args = p.parse_args(argv)
@@ -66,7 +69,9 @@ def main(argv=None) -> dict:
         p.error(f"--checkpoint {path}: trained for formation {limit.formation.name}, not {args.formation}")
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=limit)
     t0 = time.perf_counter()
-    _, rollout = evaluate_leader(load_leader_policy(path), episodes=args.episodes, seed=args.seed, config=config)
+    _, rollout = evaluate_leader(load_leader_policy(path, device=args.device), episodes=args.episodes,
+                                 seed=args.seed, config=config, device=args.device)
+    rollout = rollout.to("cpu")
     stats = leader_episode_stats(rollout, config)
     leader_wall = time.perf_counter() - t0
     d = rollout["target"][:, 0] - rollout["pose"][:, 0, :2]
@@ -99,7 +104,7 @@ def main(argv=None) -> dict:
                "steps_mean": float(r[fin].mean()), "beyond_horizon": int((~fin).sum()),
                "steps_mean_on_leader_success": float(r[ok & fin].mean()),
                "leader_minus_relaxed_on_success": [gap, gap_ci],
-               "leader_faster_share": float((steps[ok] < r[ok]).float().mean()),
+               "leader_faster_share": float((steps[ok & fin] < r[ok & fin]).float().mean()),
                "grid": out["grid"], "feasible_moves": out["feasible_share"], "wall_s": time.perf_counter() - t0}
         summary["relaxations"][name] = row
         print(f"  relaxation, {name} limit (max change {slot_limit.max_change:.3g} m/s per step): "
