@@ -38,7 +38,8 @@ from hhypidrl.stats import mean_ci
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--formation", required=True, help="the named formation whose slots limit the leader (triangle, line, ...)")
+    p.add_argument("--formation", required=True,
+                   help="the named formation whose slots limit the leader (triangle, line, ...)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, required=True, metavar="A_F",
                    help="the followers' acceleration limit [m/s^2]")
     p.add_argument("--checkpoint", type=cli.input_path, default=None,
@@ -113,7 +114,8 @@ def main(argv=None) -> dict:
               f"{100 * row['leader_faster_share']:.1f} %; {row['beyond_horizon']} beyond {args.max_steps} steps; "
               f"{row['wall_s']:.0f} s)")
         if row["beyond_horizon"]:
-            print(f"    {row['beyond_horizon']} starts need more than --max-steps {args.max_steps}: the means leave them out")
+            print(f"    {row['beyond_horizon']} starts need more than --max-steps {args.max_steps}: "
+                  "the means leave them out")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         write_json(summary, args.json)

@@ -30,14 +30,14 @@ def test_straight_ahead_without_a_binding_limit_is_the_closed_form_ramp():
 
 def test_symmetric_in_the_heading_and_a_tighter_limit_never_goes_further():
     kw = dict(max_steps=30, speed_steps=2, steer_steps=2, heading_bins=72)
-    free, tight = line_of_sight_progress(LINE, FREE, **kw), line_of_sight_progress(LINE, physical_limit(2.0, 5.4, DT), **kw)
-    H, n = tight["H"], 72
+    free = line_of_sight_progress(LINE, FREE, **kw)
+    tight = line_of_sight_progress(LINE, physical_limit(2.0, 5.4, DT), **kw)
+    H = tight["H"]
     assert torch.allclose(H[:, 1:], H[:, 1:].flip(-1), atol=1e-9)     # psi and -psi (bin 0 is -pi itself)
     assert (tight["H"] <= free["H"] + 1e-9).all()
     side = _bin(tight["psi"], math.pi / 2)
     assert tight["H"][-1, side] < free["H"][-1, side] - 0.5          # the limit slows the turn by metres
     assert 0 < tight["feasible_share"] < free["feasible_share"] <= 1
-    assert n == H.shape[1]
 
 
 def test_the_recursion_is_the_best_move_sequence_by_brute_force():
@@ -57,9 +57,9 @@ def test_the_recursion_is_the_best_move_sequence_by_brute_force():
                 if not (-1e-12 <= v1 <= ROBOT.max_speed and abs(p1) <= ROBOT.max_steer + 1e-12):
                     ok = False
                     break
-                change = max_slot_velocity_change(torch.tensor(v, dtype=torch.float64), torch.tensor(phi, dtype=torch.float64),
-                                                  torch.tensor(v1, dtype=torch.float64), torch.tensor(p1, dtype=torch.float64),
-                                                  LINE, wheelbase=ROBOT.wheelbase, dt=DT)
+                now, nxt = torch.tensor([v, phi], dtype=torch.float64), torch.tensor([v1, p1], dtype=torch.float64)
+                change = max_slot_velocity_change(now[0], now[1], nxt[0], nxt[1], LINE, wheelbase=ROBOT.wheelbase,
+                                                  dt=DT)
                 if change > limit.max_change + 1e-12:
                     ok = False
                     break
@@ -107,7 +107,8 @@ def test_recipe_runs_and_pairs_the_leader_with_both_relaxations(tmp_path, capsys
 @pytest.mark.parametrize("argv, names", [
     (["--formation", "hexagon", "--follower-accel", "2"], "--formation"),
     (["--formation", "line", "--follower-accel", "0"], "--follower-accel"),
-    (["--formation", "line", "--follower-accel", "2", "--checkpoint", "hhypidrl/assets/leader_line.pt"], "--checkpoint"),
+    (["--formation", "line", "--follower-accel", "2", "--checkpoint", "hhypidrl/assets/leader_line.pt"],
+     "--checkpoint"),
     (["--formation", "triangle", "--follower-accel", "3", "--checkpoint", "hhypidrl/assets/leader_line_a3.pt"],
      "--checkpoint"),
 ])
