@@ -25,7 +25,7 @@ import time
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import leader_checkpoint_path, load_leader_env_config, load_leader_policy, replan_for_accel
+from hhypidrl.agents.leader import leader_and_limit, leader_checkpoint_path, load_leader_env_config
 from hhypidrl.config import ConfigError, FormationConfig, LeaderEnvConfig
 from hhypidrl.formations import formation_offsets
 from hhypidrl.geometry import wrap_angle
@@ -65,13 +65,13 @@ def main(argv=None) -> dict:
     trained = load_leader_env_config(path)
     if not trained.feasibility.accel_enabled:
         p.error(f"--checkpoint {path}: trained without a follower acceleration limit, it cannot plan for one")
-    limit = replan_for_accel(trained.feasibility, args.follower_accel, args.checkpoint)
+    policy, limit, _ = leader_and_limit("formation-aware", args.checkpoint, args.formation, args.follower_accel,
+                                        args.device)
     if limit.formation.slots() != slots:
         p.error(f"--checkpoint {path}: trained for formation {limit.formation.name}, not {args.formation}")
     config = LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=limit)
     t0 = time.perf_counter()
-    _, rollout = evaluate_leader(load_leader_policy(path, device=args.device), episodes=args.episodes,
-                                 seed=args.seed, config=config, device=args.device)
+    _, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     rollout = rollout.to("cpu")
     stats = leader_episode_stats(rollout, config)
     leader_wall = time.perf_counter() - t0
