@@ -54,11 +54,25 @@ def design_limit(feasibility, dt: float) -> SlotLimit:
     return SlotLimit(feasibility.max_slot_accel * dt, feasibility.accel_hold_share, feasibility.max_slot_speed)
 
 
-def _moves(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: float, speed_steps: int,
-           steer_steps: int):
-    """The ``(v, phi)`` grid (spacing ``a_max dt / speed_steps``, ``steer rate dt / steer_steps``) and, per grid
-    point ``[S]``, its feasible moves ``[S, K]`` as grid indices, with a mask, the new speed and the turn
-    ``omega' dt``."""
+@dataclass(frozen=True)
+class MoveGrid:
+    """A ``(v, phi)`` grid (spacing ``a_max dt / speed_steps`` and ``steer rate dt / steer_steps``; state ``s = iv
+    * n_phi + ip`` at ``v = speeds[iv]``, ``phi = angles[ip]``) and, per state ``[S]``, its moves ``[S, K]``: the
+    successor state, whether the move is feasible, the new speed and the turn ``omega' dt``."""
+
+    speeds: torch.Tensor
+    angles: torch.Tensor
+    successor: torch.Tensor
+    feasible: torch.Tensor
+    new_speed: torch.Tensor
+    turn: torch.Tensor
+    rest: int
+
+
+def move_grid(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: float, speed_steps: int,
+              steer_steps: int) -> MoveGrid:
+    """The :class:`MoveGrid` of ``(2 speed_steps + 1) x (2 steer_steps + 1)`` moves per state, feasible within the
+    leader's ranges and ``limit`` (:func:`hhypidrl.accel_feasibility.move_violation`), in float64."""
     dv, dp = robot.max_accel * dt / speed_steps, robot.max_steer_rate * dt / steer_steps
     nv, half = math.floor(robot.max_speed / dv + 1e-9) + 1, math.floor(robot.max_steer / dp + 1e-9)
     npf = 2 * half + 1
@@ -76,8 +90,8 @@ def _moves(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: flo
     violation = move_violation(v0, p0, v1, p1, offsets.to(torch.float64), max_change=limit.max_change,
                                hold_share=hold, max_slot_speed=limit.max_slot_speed, robot=robot, dt=dt)
     ok = inside.reshape(S, -1) & (violation <= 1e-12)
-    return (vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt,
-            int(half))
+    return MoveGrid(vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt,
+                    int(half))
 
 
 def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: LeaderConfig | None = None,
@@ -89,15 +103,16 @@ def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: Le
     grid's size and the share of its moves that are feasible."""
     robot, world = robot or LeaderConfig(), world or WorldConfig()
     dt = world.dt
-    vg, pg, succ, ok, v1, turn, half = _moves(offsets, limit, robot, dt, speed_steps, steer_steps)
+    grid = move_grid(offsets, limit, robot, dt, speed_steps, steer_steps)
+    succ, ok = grid.successor, grid.feasible
     psi = torch.arange(heading_bins, dtype=torch.float64) * (2 * math.pi / heading_bins) - math.pi
-    shift = turn / (2 * math.pi / heading_bins)
+    shift = grid.turn / (2 * math.pi / heading_bins)
     lo = torch.floor(shift)
     frac, lo = (shift - lo).unsqueeze(-1), lo.long()
     bins = torch.arange(heading_bins)
-    step = v1.unsqueeze(-1) * torch.cos(psi) * dt                              # [S, K, bins]: along the old heading
+    step = grid.new_speed.unsqueeze(-1) * torch.cos(psi) * dt               # [S, K, bins]: along the old heading
     H = torch.zeros(succ.shape[0], heading_bins, dtype=torch.float64)
-    start = half                                                                # v = 0, phi = 0
+    start = grid.rest
     out = [H[start].clone()]
     for _ in range(max_steps):
         new = torch.empty_like(H)
@@ -110,7 +125,7 @@ def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: Le
             new[a:b] = val.amax(1)
         H = new
         out.append(H[start].clone())
-    return {"H": torch.stack(out), "psi": psi, "grid": [int(vg.numel()), int(pg.numel())],
+    return {"H": torch.stack(out), "psi": psi, "grid": [int(grid.speeds.numel()), int(grid.angles.numel())],
             "feasible_share": float(ok.float().mean())}
 
 

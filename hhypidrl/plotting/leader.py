@@ -171,3 +171,25 @@ def fig_relaxed_steps(psi0, learned, success, relaxed: dict, path, title: str = 
     a.legend(fontsize=8, markerscale=3)
     b.legend(fontsize=8, markerscale=3)
     return _save(fig, path)
+
+
+def fig_min_time_steps(bearing0, learned, learned_ok, min_time, min_time_ok, estimate, path, title: str = "") -> Path:
+    """Per test episode, steps against the start's bearing to the target ``|beta_0|`` [deg]: the learned leader's
+    and the min-time leader's (successful episodes), and the min-time table's estimate; right, the two leaders'
+    steps paired on the episodes both finish."""
+    deg = np.degrees(np.abs(np.angle(np.exp(1j * np.asarray(bearing0)))))
+    learned, min_time = np.asarray(learned), np.asarray(min_time)
+    lo, mo = np.asarray(learned_ok, dtype=bool), np.asarray(min_time_ok, dtype=bool)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    a.scatter(deg[lo], learned[lo], s=5, c="k", alpha=0.5, label="learned leader")
+    a.scatter(deg[mo], min_time[mo], s=5, c="tab:blue", alpha=0.5, label="min-time leader")
+    a.scatter(deg, np.asarray(estimate), s=5, c="tab:orange", alpha=0.4, label="table's estimate")
+    both = lo & mo
+    top = max(learned[both].max(), min_time[both].max()) if both.any() else 1.0
+    b.scatter(min_time[both], learned[both], s=5, c="k", alpha=0.5)
+    b.plot([0, top], [0, top], "k--", lw=1, label="equal")
+    a.set(xlabel="|bearing to the target at the start| [deg]", ylabel="steps to the target", title=title)
+    b.set(xlabel="min-time leader's steps", ylabel="learned leader's steps", title="paired, both successful")
+    a.legend(fontsize=8, markerscale=3)
+    b.legend(fontsize=8)
+    return _save(fig, path)

@@ -1,0 +1,149 @@
+"""The leader's minimum-time table and the scripted leader that drives by it (issue 19)."""
+import json
+import math
+
+import pytest
+import torch
+
+from hhypidrl.agents.min_time_leader import MinTimeLeader
+from hhypidrl.config import LeaderConfig, LeaderEnvConfig, WorldConfig
+from hhypidrl.leader_relaxation import SlotLimit, move_grid, physical_limit
+from hhypidrl.min_time import _interpolate, min_time_table, reachable_states, target_after_move
+
+LINE = torch.tensor([(-2.0, 0.0), (-4.0, 0.0), (-6.0, 0.0)], dtype=torch.float64)
+FREE = SlotLimit(max_change=1e3)                 # never binds
+ROBOT, WORLD = LeaderConfig(), WorldConfig()
+DT = WORLD.dt
+
+
+def _ramp_steps(dist: float, radius: float = ROBOT.target_radius) -> int:
+    """Steps from rest straight at the target, accelerating at a_max up to v_max (Euler: moves with the new speed),
+    until the distance is below the radius."""
+    x, v, n = 0.0, 0.0, 0
+    while dist - x >= radius:
+        v = min(v + ROBOT.max_accel * DT, ROBOT.max_speed)
+        x, n = x + v * DT, n + 1
+    return n
+
+
+def test_target_after_move_is_the_euler_step_seen_from_the_leader():
+    dist, bearing = torch.tensor([5.0, 5.0, 2.0]), torch.tensor([0.0, 0.0, math.pi / 2])
+    speed, turn = torch.tensor([1.0, 0.0, 2.0]), torch.tensor([0.0, 0.3, 0.1])
+    d1, b1 = target_after_move(dist, bearing, speed, turn, DT)
+    # straight ahead: 0.1 m closer; a turn on the spot: the bearing moves back by the turn; a target abeam: the
+    # leader passes 0.2 m under it, then turns 0.1 rad toward it
+    assert torch.allclose(d1, torch.tensor([4.9, 5.0, math.hypot(0.2, 2.0)]), atol=1e-6)
+    assert torch.allclose(b1, torch.tensor([0.0, -0.3, math.atan2(2.0, -0.2) - 0.1]), atol=1e-6)
+
+
+def test_reachable_states_are_closed_under_feasible_moves_and_shrink_with_the_limit():
+    free = move_grid(LINE, FREE, ROBOT, DT, 1, 1)
+    tight = move_grid(LINE, physical_limit(2.0, 5.4, DT), ROBOT, DT, 1, 1)
+    assert reachable_states(free).all()
+    seen = reachable_states(tight)
+    assert seen[tight.rest] and 1 < int(seen.sum()) < seen.numel()
+    assert seen[tight.successor[seen][tight.feasible[seen]]].all()
+
+
+def test_interpolation_is_exact_for_a_bilinear_value_and_zero_inside_the_radius():
+    nb, nd, radius, far = 36, 20, 0.5, 30.0
+    u = torch.linspace(math.sqrt(radius), math.sqrt(far), nd)
+    bearing = torch.arange(nb) * (2 * math.pi / nb) - math.pi
+    value = (3.0 + 2.0 * bearing[:, None] + 5.0 * u[None, :]).expand(2, nb, nd).contiguous()
+    value[1] *= 2
+    d, b = torch.tensor([[4.0, 11.3, 0.3]]), torch.tensor([[0.25, -1.1, 0.0]])
+    rows = torch.tensor([[1]])
+    out = _interpolate(value, rows, d, b, radius, far)
+    expect = 2 * (3.0 + 2.0 * b + 5.0 * d.sqrt())
+    assert torch.allclose(out[0, :2], expect[0, :2], atol=1e-4)
+    assert out[0, 2] == 0.0
+
+
+@pytest.fixture(scope="module")
+def free_table():
+    return min_time_table(LINE, FREE, speed_steps=1, steer_steps=1, bearing_bins=36, dist_bins=48, max_dist=12.0)
+
+
+def test_straight_ahead_without_a_binding_limit_takes_the_closed_form_ramp(free_table):
+    rest = free_table.row_of[free_table.grid.rest]
+    for dist in (3.0, 6.0, 10.0):
+        steps = float(free_table.lookup(rest, torch.tensor(dist), torch.tensor(0.0)))
+        assert abs(steps - _ramp_steps(dist)) <= 1.0, dist
+    assert free_table.residual <= 1e-3
+
+
+def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(free_table):
+    from hhypidrl.envs.leader import AckermannNavEnv
+    env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(2,), seed=0)
+    td = env.reset()
+    pose = torch.tensor([[3.0, 5.0, 0.0], [3.0, 5.0, math.pi / 2]])
+    target = torch.tensor([[9.0, 5.0], [3.0, 11.0]])                 # 6 m straight ahead of both
+    td.set("pose", pose)
+    td.set("target", target)
+    leader = MinTimeLeader(free_table)
+    steps = torch.zeros(2, dtype=torch.long)
+    for n in range(1, 60):
+        td = env.step(leader(td))["next"]
+        steps = torch.where((steps == 0) & td["reached"][:, 0], torch.full_like(steps, n), steps)
+        if (steps > 0).all():
+            break
+    assert (steps > 0).all()
+    assert (steps - _ramp_steps(6.0)).abs().max() <= 1
+
+
+def test_a_saved_table_is_reused_only_for_its_own_problem(free_table, tmp_path):
+    from hhypidrl.min_time import load_table, save_table, table_meta
+    res = dict(speed_steps=1, steer_steps=1, bearing_bins=36, dist_bins=48, max_dist=12.0)
+    meta = table_meta(LINE, FREE, ROBOT, WORLD, **res)
+    path = tmp_path / "t.pt"
+    save_table(free_table, path, meta)
+    back = load_table(path, meta, free_table.grid)
+    assert torch.equal(back.value, free_table.value) and torch.equal(back.row_of, free_table.row_of)
+    with pytest.raises(ValueError, match="dist_bins differ"):
+        load_table(path, {**meta, "dist_bins": 64}, free_table.grid)
+    torch.save({"value": -free_table.value, "iterations": 1, "residual": 0.0, "meta": meta}, path)
+    with pytest.raises(ValueError, match="non-negative float32"):
+        load_table(path, meta, free_table.grid)
+    path.write_text("not a table")
+    with pytest.raises(ValueError, match="not a saved min-time table"):
+        load_table(path, meta, free_table.grid)
+
+
+SMALL = ["--formation", "line", "--follower-accel", "2", "--episodes", "4", "--speed-steps", "1", "--steer-steps", "1",
+         "--bearing-bins", "8", "--dist-bins", "8", "--max-iters", "5", "--no-progress", "--device", "cpu"]
+
+
+def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
+    from _recipes import load_recipe
+    mod = load_recipe("min_time_leader")
+    table = tmp_path / "t.pt"
+    out = mod.main(SMALL + ["--json", str(tmp_path / "s.json"), "--table", str(table), "--figure",
+                            str(tmp_path / "s.png")])
+    saved = json.loads((tmp_path / "s.json").read_text())
+    assert saved["checkpoint"].endswith("leader_line_a2.pt") and saved["episodes"] == 4
+    assert saved["table"]["iterations"] == 5 and table.exists() and (tmp_path / "s.png").stat().st_size > 0
+    assert saved["learned_leader"]["episodes"] == saved["min_time_leader"]["episodes"] == 4
+    again = mod.main(SMALL + ["--table", str(table)])
+    assert "table: " + str(table) in capsys.readouterr().out
+    assert again["min_time_leader"] == {**out["min_time_leader"], "wall_s": again["min_time_leader"]["wall_s"]}
+
+
+@pytest.mark.parametrize("extra, names", [
+    (["--bearing-bins", "4"], "--bearing-bins"),
+    (["--formation", "hexagon"], "--formation"),
+    (["--table", "t.txt"], "--table"),
+    (["--checkpoint", "hhypidrl/assets/leader_line.pt"], "--checkpoint"),
+])
+def test_recipe_bad_input_is_one_line(extra, names, capsys):
+    from _recipes import load_recipe, one_error_line
+    assert names in one_error_line(load_recipe("min_time_leader"), SMALL + extra, capsys)
+
+
+def test_recipe_refuses_a_table_solved_for_another_problem(tmp_path, capsys):
+    from _recipes import load_recipe, one_error_line
+    mod = load_recipe("min_time_leader")
+    table = tmp_path / "t.pt"
+    mod.main(SMALL + ["--table", str(table)])
+    capsys.readouterr()
+    line = one_error_line(mod, SMALL + ["--table", str(table), "--dist-bins", "9"], capsys)
+    assert "--table" in line and "dist_bins" in line
