@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from .config import LeaderConfig, WorldConfig
+from .formations import formation_offsets
 from .leader_relaxation import MoveGrid, SlotLimit, design_limit, move_grid
 
 
@@ -161,18 +162,32 @@ def save_table(table: MinTimeTable, path, meta: dict) -> None:
                 "meta": meta}, path)
 
 
-def load_table(path, meta: dict, grid: MoveGrid) -> MinTimeTable:
-    """The table saved at ``path`` if it was solved for ``meta`` on ``grid``; ``ValueError`` naming what differs
-    otherwise. Read with ``weights_only=True`` (tensors and plain values, no pickled objects) and checked before use."""
+RESOLUTION = ("speed_steps", "steer_steps", "bearing_bins", "dist_bins", "max_dist")
+
+
+def _read(path) -> dict:
+    """A saved table's dict, read with ``weights_only=True`` (tensors and plain values, no pickled objects)."""
     try:
         saved = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
         raise ValueError(f"{path}: not a saved min-time table ({type(e).__name__})") from None
-    if not isinstance(saved, dict) or not {"value", "iterations", "residual", "meta"} <= saved.keys():
+    if not isinstance(saved, dict) or not {"value", "iterations", "residual", "meta"} <= saved.keys() or \
+            not isinstance(saved["meta"], dict) or not set(RESOLUTION) <= saved["meta"].keys():
         raise ValueError(f"{path}: not a saved min-time table (keys value, iterations, residual, meta)")
+    return saved
+
+
+def load_table(path, meta: dict, grid: MoveGrid | None = None) -> MinTimeTable:
+    """The table saved at ``path`` if it was solved for ``meta`` (:func:`table_meta`; ``grid``: its move grid, if
+    built already); ``ValueError`` naming what differs otherwise. Checked before use."""
+    saved = _read(path)
     if saved["meta"] != meta:
         diff = sorted(k for k in set(meta) | set(saved["meta"]) if saved["meta"].get(k) != meta.get(k))
         raise ValueError(f"{path}: solved for another problem ({', '.join(diff)} differ); give another file")
+    if grid is None:
+        grid = move_grid(torch.tensor(meta["offsets"], dtype=torch.float64),
+                         SlotLimit(meta["max_change"], meta["hold_share"], meta["max_slot_speed"]),
+                         LeaderConfig(**meta["robot"]), meta["dt"], meta["speed_steps"], meta["steer_steps"])
     keep = reachable_states(grid)
     value = saved["value"]
     shape = (int(keep.sum()), meta["bearing_bins"], meta["dist_bins"])
@@ -184,3 +199,12 @@ def load_table(path, meta: dict, grid: MoveGrid) -> MinTimeTable:
     row_of[states] = torch.arange(states.numel())
     return MinTimeTable(value, states, row_of, grid, float(meta["robot"]["target_radius"]), float(meta["max_dist"]),
                         float(meta["dt"]), int(saved["iterations"]), float(saved["residual"]))
+
+
+def load_table_for(path, feasibility, robot: LeaderConfig, world: WorldConfig) -> MinTimeTable:
+    """The table at ``path`` (at whatever resolution it was solved) if it was solved for the limit of a
+    :class:`~hhypidrl.config.FeasibilityConfig` (:func:`table_limit`) for its formation, ``robot`` and ``world``."""
+    resolution = {k: _read(path)["meta"][k] for k in RESOLUTION}
+    offsets = formation_offsets(feasibility.formation).double()
+    limit = table_limit(feasibility, world.dt)
+    return load_table(path, table_meta(offsets, limit, robot, world, **resolution))

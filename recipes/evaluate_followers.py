@@ -27,10 +27,12 @@ from hhypidrl.agents.followers import gains_tag, link_tag
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import (LEADER_KINDS, formation_aware_leader_for, formation_label, leader_and_limit,
                                    make_leader_policy)
+from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import (DISTURBANCE_PRESETS, ESCAPE_TRIGGERS, ConfigError, ControlConfig, EdgeEscapeConfig,
                              FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
+from hhypidrl.min_time import load_table_for
 from hhypidrl.runs import write_json
 
 
@@ -126,6 +128,10 @@ def main(argv=None) -> dict:
                    help="the leader drives with the scripted edge escape on top and the limit's axis fallback "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit); its trigger: zone "
                         "(the default) or predict (where the policy's own rollout leaves the world)")
+    p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
+                   help="the leader drives by this min-time table (hhypidrl.agents.min_time_leader; solved and kept by "
+                        "recipes/min_time_leader.py --table) instead of its policy, under the same limit: "
+                        "--leader formation-aware --follower-accel A")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
@@ -189,6 +195,17 @@ def main(argv=None) -> dict:
                                 disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")
+    if args.leader_table is not None:
+        if args.leader_escape:
+            p.error("--leader-table replaces the leader's policy that --leader-escape would wrap: give one of them")
+        if not (config.feasibility.accel_enabled and config.feasibility.observe):
+            p.error("--leader-table drives under a follower acceleration limit: --leader formation-aware "
+                    "--follower-accel A")
+        try:
+            table = load_table_for(args.leader_table, config.feasibility, config.leader, config.world)
+        except ValueError as e:
+            p.error(f"--leader-table {e}")
+        leader = MinTimeLeader(table, robot=config.leader, world=config.world)
     if args.leader_escape:
         try:
             leader, feasibility = with_edge_escape(leader, config.world, config.leader, config.feasibility,
@@ -209,7 +226,8 @@ def main(argv=None) -> dict:
                                  args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=label,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
-                   follower_accel=args.follower_accel, leader_escape=args.leader_escape)
+                   follower_accel=args.follower_accel, leader_escape=args.leader_escape,
+                   leader_table=None if args.leader_table is None else str(args.leader_table))
     limit = f" / a_f = {args.follower_accel:g} m/s^2, {control.feedback} feedback" if args.follower_accel else ""
     print(f"{args.controller} / {label} / leader={args.leader} / {args.disturbance}{limit}: "
           f"{summary['episodes']} episodes, seed {args.seed}")

@@ -48,8 +48,10 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
+from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
+from hhypidrl.min_time import load_table_for
 from hhypidrl.oracle import plan_residual
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
 from hhypidrl.runs import write_json
@@ -96,7 +98,8 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
 def test_leader(formation: str, args):
     """The leader of the test episodes and the limit it drives under: ``--leader`` (with ``--accel-leader`` the one
     shipped for ``--follower-accel``), or ``--leader-checkpoint`` planning for ``--follower-accel``; with
-    ``--leader-escape`` the scripted edge escape and the axis fallback on top."""
+    ``--leader-escape`` the scripted edge escape and the axis fallback on top; with ``--leader-table`` the min-time
+    leader of that table instead of the policy."""
     accel = args.follower_accel if args.accel_leader or args.leader_checkpoint is not None else None
     leader, feasibility, note = leader_and_limit(args.leader, args.leader_checkpoint, formation, accel)
     if note:
@@ -104,6 +107,13 @@ def test_leader(formation: str, args):
     if args.leader_escape:
         cfg = floor_config(formation, feasibility)
         leader, feasibility = with_edge_escape(leader, cfg.world, cfg.leader, feasibility)
+    if args.leader_table is not None:
+        cfg = floor_config(formation, feasibility)
+        try:
+            leader = MinTimeLeader(load_table_for(args.leader_table, feasibility, cfg.leader, cfg.world),
+                                   robot=cfg.leader, world=cfg.world)
+        except ValueError as e:
+            raise SystemExit(f"error: --leader-table {e}")
     return leader, feasibility
 
 
@@ -119,6 +129,7 @@ def bound(formation: str, args) -> dict:
     row = {"formation": formation, "leader": args.leader, "feasibility": args.feasibility.to_dict(),
            "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
            "leader_escape": args.leader_escape,
+           "leader_table": None if args.leader_table is None else str(args.leader_table),
            "ff_source": args.ff_source, "episodes": args.episodes, "seed": args.seed, "iters": args.iters,
            "solve_wall_s": wall, "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
@@ -229,6 +240,10 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--leader-escape", action="store_true",
                    help="the leader drives with the scripted edge escape and the limit's axis fallback on top "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit)")
+    p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
+                   help="the leader drives by this min-time table (hhypidrl.agents.min_time_leader; solved by "
+                        "recipes/min_time_leader.py --table for one formation) instead of its policy, under the same "
+                        "limit")
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, default=None)
     args = p.parse_args(argv)
@@ -239,6 +254,10 @@ def main(argv=None) -> list[dict]:
     if args.leader_checkpoint is not None and (args.accel_leader or args.leader not in ("shipped", "formation-aware")):
         raise SystemExit("error: --leader-checkpoint replaces the shipped file of a learned --leader (shipped or "
                          "formation-aware); it does not go with --accel-leader")
+    if args.leader_table is not None and (args.leader_escape or len(args.formations) != 1
+                                          or args.follower_accel is None):
+        raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
+                         "acceleration limit: give one --formations and --follower-accel, without --leader-escape")
     args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]

@@ -4,11 +4,13 @@ import math
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import LeaderConfig, LeaderEnvConfig, WorldConfig
 from hhypidrl.leader_relaxation import SlotLimit, move_grid, physical_limit
 from hhypidrl.min_time import _interpolate, min_time_table, reachable_states, target_after_move
+from hhypidrl.observations import leader_raw_observation, normalize_leader_observation
 
 LINE = torch.tensor([(-2.0, 0.0), (-4.0, 0.0), (-6.0, 0.0)], dtype=torch.float64)
 FREE = SlotLimit(max_change=1e3)                 # never binds
@@ -83,12 +85,21 @@ def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(free_tabl
     leader = MinTimeLeader(free_table)
     steps = torch.zeros(2, dtype=torch.long)
     for n in range(1, 60):
-        td = env.step(leader(td))["next"]
+        raw = leader_raw_observation(td["pose"][:, 0], td["pose"][:, 1], td["pose"][:, 2], td["speed"][:, 0],
+                                     td["target"])
+        obs = torch.cat((normalize_leader_observation(raw, WORLD, ROBOT), td["steer"] / ROBOT.max_steer), -1)
+        td.set("action", leader(TensorDict({"observation": obs}, [2]))["action"])
+        td = env.step(td)["next"]
         steps = torch.where((steps == 0) & td["reached"][:, 0], torch.full_like(steps, n), steps)
         if (steps > 0).all():
             break
     assert (steps > 0).all()
     assert (steps - _ramp_steps(6.0)).abs().max() <= 1
+
+
+def test_the_leader_needs_the_steering_angle_in_its_observation(free_table):
+    with pytest.raises(ValueError, match="index 8"):
+        MinTimeLeader(free_table)(TensorDict({"observation": torch.zeros(2, 8)}, [2]))
 
 
 def test_a_saved_table_is_reused_only_for_its_own_problem(free_table, tmp_path):
@@ -147,3 +158,39 @@ def test_recipe_refuses_a_table_solved_for_another_problem(tmp_path, capsys):
     capsys.readouterr()
     line = one_error_line(mod, SMALL + ["--table", str(table), "--dist-bins", "9"], capsys)
     assert "--table" in line and "dist_bins" in line
+
+
+@pytest.fixture(scope="module")
+def small_line_table(tmp_path_factory):
+    from _recipes import load_recipe
+    path = tmp_path_factory.mktemp("table") / "line.pt"
+    load_recipe("min_time_leader").main(SMALL + ["--table", str(path)])
+    return path
+
+
+def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table, tmp_path):
+    from _recipes import load_recipe
+    base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--episodes", "2",
+            "--leader-table", str(small_line_table)]
+    out = load_recipe("evaluate_followers").main(base + ["--controller", "ff+pd", "--no-figures"])
+    assert out["leader_table"] == str(small_line_table) and out["episodes"] == 2
+    rows = load_recipe("tracking_bound").main(["--leader", "formation-aware", "--formations", "line",
+                                               "--follower-accel", "2", "--accel-leader", "--episodes", "2",
+                                               "--leader-table", str(small_line_table), "--plan-iters", "0",
+                                               "--authority", "1", "--iters", "50"])
+    assert rows[0]["leader_table"] == str(small_line_table)
+
+
+@pytest.mark.parametrize("recipe, extra, names", [
+    ("evaluate_followers", ["--formation", "line", "--controller", "ff+pd", "--leader-escape"], "--leader-escape"),
+    ("evaluate_followers", ["--formation", "triangle", "--controller", "ff+pd", "--leader-checkpoint",
+                            "hhypidrl/assets/leader_triangle_a3.pt"], "--leader-table"),
+    ("tracking_bound", ["--formations", "line", "triangle"], "--leader-table"),
+])
+def test_the_table_options_refuse_what_they_cannot_drive(recipe, extra, names, small_line_table, capsys):
+    from _recipes import load_recipe, one_error_line
+    argv = ["--leader", "formation-aware", "--follower-accel", "2", "--episodes", "2", "--leader-table",
+            str(small_line_table)] + extra
+    if recipe == "tracking_bound":
+        argv += ["--accel-leader"]
+    assert names in one_error_line(load_recipe(recipe), argv, capsys)

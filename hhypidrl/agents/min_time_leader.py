@@ -5,7 +5,9 @@ Every step it tries each move of the table's grid that is feasible under the tab
 (:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the table: the
 greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what the best
 leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on the table.
-The walls are not in the table: near them it can drive out of the world.
+The walls are not in the table: near them it can drive out of the world. Like the edge escape it reads only the
+normalised observation (with ``feasibility.observe``, whose first extra value is the steering angle), so it drives
+wherever a learned leader does: the leader env, the formation env, the Gym wrapper.
 """
 from __future__ import annotations
 
@@ -17,44 +19,48 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..config import LeaderConfig, WorldConfig
 from ..min_time import MinTimeTable, target_after_move
+from ..observations import leader_obs_scale
 
 
 class MinTimeLeader(TensorDictModuleBase):
-    """Greedy in ``table``'s steps left. Reads the leader env's ``"speed" [B, 1]``, ``"steer" [B, 1]``, ``"pose"
-    [B, 3]`` and ``"target" [B, 2]`` and writes ``"action" [B, 2]``. Where the snapped state is not in the table or
-    has no feasible move (only off the grid, after the env's limit changed a move), it holds speed and steering."""
+    """Greedy in ``table``'s steps left. Reads the normalised leader observation ``[B, >= 9]`` (the paper's 8 values,
+    then ``phi / phi_max``) and writes ``"action" [B, 2]``. Where the snapped state is not in the table or has no
+    feasible move (only off the grid, after the env's limit changed a move), it holds speed and steering."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
-                 out_key="action"):
+                 in_key="observation", out_key="action"):
         super().__init__()
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
         self.dv, self.dp = float(g.speeds[1] - g.speeds[0]), float(g.angles[1] - g.angles[0])
         self.n_v, self.n_phi, self.half = g.speeds.numel(), g.angles.numel(), int(g.rest)
-        self.in_keys, self.out_keys = ["speed", "steer", "pose", "target"], [out_key]
+        self.in_keys, self.out_keys = [in_key], [out_key]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         t, g, robot = self.table, self.table.grid, self.robot
-        v, phi = tensordict.get("speed")[..., 0], tensordict.get("steer")[..., 0]
-        pose, target = tensordict.get("pose"), tensordict.get("target")
-        dev = v.device
-        iv = torch.round(v / self.dv).long().clamp(0, self.n_v - 1).cpu()
-        ip = (torch.round(phi / self.dp).long() + self.half).clamp(0, self.n_phi - 1).cpu()
+        obs = tensordict.get(self.in_keys[0])
+        if obs.shape[-1] < 9:
+            raise ValueError(f"MinTimeLeader reads the steering angle at observation index 8 (a leader env with "
+                             f"feasibility.observe); got {obs.shape[-1]} values")
+        dev = obs.device
+        raw = (obs[..., :8] * leader_obs_scale(self.world, robot).to(obs)).cpu()
+        v, phi = raw[..., 3], obs[..., 8].cpu() * robot.max_steer
+        iv = torch.round(v / self.dv).long().clamp(0, self.n_v - 1)
+        ip = (torch.round(phi / self.dp).long() + self.half).clamp(0, self.n_phi - 1)
         s = iv * self.n_phi + ip
         ok = g.feasible[s] & (t.row_of[s] >= 0).unsqueeze(-1)                     # [B, K]
         nxt = g.successor[s]
         v1, p1 = g.speeds[nxt // self.n_phi].float(), g.angles[nxt % self.n_phi].float()
         turn = v1 * torch.tan(p1) / robot.wheelbase * self.world.dt
-        d = (target - pose[..., :2]).cpu()
-        dist, bearing = torch.hypot(d[..., 0], d[..., 1]), torch.atan2(d[..., 1], d[..., 0]) - pose[..., 2].cpu()
+        dist, bearing = raw[..., 6], raw[..., 7]                                 # psi = atan2(dy, dx) - theta
         d1, b1 = target_after_move(dist.unsqueeze(-1), bearing.unsqueeze(-1), v1, turn, self.world.dt)
         rows = t.row_of[nxt].clamp_min(0)                                        # [B, K]
         steps = t.lookup(rows, d1, b1)
         steps = torch.where(ok, steps, torch.full_like(steps, math.inf))
         best = steps.argmin(-1, keepdim=True)
-        accel = ((v1.gather(-1, best)[..., 0] - v.cpu()) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
+        accel = ((v1.gather(-1, best)[..., 0] - v) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
         steer = (p1.gather(-1, best)[..., 0] / robot.max_steer).clamp(-1.0, 1.0)
-        hold = torch.stack((torch.zeros_like(accel), (phi.cpu() / robot.max_steer).clamp(-1.0, 1.0)), -1)
+        hold = torch.stack((torch.zeros_like(accel), (phi / robot.max_steer).clamp(-1.0, 1.0)), -1)
         action = torch.where(ok.any(-1, keepdim=True), torch.stack((accel, steer), -1), hold)
         tensordict.set(self.out_keys[0], action.to(dev))
         return tensordict
