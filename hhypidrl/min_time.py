@@ -29,6 +29,9 @@ from .formations import formation_offsets
 from .leader_relaxation import MoveGrid, SlotLimit, design_limit, move_grid
 
 
+TRAPPED = 1e4         # V of a state with no feasible move at all (only without the hold bound): finite, so never picked
+
+
 @dataclass(frozen=True)
 class MinTimeTable:
     """``value [R, bearing_bins, dist_bins]`` (float32, steps) for the ``R`` grid states reachable from rest
@@ -128,7 +131,7 @@ def min_time_table(offsets: torch.Tensor, limit: SlotLimit, *, robot: LeaderConf
         for a in range(0, src.numel(), edge_chunk):
             e = slice(a, a + edge_chunk)
             best.scatter_reduce_(0, src[e, None].expand(-1, P), W[dst[e]], "amin")
-        new = (1.0 + best).view(R, bearing_bins, dist_bins)
+        new = (1.0 + best).clamp(max=TRAPPED).view(R, bearing_bins, dist_bins)
         change = float((new - V).abs().max())
         V, it = new, it + 1
         if progress is not None:

@@ -194,3 +194,4 @@ def test_the_table_options_refuse_what_they_cannot_drive(recipe, extra, names, s
     if recipe == "tracking_bound":
         argv += ["--accel-leader"]
     assert names in one_error_line(load_recipe(recipe), argv, capsys)
+
