@@ -25,8 +25,9 @@ import time
 import torch
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import leader_and_limit, leader_checkpoint_path, load_leader_env_config
-from hhypidrl.config import ConfigError, FormationConfig, LeaderEnvConfig
+from hhypidrl.agents.leader import accel_leader_env
+from hhypidrl.checkpoints import CheckpointError
+from hhypidrl.config import ConfigError, FormationConfig
 from hhypidrl.formations import formation_offsets
 from hhypidrl.geometry import wrap_angle
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
@@ -58,18 +59,14 @@ def main(argv=None) -> dict:
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
     args = p.parse_args(argv)
     try:
-        slots = FormationConfig(name=args.formation).slots()
+        FormationConfig(name=args.formation)
     except ConfigError as e:
         p.error(f"--formation {args.formation}: {str(e).splitlines()[0]}")
-    path = leader_checkpoint_path("formation-aware", args.checkpoint, args.formation, args.follower_accel)
-    trained = load_leader_env_config(path)
-    if not trained.feasibility.accel_enabled:
-        p.error(f"--checkpoint {path}: trained without a follower acceleration limit, it cannot plan for one")
-    policy, limit, _ = leader_and_limit("formation-aware", args.checkpoint, args.formation, args.follower_accel,
-                                        args.device)
-    if limit.formation.slots() != slots:
-        p.error(f"--checkpoint {path}: trained for formation {limit.formation.name}, not {args.formation}")
-    config = LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=limit)
+    try:
+        policy, config, path = accel_leader_env(args.formation, args.follower_accel, args.checkpoint, args.device)
+    except CheckpointError as e:
+        p.error(f"--checkpoint {e}" if args.checkpoint else str(e))
+    limit = config.feasibility
     t0 = time.perf_counter()
     _, rollout = evaluate_leader(policy, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     rollout = rollout.to("cpu")

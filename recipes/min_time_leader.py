@@ -23,11 +23,12 @@ import torch
 from tqdm.auto import tqdm
 
 from hhypidrl import cli
-from hhypidrl.agents.leader import leader_and_limit, leader_checkpoint_path, load_leader_env_config
+from hhypidrl.agents.leader import accel_leader_env
 from hhypidrl.agents.min_time_leader import MinTimeLeader
-from hhypidrl.config import ConfigError, FormationConfig, LeaderEnvConfig
+from hhypidrl.checkpoints import CheckpointError
+from hhypidrl.config import ConfigError, FormationConfig
 from hhypidrl.formations import formation_offsets
-from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats, summarize_leader
+from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.leader_relaxation import move_grid
 from hhypidrl.min_time import load_table, min_time_table, save_table, table_limit, table_meta
 from hhypidrl.plotting.leader import fig_min_time_steps
@@ -74,18 +75,14 @@ def main(argv=None) -> dict:
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
     args = p.parse_args(argv)
     try:
-        slots = FormationConfig(name=args.formation).slots()
+        FormationConfig(name=args.formation)
     except ConfigError as e:
         p.error(f"--formation {args.formation}: {str(e).splitlines()[0]}")
-    path = leader_checkpoint_path("formation-aware", args.checkpoint, args.formation, args.follower_accel)
-    trained = load_leader_env_config(path)
-    if not trained.feasibility.accel_enabled:
-        p.error(f"--checkpoint {path}: trained without a follower acceleration limit, it cannot plan for one")
-    learned, limit, _ = leader_and_limit("formation-aware", args.checkpoint, args.formation, args.follower_accel,
-                                         args.device)
-    if limit.formation.slots() != slots:
-        p.error(f"--checkpoint {path}: trained for formation {limit.formation.name}, not {args.formation}")
-    config = LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=limit)
+    try:
+        learned, config, path = accel_leader_env(args.formation, args.follower_accel, args.checkpoint, args.device)
+    except CheckpointError as e:
+        p.error(f"--checkpoint {e}" if args.checkpoint else str(e))
+    limit = config.feasibility
     offsets, slot_limit = formation_offsets(limit.formation).double(), table_limit(limit, config.world.dt)
     resolution = {"speed_steps": args.speed_steps, "steer_steps": args.steer_steps,
                   "bearing_bins": args.bearing_bins, "dist_bins": args.dist_bins, "max_dist": 30.0}

@@ -205,6 +205,23 @@ def leader_and_limit(kind: str, checkpoint: str | Path | None = None, formation:
     return policy, limit, note
 
 
+def accel_leader_env(formation: str, follower_accel: float, checkpoint: str | Path | None = None, device=None
+                     ) -> tuple[nn.Module, LeaderEnvConfig, Path]:
+    """The learned leader that drives ``formation`` under the followers' acceleration limit ``follower_accel`` (the
+    one shipped for both, or ``checkpoint``'s planning for it, :func:`leader_and_limit`) with the leader env config it
+    drives in and its file: ``(policy, config, path)``. A :class:`CheckpointError` where the file was trained without
+    an acceleration limit (it cannot plan for one) or for another formation."""
+    slots = FormationConfig(name=formation).slots()
+    path = leader_checkpoint_path("formation-aware", checkpoint, formation, follower_accel)
+    trained = load_leader_env_config(path)
+    if not trained.feasibility.accel_enabled:
+        raise CheckpointError(f"{path}: trained without a follower acceleration limit, it cannot plan for one")
+    policy, limit, _ = leader_and_limit("formation-aware", checkpoint, formation, follower_accel, device)
+    if limit.formation.slots() != slots:
+        raise CheckpointError(f"{path}: trained for formation {limit.formation.name}, not {formation}")
+    return policy, LeaderEnvConfig(world=trained.world, robot=trained.robot, feasibility=limit), path
+
+
 def make_leader_policy(kind: str = "shipped", checkpoint: str | Path | None = None, device=None,
                        formation: str | None = None, follower_accel: float | None = None):
     """A leader by name: ``shipped`` (the paper leader; ``checkpoint`` overrides the file), ``formation-aware``
