@@ -3,7 +3,7 @@
     python recipes/min_time_leader.py --formation line --follower-accel 2 --episodes 1000 --seed 0 \
         --table runs/min_time/line_a2.pt --json out.json --figure out.png
     python recipes/min_time_leader.py --formation triangle --follower-accel 2 \
-        --checkpoint hhypidrl/assets/leader_triangle_a3.pt        # no leader is shipped for it: one planning for 2
+        --checkpoint hhypidrl/assets/leader_triangle_a3.pt        # the a_f = 3 leader, planning for 2
 
 Solves the minimum-time table of :mod:`hhypidrl.min_time` (the whole problem but the walls, by value iteration on a
 grid; tens of minutes on a CPU at the default resolution, kept in ``--table`` and reused when it was solved for the
