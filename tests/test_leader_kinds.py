@@ -163,7 +163,7 @@ def test_baselines_and_tracking_bound_apply_the_formation_leaders_limit(assets, 
 
 
 @pytest.mark.parametrize("formation, accel", [("triangle", None), ("line", None), ("triangle", 3.0), ("line", 3.0),
-                                             ("line", 2.0)])
+                                             ("triangle", 2.0), ("line", 2.0)])
 def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation, accel):
     """``--formation F [--follower-accel A]`` picks ``leader_F[_aA].pt``, whose env config carries F's slots, A and
     the observed limit (11 inputs, 15 with an acceleration limit)."""
@@ -177,9 +177,9 @@ def test_shipped_formation_aware_leaders_carry_their_formations_limit(formation,
 
 
 def test_a_follower_acceleration_with_no_shipped_leader_lists_those_shipped():
-    with pytest.raises(CheckpointError, match=r"triangle' and a follower acceleration of 2 m/s\^2 \(shipped for: "
-                                              r".*line_a2.*\)"):
-        leader_mod.formation_aware_leader_path("triangle", 2.0)
+    with pytest.raises(CheckpointError, match=r"triangle' and a follower acceleration of 5 m/s\^2 \(shipped for: "
+                                              r".*line_a2.*triangle_a2.*\)"):
+        leader_mod.formation_aware_leader_path("triangle", 5.0)
 
 
 @pytest.mark.parametrize("formation", ["triangle", "line"])
