@@ -32,7 +32,6 @@ from hhypidrl.config import (DISTURBANCE_PRESETS, ESCAPE_TRIGGERS, ConfigError, 
                              FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
-from hhypidrl.min_time import load_table_for
 from hhypidrl.runs import write_json
 
 
@@ -202,10 +201,9 @@ def main(argv=None) -> dict:
             p.error("--leader-table drives under a follower acceleration limit: --leader formation-aware "
                     "--follower-accel A")
         try:
-            table = load_table_for(args.leader_table, config.feasibility, config.leader, config.world)
+            leader = MinTimeLeader.from_file(args.leader_table, config.feasibility, config.leader, config.world)
         except ValueError as e:
             p.error(f"--leader-table {e}")
-        leader = MinTimeLeader(table, robot=config.leader, world=config.world)
     if args.leader_escape:
         try:
             leader, feasibility = with_edge_escape(leader, config.world, config.leader, config.feasibility,

@@ -51,7 +51,6 @@ from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
 from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
-from hhypidrl.min_time import load_table_for
 from hhypidrl.oracle import plan_residual
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
 from hhypidrl.runs import write_json
@@ -110,8 +109,7 @@ def test_leader(formation: str, args):
     if args.leader_table is not None:
         cfg = floor_config(formation, feasibility)
         try:
-            leader = MinTimeLeader(load_table_for(args.leader_table, feasibility, cfg.leader, cfg.world),
-                                   robot=cfg.leader, world=cfg.world)
+            leader = MinTimeLeader.from_file(args.leader_table, feasibility, cfg.leader, cfg.world)
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
     return leader, feasibility

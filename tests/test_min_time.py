@@ -195,3 +195,15 @@ def test_the_table_options_refuse_what_they_cannot_drive(recipe, extra, names, s
         argv += ["--accel-leader"]
     assert names in one_error_line(load_recipe(recipe), argv, capsys)
 
+
+
+def test_from_file_needs_an_observed_acceleration_limit(small_line_table):
+    from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config
+    env = load_leader_env_config(formation_aware_leader_path("line", 2.0))
+    leader = MinTimeLeader.from_file(small_line_table, env.feasibility, env.robot, env.world)
+    assert leader.table.value.shape[1:] == (8, 8)
+    with pytest.raises(ValueError, match="acceleration limit it observes"):
+        MinTimeLeader.from_file(small_line_table, env.feasibility.replace(observe=False), env.robot, env.world)
+    with pytest.raises(ValueError, match="max_change"):
+        MinTimeLeader.from_file(small_line_table, env.feasibility.replace(follower_max_accel=3.0), env.robot,
+                                env.world)

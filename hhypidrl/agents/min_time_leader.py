@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ..config import LeaderConfig, WorldConfig
-from ..min_time import MinTimeTable, target_after_move
+from ..min_time import MinTimeTable, load_table_for, target_after_move
 from ..observations import leader_obs_scale
 
 
@@ -35,6 +35,16 @@ class MinTimeLeader(TensorDictModuleBase):
         self.dv, self.dp = float(g.speeds[1] - g.speeds[0]), float(g.angles[1] - g.angles[0])
         self.n_v, self.n_phi, self.half = g.speeds.numel(), g.angles.numel(), int(g.rest)
         self.in_keys, self.out_keys = [in_key], [out_key]
+
+    @classmethod
+    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig) -> "MinTimeLeader":
+        """The leader of the table saved at ``path`` (:func:`hhypidrl.min_time.save_table`), which must have been
+        solved for the limit of ``feasibility`` (a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration
+        limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise."""
+        if not (feasibility.accel_enabled and feasibility.observe):
+            raise ValueError("a min-time leader drives under a follower acceleration limit it observes "
+                             "(FeasibilityConfig.follower_max_accel > 0, observe)")
+        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         t, g, robot = self.table, self.table.grid, self.robot
