@@ -202,6 +202,21 @@ FOLLOWER_ACCEL_HELP = ("the followers' acceleration limit a_f [m/s^2] (SPEC §13
                        "velocity); with --leader formation-aware it picks the leader (and residual) shipped for it")
 
 
+def add_accel_leader_flags(p: argparse.ArgumentParser, checkpoint_help: str) -> None:
+    """The flags of the recipes that study a learned leader under a follower acceleration limit on a grid of moves
+    (``leader_relaxation.py``, ``min_time_leader.py``): the formation, the limit, the leader file, the test episodes
+    and the grid's moves per step."""
+    p.add_argument("--formation", required=True,
+                   help="the named formation whose slots limit the leader (triangle, line, ...)")
+    p.add_argument("--follower-accel", type=follower_accel_type, required=True, metavar="A_F",
+                   help="the followers' acceleration limit [m/s^2]")
+    p.add_argument("--checkpoint", type=input_path, default=None, help=checkpoint_help)
+    p.add_argument("--episodes", type=episodes_type, default=1000)
+    p.add_argument("--seed", type=seed_type, default=0)
+    p.add_argument("--speed-steps", type=int_in(1, 16), default=4, help="speed moves per a_max dt (default 4)")
+    p.add_argument("--steer-steps", type=int_in(1, 16), default=4, help="steering moves per steer-rate dt (default 4)")
+
+
 def add_episode_flags(p: argparse.ArgumentParser) -> None:
     """``--episodes`` (200), ``--seed`` (0), ``--threads`` (1), ``--device`` (cpu): the test episodes of an
     evaluation recipe and where it runs."""

@@ -39,18 +39,8 @@ from hhypidrl.stats import mean_ci
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--formation", required=True,
-                   help="the named formation whose slots limit the leader (triangle, line, ...)")
-    p.add_argument("--follower-accel", type=cli.follower_accel_type, required=True, metavar="A_F",
-                   help="the followers' acceleration limit [m/s^2]")
-    p.add_argument("--checkpoint", type=cli.input_path, default=None,
-                   help="a leader trained under some follower acceleration limit, planning for A_F (default: the one "
-                        "shipped for --formation and --follower-accel)")
-    p.add_argument("--episodes", type=cli.episodes_type, default=1000)
-    p.add_argument("--seed", type=cli.seed_type, default=0)
-    p.add_argument("--speed-steps", type=cli.int_in(1, 16), default=4, help="speed moves per a_max dt (default 4)")
-    p.add_argument("--steer-steps", type=cli.int_in(1, 16), default=4,
-                   help="steering moves per steer-rate dt (default 4)")
+    cli.add_accel_leader_flags(p, "a leader trained under some follower acceleration limit, planning for A_F "
+                                  "(default: the one shipped for --formation and --follower-accel)")
     p.add_argument("--heading-bins", type=cli.int_in(8, 1440), default=360, help="heading bins over 2 pi (default 360)")
     p.add_argument("--max-steps", type=cli.int_in(1, 300), default=160, help="horizon of the relaxation (default 160)")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu",
