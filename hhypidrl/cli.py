@@ -215,6 +215,10 @@ def add_accel_leader_flags(p: argparse.ArgumentParser, checkpoint_help: str) -> 
     p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--speed-steps", type=int_in(1, 16), default=4, help="speed moves per a_max dt (default 4)")
     p.add_argument("--steer-steps", type=int_in(1, 16), default=4, help="steering moves per steer-rate dt (default 4)")
+    p.add_argument("--grid", choices=("uniform", "curvature"), default="uniform",
+                   help="the (speed, steering) grid: uniform, or finer near straight ahead, where a fast leader "
+                        "steers, with speed steps that reach the limit's straight-line change "
+                        "(hhypidrl.leader_relaxation.move_grid; default uniform)")
 
 
 def add_episode_flags(p: argparse.ArgumentParser) -> None:

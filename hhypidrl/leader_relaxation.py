@@ -69,16 +69,53 @@ class MoveGrid:
     rest: int
 
 
+GRIDS = ("uniform", "curvature")
+
+
 def move_grid(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: float, speed_steps: int,
-              steer_steps: int) -> MoveGrid:
-    """The :class:`MoveGrid` of ``(2 speed_steps + 1) x (2 steer_steps + 1)`` moves per state, feasible within the
-    leader's ranges and ``limit`` (:func:`hhypidrl.accel_feasibility.move_violation`), in float64."""
-    dv, dp = robot.max_accel * dt / speed_steps, robot.max_steer_rate * dt / steer_steps
-    nv, half = math.floor(robot.max_speed / dv + 1e-9) + 1, math.floor(robot.max_steer / dp + 1e-9)
-    npf = 2 * half + 1
-    vg = torch.arange(nv, dtype=torch.float64) * dv
-    pg = (torch.arange(npf, dtype=torch.float64) - half) * dp
-    kv, kp = torch.arange(-speed_steps, speed_steps + 1), torch.arange(-steer_steps, steer_steps + 1)
+              steer_steps: int, kind: str = "uniform") -> MoveGrid:
+    """The :class:`MoveGrid` of ``kind``, with every move within the leader's own reach per step (``a_max dt``, the
+    steer rate's ``dt``) marked feasible where it keeps ``limit`` (:func:`hhypidrl.accel_feasibility.move_violation`),
+    in float64.
+
+    ``uniform``: spacing ``a_max dt / speed_steps`` and ``steer rate dt / steer_steps``, ``(2 speed_steps + 1) x
+    (2 steer_steps + 1)`` moves per state. ``curvature``: speeds spaced so that ``speed_steps`` of them make the
+    largest straight-line change ``min(a_max dt, max_change)`` (a uniform spacing wastes what lies between its last
+    step and the limit), and as many angles as ``uniform``, spaced uniformly in ``sign(phi) sqrt|tan phi|``: a fast
+    leader steers near straight ahead, where one steering step changes its slots' velocities in proportion to the
+    speed and the steady turn its speed allows shrinks with the square of it."""
+    if kind not in GRIDS:
+        raise ValueError(f"move grid {kind!r}: one of {', '.join(GRIDS)}")
+    dp = robot.max_steer_rate * dt / steer_steps
+    half = math.floor(robot.max_steer / dp + 1e-9)
+    if kind == "uniform":
+        dv = robot.max_accel * dt / speed_steps
+        vg = torch.arange(math.floor(robot.max_speed / dv + 1e-9) + 1, dtype=torch.float64) * dv
+        pg = (torch.arange(2 * half + 1, dtype=torch.float64) - half) * dp
+    else:
+        n = math.ceil(robot.max_speed * speed_steps / min(robot.max_accel * dt, limit.max_change) - 1e-9)
+        vg = torch.linspace(0.0, robot.max_speed, n + 1, dtype=torch.float64)
+        root = torch.linspace(0.0, math.sqrt(math.tan(robot.max_steer)), half + 1, dtype=torch.float64)
+        side = torch.atan(root * root)
+        pg = torch.cat((-side.flip(0)[:-1], side))
+    return _grid_moves(vg, pg, int(half), offsets, limit, robot, dt)
+
+
+def _window(values: torch.Tensor, reach: float) -> int:
+    """The most grid steps one move along sorted ``values`` takes within ``reach``, either way."""
+    d = values[None, :] - values[:, None]
+    tol = reach * (1 + 1e-9)
+    return int(max(((d > 0) & (d <= tol)).sum(1).max(), ((d < 0) & (-d <= tol)).sum(1).max()))
+
+
+def _grid_moves(vg: torch.Tensor, pg: torch.Tensor, half: int, offsets: torch.Tensor, limit: SlotLimit,
+                robot: LeaderConfig, dt: float) -> MoveGrid:
+    """The :class:`MoveGrid` on speeds ``vg`` and angles ``pg`` (``pg[half] = 0``): moves by up to the window of
+    grid steps either way in each, inside the grid and the leader's reach, feasible under ``limit``."""
+    nv, npf = vg.numel(), pg.numel()
+    reach_v, reach_p = robot.max_accel * dt, robot.max_steer_rate * dt
+    mv, mp = _window(vg, reach_v), _window(pg, reach_p)
+    kv, kp = torch.arange(-mv, mv + 1), torch.arange(-mp, mp + 1)
     iv = (torch.arange(nv)[:, None, None, None] + kv[None, None, :, None]).expand(nv, npf, kv.numel(), kp.numel())
     ip = (torch.arange(npf)[None, :, None, None] + kp[None, None, None, :]).expand_as(iv)
     inside = (iv >= 0) & (iv < nv) & (ip >= 0) & (ip < npf)
@@ -86,24 +123,27 @@ def move_grid(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, dt: 
     S = nv * npf
     v0, p0 = vg[:, None].expand(nv, npf).reshape(S), pg[None, :].expand(nv, npf).reshape(S)
     v1, p1 = vg[iv].reshape(S, -1), pg[ip].reshape(S, -1)
+    inside = inside.reshape(S, -1) & ((v1 - v0[:, None]).abs() <= reach_v * (1 + 1e-9)) & \
+        ((p1 - p0[:, None]).abs() <= reach_p * (1 + 1e-9))
     hold = math.inf if limit.hold_share is None else limit.hold_share
     violation = move_violation(v0, p0, v1, p1, offsets.to(torch.float64), max_change=limit.max_change,
                                hold_share=hold, max_slot_speed=limit.max_slot_speed, robot=robot, dt=dt)
-    ok = inside.reshape(S, -1) & (violation <= 1e-12)
-    return MoveGrid(vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt,
-                    int(half))
+    ok = inside & (violation <= 1e-12)
+    return MoveGrid(vg, pg, (iv * npf + ip).reshape(S, -1), ok, v1, v1 * torch.tan(p1) / robot.wheelbase * dt, half)
 
 
 def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: LeaderConfig | None = None,
                            world: WorldConfig | None = None, max_steps: int = 160, speed_steps: int = 4,
-                           steer_steps: int = 4, heading_bins: int = 360, chunk: int = 512) -> dict:
+                           steer_steps: int = 4, heading_bins: int = 360, chunk: int = 512,
+                           grid: str = "uniform") -> dict:
     """``H [max_steps + 1, heading_bins]``: the largest displacement [m] along the line of sight after ``T`` steps
     from rest (``v = phi = 0``) for a start heading ``psi_0`` (``psi [heading_bins]``, ``[-pi, pi)``) relative to
-    it, for a formation ``offsets [N, 2]`` under ``limit`` (the module docstring's relaxation). Also returns the
+    it, for a formation ``offsets [N, 2]`` under ``limit`` (the module docstring's relaxation) on the move grid
+    ``grid`` (:func:`move_grid`). Also returns the
     grid's size and the share of its moves that are feasible."""
     robot, world = robot or LeaderConfig(), world or WorldConfig()
     dt = world.dt
-    grid = move_grid(offsets, limit, robot, dt, speed_steps, steer_steps)
+    grid = move_grid(offsets, limit, robot, dt, speed_steps, steer_steps, grid)
     succ, ok = grid.successor, grid.feasible
     psi = torch.arange(heading_bins, dtype=torch.float64) * (2 * math.pi / heading_bins) - math.pi
     shift = grid.turn / (2 * math.pi / heading_bins)

@@ -98,12 +98,13 @@ def _interpolate(value: torch.Tensor, rows: torch.Tensor, dist: torch.Tensor, be
 def min_time_table(offsets: torch.Tensor, limit: SlotLimit, *, robot: LeaderConfig | None = None,
                    world: WorldConfig | None = None, speed_steps: int = 4, steer_steps: int = 4,
                    bearing_bins: int = 180, dist_bins: int = 192, max_dist: float = 30.0, max_iters: int = 300,
-                   tol: float = 1e-3, chunk: int = 16, edge_chunk: int = 256, progress=None) -> MinTimeTable:
-    """Solve the module docstring's ``V`` for a formation ``offsets [N, 2]`` under ``limit`` by value iteration
-    until no entry changes by more than ``tol`` steps (or ``max_iters``). ``progress``: called with ``(iteration,
-    largest change)`` after each sweep."""
+                   tol: float = 1e-3, chunk: int = 16, edge_chunk: int = 256, progress=None,
+                   grid: str = "uniform") -> MinTimeTable:
+    """Solve the module docstring's ``V`` for a formation ``offsets [N, 2]`` under ``limit`` on the move grid
+    ``grid`` (:func:`~hhypidrl.leader_relaxation.move_grid`) by value iteration until no entry changes by more than
+    ``tol`` steps (or ``max_iters``). ``progress``: called with ``(iteration, largest change)`` after each sweep."""
     robot, world = robot or LeaderConfig(), world or WorldConfig()
-    grid = move_grid(offsets, limit, robot, world.dt, speed_steps, steer_steps)
+    grid = move_grid(offsets, limit, robot, world.dt, speed_steps, steer_steps, grid)
     keep = reachable_states(grid)
     states = keep.nonzero().view(-1)
     row_of = torch.full((keep.numel(),), -1, dtype=torch.long)
@@ -152,7 +153,10 @@ def table_limit(feasibility, dt: float) -> SlotLimit:
 
 
 def table_meta(offsets: torch.Tensor, limit: SlotLimit, robot: LeaderConfig, world: WorldConfig, **resolution) -> dict:
-    """What a table was solved for, as plain values: a saved table is only used for the same."""
+    """What a table was solved for, as plain values: a saved table is only used for the same. ``grid`` is kept only
+    where it is not ``"uniform"`` (the tables saved before the curvature grid have none)."""
+    if resolution.get("grid", "uniform") == "uniform":
+        resolution.pop("grid", None)
     return {"offsets": [[float(x) for x in row] for row in offsets.tolist()], "max_change": limit.max_change,
             "hold_share": limit.hold_share, "max_slot_speed": limit.max_slot_speed, "robot": robot.to_dict(),
             "dt": world.dt, **resolution}
@@ -190,7 +194,8 @@ def load_table(path, meta: dict, grid: MoveGrid | None = None) -> MinTimeTable:
     if grid is None:
         grid = move_grid(torch.tensor(meta["offsets"], dtype=torch.float64),
                          SlotLimit(meta["max_change"], meta["hold_share"], meta["max_slot_speed"]),
-                         LeaderConfig(**meta["robot"]), meta["dt"], meta["speed_steps"], meta["steer_steps"])
+                         LeaderConfig(**meta["robot"]), meta["dt"], meta["speed_steps"], meta["steer_steps"],
+                         meta.get("grid", "uniform"))
     keep = reachable_states(grid)
     value = saved["value"]
     shape = (int(keep.sum()), meta["bearing_bins"], meta["dist_bins"])
@@ -207,7 +212,8 @@ def load_table(path, meta: dict, grid: MoveGrid | None = None) -> MinTimeTable:
 def load_table_for(path, feasibility, robot: LeaderConfig, world: WorldConfig) -> MinTimeTable:
     """The table at ``path`` (at whatever resolution it was solved) if it was solved for the limit of a
     :class:`~hhypidrl.config.FeasibilityConfig` (:func:`table_limit`) for its formation, ``robot`` and ``world``."""
-    resolution = {k: _read(path)["meta"][k] for k in RESOLUTION}
+    saved = _read(path)["meta"]
+    resolution = {k: saved[k] for k in RESOLUTION} | {"grid": saved.get("grid", "uniform")}
     offsets = formation_offsets(feasibility.formation).double()
     limit = table_limit(feasibility, world.dt)
     return load_table(path, table_meta(offsets, limit, robot, world, **resolution))

@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
                "episodes": args.episodes, "seed": args.seed, "leader_wall_s": leader_wall,
                "leader_success_rate": float(ok.float().mean()), "leader_steps_success": float(steps[ok].mean()),
                "resolution": {"speed_steps": args.speed_steps, "steer_steps": args.steer_steps,
-                              "heading_bins": args.heading_bins, "max_steps": args.max_steps},
+                              "heading_bins": args.heading_bins, "max_steps": args.max_steps, "grid": args.grid},
                "relaxations": {}}
     print(f"{args.episodes} episodes, seed {args.seed}: leader {path} {100 * summary['leader_success_rate']:.1f} % "
           f"success, {summary['leader_steps_success']:.2f} steps on success ({leader_wall:.0f} s)")
@@ -82,7 +82,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         out = line_of_sight_progress(offsets, slot_limit, robot=config.robot, world=config.world,
                                      max_steps=args.max_steps, speed_steps=args.speed_steps,
-                                     steer_steps=args.steer_steps, heading_bins=args.heading_bins)
+                                     steer_steps=args.steer_steps, heading_bins=args.heading_bins, grid=args.grid)
         r = relaxed_steps(out["H"], psi0, stats["dist0"], config.robot.target_radius).float()
         relaxed[name] = r
         fin = torch.isfinite(r)

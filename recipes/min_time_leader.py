@@ -76,11 +76,12 @@ def main(argv=None) -> dict:
     limit = config.feasibility
     offsets, slot_limit = formation_offsets(limit.formation).double(), table_limit(limit, config.world.dt)
     resolution = {"speed_steps": args.speed_steps, "steer_steps": args.steer_steps,
-                  "bearing_bins": args.bearing_bins, "dist_bins": args.dist_bins, "max_dist": 30.0}
+                  "bearing_bins": args.bearing_bins, "dist_bins": args.dist_bins, "max_dist": 30.0, "grid": args.grid}
     meta = table_meta(offsets, slot_limit, config.robot, config.world, **resolution)
     t0 = time.perf_counter()
     if args.table is not None and args.table.exists():
-        grid = move_grid(offsets, slot_limit, config.robot, config.world.dt, args.speed_steps, args.steer_steps)
+        grid = move_grid(offsets, slot_limit, config.robot, config.world.dt, args.speed_steps, args.steer_steps,
+                         args.grid)
         try:
             table = load_table(args.table, meta, grid)
         except ValueError as e:
@@ -91,7 +92,7 @@ def main(argv=None) -> dict:
         table = min_time_table(offsets, slot_limit, robot=config.robot, world=config.world,
                                speed_steps=args.speed_steps, steer_steps=args.steer_steps,
                                bearing_bins=args.bearing_bins, dist_bins=args.dist_bins,
-                               max_dist=resolution["max_dist"], max_iters=args.max_iters,
+                               max_dist=resolution["max_dist"], max_iters=args.max_iters, grid=args.grid,
                                progress=lambda i, change: (bar.update(1), bar.set_postfix(change=f"{change:.3g}")))
         bar.close()
         if args.table is not None:

@@ -66,6 +66,54 @@ def free_table():
     return min_time_table(LINE, FREE, speed_steps=1, steer_steps=1, bearing_bins=36, dist_bins=48, max_dist=12.0)
 
 
+@pytest.fixture(scope="module")
+def free_curvature_table():
+    return min_time_table(LINE, FREE, speed_steps=1, steer_steps=1, bearing_bins=36, dist_bins=48, max_dist=12.0,
+                          grid="curvature")
+
+
+DESIGN = SlotLimit(max_change=0.9 * 2.0 * DT, hold_share=0.5, max_slot_speed=0.9 * 5.4)    # a_f = 2, the margins
+
+
+@pytest.mark.parametrize("limit, steps", [(physical_limit(2.0, 5.4, DT), 3), (DESIGN, 3), (DESIGN, 4)])
+def test_the_curvature_grid_reaches_the_limit_in_speed_and_is_uniform_in_root_curvature(limit, steps):
+    grid = move_grid(LINE, limit, ROBOT, DT, steps, 4, "curvature")
+    uniform = move_grid(LINE, limit, ROBOT, DT, steps, 4)
+    v, phi = grid.speeds, grid.angles
+    reach = min(ROBOT.max_accel * DT, limit.max_change)
+    dv = float(v[1] - v[0])
+    assert float(v[0]) == 0.0 and math.isclose(float(v[-1]), ROBOT.max_speed)
+    assert torch.allclose(v.diff(), torch.full_like(v.diff(), dv))
+    # the coarsest spacing that fits the maximum speed: steps of it within the reach, steps of the next one not
+    assert steps * dv <= reach + 1e-12 < steps * ROBOT.max_speed / (v.numel() - 2)
+    root = torch.sign(phi) * torch.tan(phi).abs().sqrt()
+    assert phi.numel() == uniform.angles.numel() and float(phi[grid.rest]) == 0.0
+    assert torch.allclose(phi, -phi.flip(0)) and math.isclose(float(phi[-1]), ROBOT.max_steer)
+    assert torch.allclose(root.diff(), torch.full_like(root.diff(), float(root[1] - root[0])))
+    assert float(phi[grid.rest + 1]) < float(uniform.angles[uniform.rest + 1]) / 10
+
+
+def test_the_curvature_grid_has_every_move_within_the_leaders_reach():
+    grid = move_grid(LINE, FREE, ROBOT, DT, 3, 2, "curvature")
+    n_phi = grid.angles.numel()
+    v = grid.speeds.repeat_interleave(n_phi)
+    phi = grid.angles.repeat(grid.speeds.numel())
+    within = ((v[None, :] - v[:, None]).abs() <= ROBOT.max_accel * DT + 1e-9) & \
+        ((phi[None, :] - phi[:, None]).abs() <= ROBOT.max_steer_rate * DT + 1e-9)       # brute force, [S, S]
+    moves = torch.zeros_like(within)
+    moves[torch.arange(v.numel())[:, None].expand_as(grid.successor)[grid.feasible], grid.successor[grid.feasible]] = 1
+    assert torch.equal(moves, within)
+
+
+def test_on_the_curvature_grid_a_fast_line_leader_can_steer():
+    for kind, can in (("uniform", False), ("curvature", True)):
+        grid = move_grid(LINE, DESIGN, ROBOT, DT, 3, 4, kind)
+        iv = int((grid.speeds - 2.5).abs().argmin())
+        s = iv * grid.angles.numel() + grid.rest
+        nxt = grid.successor[s][grid.feasible[s]]
+        assert bool((grid.angles[nxt % grid.angles.numel()] != 0).any()) == can, kind
+
+
 def test_straight_ahead_without_a_binding_limit_takes_the_closed_form_ramp(free_table):
     rest = free_table.row_of[free_table.grid.rest]
     for dist in (3.0, 6.0, 10.0):
@@ -74,8 +122,10 @@ def test_straight_ahead_without_a_binding_limit_takes_the_closed_form_ramp(free_
     assert free_table.residual <= 1e-3
 
 
-def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(free_table):
+@pytest.mark.parametrize("kind", ["uniform", "curvature"])
+def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(kind, request):
     from hhypidrl.envs.leader import AckermannNavEnv
+    free_table = request.getfixturevalue("free_table" if kind == "uniform" else "free_curvature_table")
     env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(2,), seed=0)
     td = env.reset()
     pose = torch.tensor([[3.0, 5.0, 0.0], [3.0, 5.0, math.pi / 2]])
@@ -118,6 +168,20 @@ def test_a_saved_table_is_reused_only_for_its_own_problem(free_table, tmp_path):
     path.write_text("not a table")
     with pytest.raises(ValueError, match="not a saved min-time table"):
         load_table(path, meta, free_table.grid)
+
+
+def test_a_table_keeps_its_grid_and_is_refused_for_another(free_curvature_table, tmp_path):
+    from hhypidrl.min_time import load_table, save_table, table_meta
+    res = dict(speed_steps=1, steer_steps=1, bearing_bins=36, dist_bins=48, max_dist=12.0)
+    assert "grid" not in table_meta(LINE, FREE, ROBOT, WORLD, **res, grid="uniform")
+    meta = table_meta(LINE, FREE, ROBOT, WORLD, **res, grid="curvature")
+    path = tmp_path / "t.pt"
+    save_table(free_curvature_table, path, meta)
+    back = load_table(path, meta)
+    assert torch.equal(back.grid.angles, free_curvature_table.grid.angles)
+    assert torch.equal(back.value, free_curvature_table.value)
+    with pytest.raises(ValueError, match="grid differ"):
+        load_table(path, table_meta(LINE, FREE, ROBOT, WORLD, **res))
 
 
 SMALL = ["--formation", "line", "--follower-accel", "2", "--episodes", "4", "--speed-steps", "1", "--steer-steps", "1",

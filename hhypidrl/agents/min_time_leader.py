@@ -1,7 +1,7 @@
 """A scripted leader that drives by the minimum-time table of :mod:`hhypidrl.min_time` (issue 19).
 
 Every step it tries each move of the table's grid that is feasible under the table's slot limit from the current
-(snapped) state, carries the target through the move exactly as the env's Euler step does
+state (snapped to the nearest grid state), carries the target through the move exactly as the env's Euler step does
 (:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the table: the
 greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what the best
 leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on the table.
@@ -22,6 +22,11 @@ from ..min_time import MinTimeTable, load_table_for, target_after_move
 from ..observations import leader_obs_scale
 
 
+def _midpoints(values: torch.Tensor) -> torch.Tensor:
+    """The cuts between sorted grid ``values`` (float32): ``bucketize`` on them gives the nearest value's index."""
+    return ((values[1:] + values[:-1]) / 2).float()
+
+
 class MinTimeLeader(TensorDictModuleBase):
     """Greedy in ``table``'s steps left. Reads the normalised leader observation ``[B, >= 9]`` (the paper's 8 values,
     then ``phi / phi_max``) and writes ``"action" [B, 2]``. Where the snapped state is not in the table or has no
@@ -32,8 +37,8 @@ class MinTimeLeader(TensorDictModuleBase):
         super().__init__()
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
-        self.dv, self.dp = float(g.speeds[1] - g.speeds[0]), float(g.angles[1] - g.angles[0])
-        self.n_v, self.n_phi, self.half = g.speeds.numel(), g.angles.numel(), int(g.rest)
+        self.n_phi = g.angles.numel()
+        self.speed_cuts, self.angle_cuts = _midpoints(g.speeds), _midpoints(g.angles)
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
@@ -54,9 +59,8 @@ class MinTimeLeader(TensorDictModuleBase):
                              f"feasibility.observe); got {obs.shape[-1]} values")
         dev = obs.device
         raw = (obs[..., :8] * leader_obs_scale(self.world, robot).to(obs)).cpu()
-        v, phi = raw[..., 3], obs[..., 8].cpu() * robot.max_steer
-        iv = torch.round(v / self.dv).long().clamp(0, self.n_v - 1)
-        ip = (torch.round(phi / self.dp).long() + self.half).clamp(0, self.n_phi - 1)
+        v, phi = raw[..., 3].contiguous(), obs[..., 8].cpu().contiguous() * robot.max_steer
+        iv, ip = torch.bucketize(v, self.speed_cuts), torch.bucketize(phi, self.angle_cuts)
         s = iv * self.n_phi + ip
         ok = g.feasible[s] & (t.row_of[s] >= 0).unsqueeze(-1)                     # [B, K]
         nxt = g.successor[s]
