@@ -9,6 +9,8 @@
     python recipes/sac_followers_per.py --leader formation-aware --follower-accel 3   # issue 19: a_f = 3 m/s^2
     python recipes/sac_followers_per.py --leader formation-aware --formation line --follower-accel 2 \
         --leader-checkpoint hhypidrl/assets/leader_line_a3.pt      # behind the a_f = 3 leader, planning for 2
+    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \
+        --leader-table runs/min_time/triangle_a2.pt                # behind the min-time leader
 
 The followers' learners are updated in one batched step by default (``learner=team``,
 ``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
@@ -31,6 +33,7 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import leader_and_limit
+from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
 from hhypidrl.config.base import parse_overrides, with_overrides
@@ -54,6 +57,10 @@ def parse_args(argv=None):
                    help="the frozen leader's policy file instead of the one shipped for --leader; one trained under "
                         "another follower acceleration limit plans for --follower-accel's (kept in the run folder's "
                         "leader.json for --resume)")
+    p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
+                   help="drive by this min-time table (recipes/min_time_leader.py --table) instead of the learned "
+                        "leader's policy, under that leader's limit (--leader formation-aware --follower-accel A; "
+                        "kept in leader.json for --resume)")
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
                    help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -76,8 +83,26 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-#: the run folder's record of ``--leader-checkpoint``, read back by ``--resume``
+#: the run folder's record of ``--leader-checkpoint`` and ``--leader-table``, read back by ``--resume``
 LEADER_FILE = "leader.json"
+LEADER_FLAGS = {"checkpoint": "--leader-checkpoint", "table": "--leader-table"}
+
+
+def leader_files(args, run_dir: Path) -> dict:
+    """The leader's policy file and min-time table (``{"checkpoint", "table"}``, ``None`` where not given): the
+    flags', or on ``--resume`` the run's own (``leader.json``), which it keeps: a flag naming another is refused."""
+    given = {key: getattr(args, flag[2:].replace("-", "_")) for key, flag in LEADER_FLAGS.items()}
+    record = run_dir / LEADER_FILE
+    if not args.resume or not (record.exists() or (run_dir / "config.json").exists()):
+        return given
+    saved = json.loads(record.read_text()) if record.exists() else {}
+    kept = {key: None if saved.get(key) is None else Path(saved[key]) for key in LEADER_FLAGS}
+    for key, flag in LEADER_FLAGS.items():
+        if given[key] is not None and (kept[key] is None or given[key].resolve() != kept[key].resolve()):
+            behind = kept[key] or ("its --leader's shipped file" if key == "checkpoint" else "its leader's policy")
+            raise ConfigError(f"{flag} {given[key]}: {run_dir} was trained behind {behind}; a resumed run keeps its "
+                              "leader")
+    return kept
 
 #: the ``FormationEnvConfig`` fields each flag sets: an ``--env-set`` that changes one of them contradicts the flag
 FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
@@ -132,16 +157,9 @@ def main(argv=None) -> dict:
     run_dir = args.run_dir or Path("runs") / f"followers_{preset}_{formation}_s{seed}"
     overrides = parse_overrides(args.set)
     train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
-    leader_kind, accel, leader_file = args.leader or "shipped", args.follower_accel, args.leader_checkpoint
-    if args.resume and (run_dir / LEADER_FILE).exists():             # the run's own leader file
-        saved_file = Path(json.loads((run_dir / LEADER_FILE).read_text())["checkpoint"])
-        if leader_file is not None and leader_file.resolve() != saved_file.resolve():
-            raise ConfigError(f"--leader-checkpoint {leader_file}: {run_dir} was trained behind {saved_file}; "
-                              "a resumed run keeps its leader")
-        leader_file = saved_file
-    elif args.resume and leader_file is not None and (run_dir / "config.json").exists():
-        raise ConfigError(f"--leader-checkpoint {leader_file}: {run_dir} was trained behind its --leader's shipped "
-                          "file; a resumed run keeps its leader")
+    leader_kind, accel = args.leader or "shipped", args.follower_accel
+    files = leader_files(args, run_dir)
+    leader_file = files["checkpoint"]
     if args.resume and (run_dir / "config.json").exists():          # the run's own leader, formation, limit
         saved = json.loads((run_dir / "config.json").read_text())["env"]
         formation = args.formation or saved.get("formation", {}).get("name", formation)
@@ -165,6 +183,14 @@ def main(argv=None) -> dict:
     env_overrides = parse_overrides(args.env_set)
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
+    if files["table"] is not None:
+        if not (limit.accel_enabled and limit.observe):
+            raise ConfigError("--leader-table drives under a follower acceleration limit: --leader formation-aware "
+                              "--follower-accel A")
+        try:
+            leader = MinTimeLeader.from_file(files["table"], env_cfg.feasibility, env_cfg.leader, env_cfg.world)
+        except ValueError as e:
+            raise ConfigError(f"--leader-table {e}") from None
     for key, off, what in (("control.use_rl", not env_cfg.control.use_rl,
                             "ControlConfig.use_rl = False leaves the learned residual v_rl out of the control law"),
                            ("control.a_scaling", env_cfg.control.a_scaling == 0,
@@ -185,8 +211,8 @@ def main(argv=None) -> dict:
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress, logger=args.logger, leader_policy=leader)
-    if leader_file is not None and not args.resume:
-        write_json({"checkpoint": str(leader_file)}, run_dir / LEADER_FILE)
+    if any(files.values()) and not args.resume:
+        write_json({k: str(v) for k, v in files.items() if v is not None}, run_dir / LEADER_FILE)
     if args.resume and overrides:
         trainer.extend_budget(**overrides)
     result = trainer.run()

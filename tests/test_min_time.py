@@ -271,3 +271,25 @@ def test_from_file_needs_an_observed_acceleration_limit(small_line_table):
     with pytest.raises(ValueError, match="max_change"):
         MinTimeLeader.from_file(small_line_table, env.feasibility.replace(follower_max_accel=3.0), env.robot,
                                 env.world)
+
+
+def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(small_line_table, tmp_path):
+    from _recipes import load_recipe
+    from hhypidrl.config import ConfigError
+    run = tmp_path / "r"
+    tiny = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
+            "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
+    base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress"]
+    load_recipe("sac_followers_per").main(base + ["--leader-table", str(small_line_table), "--run-dir", str(run),
+                                                  "--test-episodes", "2", *tiny])
+    assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table)}
+    other = tmp_path / "other.pt"
+    other.write_bytes(small_line_table.read_bytes())
+    with pytest.raises(ConfigError, match="a resumed run keeps its leader"):
+        load_recipe("sac_followers_per").main(["--run-dir", str(run), "--resume", "--no-progress", "--leader-table",
+                                               str(other)])
+    with pytest.raises(ConfigError, match="--leader-table .*another problem"):
+        load_recipe("sac_followers_per").main(["--leader", "formation-aware", "--formation", "line", "--follower-accel",
+                                               "3", "--leader-table", str(small_line_table), "--run-dir",
+                                               str(tmp_path / "r3"), *tiny])
+    assert not (tmp_path / "r3").exists()
