@@ -195,8 +195,6 @@ def main(argv=None) -> dict:
     if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")
     if args.leader_table is not None:
-        if args.leader_escape:
-            p.error("--leader-table replaces the leader's policy that --leader-escape would wrap: give one of them")
         if not (config.feasibility.accel_enabled and config.feasibility.observe):
             p.error("--leader-table drives under a follower acceleration limit: --leader formation-aware "
                     "--follower-accel A")

@@ -4,6 +4,8 @@
         --table runs/min_time/line_a2.pt --json out.json --figure out.png
     python recipes/min_time_leader.py --formation triangle --follower-accel 2 \
         --checkpoint hhypidrl/assets/leader_triangle_a3.pt        # the a_f = 3 leader, planning for 2
+    python recipes/min_time_leader.py --formation line --follower-accel 2 --grid curvature --speed-steps 3 \
+        --escape                                                   # steering at speed, the edge escape on top
 
 Solves the minimum-time table of :mod:`hhypidrl.min_time` (the whole problem but the walls, by value iteration on a
 grid; tens of minutes on a CPU at the default resolution, kept in ``--table`` and reused when it was solved for the
@@ -23,10 +25,11 @@ import torch
 from tqdm.auto import tqdm
 
 from hhypidrl import cli
+from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import accel_leader_env
 from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.checkpoints import CheckpointError
-from hhypidrl.config import ConfigError, FormationConfig
+from hhypidrl.config import ESCAPE_TRIGGERS, ConfigError, EdgeEscapeConfig, FormationConfig
 from hhypidrl.formations import formation_offsets
 from hhypidrl.leader_eval import evaluate_leader, leader_episode_stats
 from hhypidrl.leader_relaxation import move_grid
@@ -61,6 +64,9 @@ def main(argv=None) -> dict:
                    help="keep the solved table here and reuse it when it was solved for the same problem")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu",
                    help="where the episodes run (the table is solved on the CPU)")
+    p.add_argument("--escape", nargs="?", const="zone", default=None, choices=ESCAPE_TRIGGERS,
+                   help="both leaders drive with the scripted edge escape on top and the limit's axis fallback "
+                        "(hhypidrl.agents.escape: the table has no walls); its trigger: zone (the default) or predict")
     p.add_argument("--no-progress", action="store_true", help="no progress bar for the value iteration")
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
@@ -105,6 +111,11 @@ def main(argv=None) -> dict:
     print(f"table: {table.value.shape[0]} reachable states x {args.bearing_bins} bearings x {args.dist_bins} "
           f"distances, {table.iterations} iterations ({table_wall:.0f} s)")
     planner = MinTimeLeader(table, robot=config.robot, world=config.world)
+    if args.escape:
+        escape = EdgeEscapeConfig(trigger=args.escape)
+        planner, feasibility = with_edge_escape(planner, config.world, config.robot, limit, escape)
+        learned, _ = with_edge_escape(learned, config.world, config.robot, limit, escape)
+        config = config.replace(feasibility=feasibility)
     mt_summary, mt, mt_wall = _episodes(planner, args, config)
     le_summary, le, le_wall = _episodes(learned, args, config)
     rest = table.row_of[table.grid.rest]
@@ -112,7 +123,7 @@ def main(argv=None) -> dict:
     both = mt["success"] & le["success"]
     gap, gap_ci = mean_ci((mt["steps"] - le["steps"])[both]) if both.any() else (math.nan, math.nan)
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
-               "episodes": args.episodes, "seed": args.seed, "resolution": resolution,
+               "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "escape": args.escape,
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None
                          else str(args.table), "estimate_mean": float(estimate.mean())},

@@ -97,21 +97,20 @@ def planned_row(formation: str, ep: dict, args, leader) -> dict:
 def test_leader(formation: str, args):
     """The leader of the test episodes and the limit it drives under: ``--leader`` (with ``--accel-leader`` the one
     shipped for ``--follower-accel``), or ``--leader-checkpoint`` planning for ``--follower-accel``; with
-    ``--leader-escape`` the scripted edge escape and the axis fallback on top; with ``--leader-table`` the min-time
-    leader of that table instead of the policy."""
+    ``--leader-table`` the min-time leader of that table instead of the policy; with ``--leader-escape`` the scripted
+    edge escape and the axis fallback on top."""
     accel = args.follower_accel if args.accel_leader or args.leader_checkpoint is not None else None
     leader, feasibility, note = leader_and_limit(args.leader, args.leader_checkpoint, formation, accel)
     if note:
         print(note)
-    if args.leader_escape:
-        cfg = floor_config(formation, feasibility)
-        leader, feasibility = with_edge_escape(leader, cfg.world, cfg.leader, feasibility)
+    cfg = floor_config(formation, feasibility) if args.leader_table is not None or args.leader_escape else None
     if args.leader_table is not None:
-        cfg = floor_config(formation, feasibility)
         try:
             leader = MinTimeLeader.from_file(args.leader_table, feasibility, cfg.leader, cfg.world)
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
+    if args.leader_escape:
+        leader, feasibility = with_edge_escape(leader, cfg.world, cfg.leader, feasibility)
     return leader, feasibility
 
 
@@ -252,10 +251,9 @@ def main(argv=None) -> list[dict]:
     if args.leader_checkpoint is not None and (args.accel_leader or args.leader not in ("shipped", "formation-aware")):
         raise SystemExit("error: --leader-checkpoint replaces the shipped file of a learned --leader (shipped or "
                          "formation-aware); it does not go with --accel-leader")
-    if args.leader_table is not None and (args.leader_escape or len(args.formations) != 1
-                                          or args.follower_accel is None):
+    if args.leader_table is not None and (len(args.formations) != 1 or args.follower_accel is None):
         raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
-                         "acceleration limit: give one --formations and --follower-accel, without --leader-escape")
+                         "acceleration limit: give one --formations and --follower-accel")
     args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]

@@ -201,6 +201,9 @@ def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
     again = mod.main(SMALL + ["--table", str(table)])
     assert "table: " + str(table) in capsys.readouterr().out
     assert again["min_time_leader"] == {**out["min_time_leader"], "wall_s": again["min_time_leader"]["wall_s"]}
+    escaped = mod.main(SMALL + ["--table", str(table), "--escape"])
+    assert escaped["escape"] == "zone" and out["escape"] is None
+    assert escaped["min_time_leader"]["episodes"] == 4
 
 
 @pytest.mark.parametrize("extra, names", [
@@ -236,17 +239,17 @@ def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table
     from _recipes import load_recipe
     base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--episodes", "2",
             "--leader-table", str(small_line_table)]
-    out = load_recipe("evaluate_followers").main(base + ["--controller", "ff+pd", "--no-figures"])
-    assert out["leader_table"] == str(small_line_table) and out["episodes"] == 2
+    out = load_recipe("evaluate_followers").main(base + ["--controller", "ff+pd", "--no-figures", "--leader-escape"])
+    assert out["leader_table"] == str(small_line_table) and out["episodes"] == 2 and out["leader_escape"] == "zone"
+    assert out["config"]["feasibility"]["accel_axis_fallback"]            # the escape's limit, the table's leader
     rows = load_recipe("tracking_bound").main(["--leader", "formation-aware", "--formations", "line",
                                                "--follower-accel", "2", "--accel-leader", "--episodes", "2",
                                                "--leader-table", str(small_line_table), "--plan-iters", "0",
-                                               "--authority", "1", "--iters", "50"])
-    assert rows[0]["leader_table"] == str(small_line_table)
+                                               "--authority", "1", "--iters", "50", "--leader-escape"])
+    assert rows[0]["leader_table"] == str(small_line_table) and rows[0]["feasibility"]["accel_axis_fallback"]
 
 
 @pytest.mark.parametrize("recipe, extra, names", [
-    ("evaluate_followers", ["--formation", "line", "--controller", "ff+pd", "--leader-escape"], "--leader-escape"),
     ("evaluate_followers", ["--formation", "triangle", "--controller", "ff+pd", "--leader-checkpoint",
                             "hhypidrl/assets/leader_triangle_a3.pt"], "--leader-table"),
     ("tracking_bound", ["--formations", "line", "triangle"], "--leader-table"),
