@@ -221,6 +221,33 @@ def add_accel_leader_flags(p: argparse.ArgumentParser, checkpoint_help: str) -> 
                         "(hhypidrl.leader_relaxation.move_grid; default uniform)")
 
 
+def add_accel_margin_flags(p: argparse.ArgumentParser) -> None:
+    """``--kappa-accel`` and ``--hold-share``: the design margins of the leader's acceleration limit
+    (``FeasibilityConfig.kappa_accel``, ``accel_hold_share``) in place of those the leader was trained with, for a
+    leader that plans (the min-time leader) rather than one that learned them; :func:`with_accel_margins` applies
+    them."""
+    from .config import FeasibilityConfig
+    d = FeasibilityConfig()
+    p.add_argument("--kappa-accel", type=float_in(0.0, 1.0, lo_open=True), default=None, metavar="K",
+                   help=f"the share of a_f a slot may ask (default: the leader's own, {d.kappa_accel} for the "
+                        "shipped ones)")
+    p.add_argument("--hold-share", type=float_in(0.0, 1.0, lo_open=True), default=None, metavar="ETA",
+                   help=f"the share of that a steady turn may use (default: the leader's own, {d.accel_hold_share})")
+
+
+def with_accel_margins(args, feasibility):
+    """``feasibility`` with the margins of :func:`add_accel_margin_flags` that were given; a
+    :class:`~hhypidrl.config.ConfigError` where it has no acceleration limit for them to set."""
+    from .config import ConfigError
+    given = {field: v for flag, field in (("kappa_accel", "kappa_accel"), ("hold_share", "accel_hold_share"))
+             if (v := getattr(args, flag)) is not None}
+    if given and not feasibility.accel_enabled:
+        flag = "--kappa-accel" if "kappa_accel" in given else "--hold-share"
+        raise ConfigError(f"{flag} sets a margin of the leader's acceleration limit: give --follower-accel with a "
+                          "leader under one")
+    return feasibility.replace(**given) if given else feasibility
+
+
 def add_episode_flags(p: argparse.ArgumentParser) -> None:
     """``--episodes`` (200), ``--seed`` (0), ``--threads`` (1), ``--device`` (cpu): the test episodes of an
     evaluation recipe and where it runs."""

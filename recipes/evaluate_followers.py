@@ -127,6 +127,7 @@ def main(argv=None) -> dict:
                    help="the leader drives with the scripted edge escape on top and the limit's axis fallback "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit); its trigger: zone "
                         "(the default) or predict (where the policy's own rollout leaves the world)")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
                    help="the leader drives by this min-time table (hhypidrl.agents.min_time_leader; solved and kept by "
                         "recipes/min_time_leader.py --table) instead of its policy, under the same limit: "
@@ -187,10 +188,14 @@ def main(argv=None) -> dict:
                              "trained on top of): drop the flag or give a residual trained with it")
         control = trained
     leader, trained = resolve_leader(args)
+    try:
+        feasibility = cli.with_accel_margins(args, feasibility_from_args(args, trained))
+    except ConfigError as e:
+        p.error(str(e))
     config = FormationEnvConfig(formation=args.formation, control=control,
                                 follower=FollowerConfig(max_speed=args.max_speed, saturation=args.saturation,
                                                         max_accel=args.follower_accel or 0.0),
-                                feasibility=feasibility_from_args(args, trained),
+                                feasibility=feasibility,
                                 disturbance=disturbance_preset(args.disturbance))
     if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")

@@ -64,6 +64,7 @@ def main(argv=None) -> dict:
                    help="keep the solved table here and reuse it when it was solved for the same problem")
     p.add_argument("--device", type=cli.device_type, default="cuda" if torch.cuda.is_available() else "cpu",
                    help="where the episodes run (the table is solved on the CPU)")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--escape", nargs="?", const="zone", default=None, choices=ESCAPE_TRIGGERS,
                    help="both leaders drive with the scripted edge escape on top and the limit's axis fallback "
                         "(hhypidrl.agents.escape: the table has no walls); its trigger: zone (the default) or predict")
@@ -79,6 +80,10 @@ def main(argv=None) -> dict:
         learned, config, path = accel_leader_env(args.formation, args.follower_accel, args.checkpoint, args.device)
     except CheckpointError as e:
         p.error(f"--checkpoint {e}" if args.checkpoint else str(e))
+    try:
+        config = config.replace(feasibility=cli.with_accel_margins(args, config.feasibility))
+    except ConfigError as e:
+        p.error(str(e))
     limit = config.feasibility
     offsets, slot_limit = formation_offsets(limit.formation).double(), table_limit(limit, config.world.dt)
     resolution = {"speed_steps": args.speed_steps, "steer_steps": args.steer_steps,
@@ -124,6 +129,7 @@ def main(argv=None) -> dict:
     gap, gap_ci = mean_ci((mt["steps"] - le["steps"])[both]) if both.any() else (math.nan, math.nan)
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
                "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "escape": args.escape,
+               "kappa_accel": limit.kappa_accel, "hold_share": limit.accel_hold_share,
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None
                          else str(args.table), "estimate_mean": float(estimate.mean())},

@@ -49,6 +49,7 @@ from hhypidrl import cli
 from hhypidrl.agents.escape import with_edge_escape
 from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
 from hhypidrl.agents.min_time_leader import MinTimeLeader
+from hhypidrl.config import ConfigError
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
 from hhypidrl.oracle import plan_residual
@@ -103,6 +104,10 @@ def test_leader(formation: str, args):
     leader, feasibility, note = leader_and_limit(args.leader, args.leader_checkpoint, formation, accel)
     if note:
         print(note)
+    try:
+        feasibility = cli.with_accel_margins(args, feasibility)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}")
     cfg = floor_config(formation, feasibility) if args.leader_table is not None or args.leader_escape else None
     if args.leader_table is not None:
         try:
@@ -237,6 +242,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--leader-escape", action="store_true",
                    help="the leader drives with the scripted edge escape and the limit's axis fallback on top "
                         "(hhypidrl.agents.escape; a leader that observes an acceleration limit)")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
                    help="the leader drives by this min-time table (hhypidrl.agents.min_time_leader; solved by "
                         "recipes/min_time_leader.py --table for one formation) instead of its policy, under the same "

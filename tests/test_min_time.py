@@ -200,6 +200,7 @@ def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
     assert saved["learned_leader"]["episodes"] == saved["min_time_leader"]["episodes"] == 4
     again = mod.main(SMALL + ["--table", str(table)])
     assert "table: " + str(table) in capsys.readouterr().out
+    assert (out["kappa_accel"], out["hold_share"]) == (0.9, 0.5)            # the learned leader's own margins
     assert again["min_time_leader"] == {**out["min_time_leader"], "wall_s": again["min_time_leader"]["wall_s"]}
     escaped = mod.main(SMALL + ["--table", str(table), "--escape"])
     assert escaped["escape"] == "zone" and out["escape"] is None
@@ -211,6 +212,8 @@ def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
     (["--formation", "hexagon"], "--formation"),
     (["--table", "t.txt"], "--table"),
     (["--checkpoint", "hhypidrl/assets/leader_line.pt"], "--checkpoint"),
+    (["--kappa-accel", "0"], "--kappa-accel"),
+    (["--hold-share", "1.5"], "--hold-share"),
 ])
 def test_recipe_bad_input_is_one_line(extra, names, capsys):
     from _recipes import load_recipe, one_error_line
@@ -250,6 +253,8 @@ def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table
 
 
 @pytest.mark.parametrize("recipe, extra, names", [
+    ("evaluate_followers", ["--formation", "line", "--controller", "ff+pd", "--kappa-accel", "1"], "max_change"),
+    ("tracking_bound", ["--formations", "line", "--hold-share", "0.9"], "hold_share"),
     ("evaluate_followers", ["--formation", "triangle", "--controller", "ff+pd", "--leader-checkpoint",
                             "hhypidrl/assets/leader_triangle_a3.pt"], "--leader-table"),
     ("tracking_bound", ["--formations", "line", "triangle"], "--leader-table"),
@@ -296,3 +301,30 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
                                                "3", "--leader-table", str(small_line_table), "--run-dir",
                                                str(tmp_path / "r3"), *tiny])
     assert not (tmp_path / "r3").exists()
+
+
+def test_the_leader_snaps_to_the_nearest_state_in_its_table():
+    grid_table = min_time_table(LINE, physical_limit(2.0, 5.4, DT), speed_steps=1, steer_steps=1, bearing_bins=8,
+                                dist_bins=8, max_dist=12.0, max_iters=2)
+    leader = MinTimeLeader(grid_table)
+    g, n_phi = grid_table.grid, grid_table.grid.angles.numel()
+    kept = torch.zeros(g.successor.shape[0], dtype=torch.bool)
+    kept[grid_table.states] = True
+    assert not kept.all()
+    assert torch.equal(leader.snap[grid_table.states], grid_table.states)           # in the table: itself
+    # full lock at top speed is out of reach from rest under the limit; it snaps to a state in the table no
+    # farther (in steps of the reach) than any other
+    far = (g.speeds.numel() - 1) * n_phi + (n_phi - 1)
+    assert not kept[far] and kept[leader.snap[far]]
+    v, phi = g.speeds.repeat_interleave(n_phi), g.angles.repeat(g.speeds.numel())
+    gap = ((v - v[far]) / (ROBOT.max_accel * DT)) ** 2 + ((phi - phi[far]) / (ROBOT.max_steer_rate * DT)) ** 2
+    assert float(gap[leader.snap[far]]) == pytest.approx(float(gap[kept].min()))
+
+
+def test_the_margins_replace_the_leaders_own_and_need_an_acceleration_limit(tmp_path, capsys):
+    from _recipes import load_recipe, one_error_line
+    out = load_recipe("min_time_leader").main(SMALL + ["--kappa-accel", "1", "--hold-share", "0.75"])
+    assert (out["kappa_accel"], out["hold_share"]) == (1.0, 0.75)
+    line = one_error_line(load_recipe("evaluate_followers"), ["--formation", "line", "--kappa-accel", "1",
+                                                              "--episodes", "2"], capsys)
+    assert "--kappa-accel" in line and "--follower-accel" in line

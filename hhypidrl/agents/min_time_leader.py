@@ -29,8 +29,10 @@ def _midpoints(values: torch.Tensor) -> torch.Tensor:
 
 class MinTimeLeader(TensorDictModuleBase):
     """Greedy in ``table``'s steps left. Reads the normalised leader observation ``[B, >= 9]`` (the paper's 8 values,
-    then ``phi / phi_max``) and writes ``"action" [B, 2]``. Where the snapped state is not in the table or has no
-    feasible move (only off the grid, after the env's limit changed a move), it holds speed and steering."""
+    then ``phi / phi_max``) and writes ``"action" [B, 2]``. The state snaps to the nearest grid state in the table
+    (those reachable from rest; nearest in steps of the leader's reach, ``a_max dt`` and the steer rate's ``dt``):
+    after an edge escape's full-lock turn the leader can be where no feasible chain from rest goes. Where that state
+    has no feasible move at all, it holds speed and steering."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
                  in_key="observation", out_key="action"):
@@ -39,6 +41,11 @@ class MinTimeLeader(TensorDictModuleBase):
         g = table.grid
         self.n_phi = g.angles.numel()
         self.speed_cuts, self.angle_cuts = _midpoints(g.speeds), _midpoints(g.angles)
+        v, phi = g.speeds.repeat_interleave(self.n_phi), g.angles.repeat(g.speeds.numel())
+        kept = table.states
+        gap = ((v[:, None] - v[kept]) / (self.robot.max_accel * self.world.dt)) ** 2 + \
+            ((phi[:, None] - phi[kept]) / (self.robot.max_steer_rate * self.world.dt)) ** 2
+        self.snap = kept[gap.argmin(1)]                                          # [S]: itself where in the table
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
@@ -61,8 +68,8 @@ class MinTimeLeader(TensorDictModuleBase):
         raw = (obs[..., :8] * leader_obs_scale(self.world, robot).to(obs)).cpu()
         v, phi = raw[..., 3].contiguous(), obs[..., 8].cpu().contiguous() * robot.max_steer
         iv, ip = torch.bucketize(v, self.speed_cuts), torch.bucketize(phi, self.angle_cuts)
-        s = iv * self.n_phi + ip
-        ok = g.feasible[s] & (t.row_of[s] >= 0).unsqueeze(-1)                     # [B, K]
+        s = self.snap[iv * self.n_phi + ip]
+        ok = g.feasible[s]                                                       # [B, K]
         nxt = g.successor[s]
         v1, p1 = g.speeds[nxt // self.n_phi].float(), g.angles[nxt % self.n_phi].float()
         turn = v1 * torch.tan(p1) / robot.wheelbase * self.world.dt
