@@ -56,9 +56,9 @@ def design_limit(feasibility, dt: float) -> SlotLimit:
 
 @dataclass(frozen=True)
 class MoveGrid:
-    """A ``(v, phi)`` grid (spacing ``a_max dt / speed_steps`` and ``steer rate dt / steer_steps``; state ``s = iv
-    * n_phi + ip`` at ``v = speeds[iv]``, ``phi = angles[ip]``) and, per state ``[S]``, its moves ``[S, K]``: the
-    successor state, whether the move is feasible, the new speed and the turn ``omega' dt``."""
+    """A ``(v, phi)`` grid (:func:`move_grid`; state ``s = iv * n_phi + ip`` at ``v = speeds[iv]``, ``phi =
+    angles[ip]``, ``rest`` the state ``v = phi = 0``) and, per state ``[S]``, its moves ``[S, K]``: the successor
+    state, whether the move is feasible, the new speed and the turn ``omega' dt``."""
 
     speeds: torch.Tensor
     angles: torch.Tensor
@@ -139,8 +139,7 @@ def line_of_sight_progress(offsets: torch.Tensor, limit: SlotLimit, *, robot: Le
     """``H [max_steps + 1, heading_bins]``: the largest displacement [m] along the line of sight after ``T`` steps
     from rest (``v = phi = 0``) for a start heading ``psi_0`` (``psi [heading_bins]``, ``[-pi, pi)``) relative to
     it, for a formation ``offsets [N, 2]`` under ``limit`` (the module docstring's relaxation) on the move grid
-    ``grid`` (:func:`move_grid`). Also returns the
-    grid's size and the share of its moves that are feasible."""
+    ``grid`` (:func:`move_grid`). Also returns the grid's size and the share of its moves that are feasible."""
     robot, world = robot or LeaderConfig(), world or WorldConfig()
     dt = world.dt
     grid = move_grid(offsets, limit, robot, dt, speed_steps, steer_steps, grid)
