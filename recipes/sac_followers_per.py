@@ -11,6 +11,8 @@
         --leader-checkpoint hhypidrl/assets/leader_line_a3.pt      # behind the a_f = 3 leader, planning for 2
     python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \
         --leader-table runs/min_time/triangle_a2.pt                # behind the min-time leader
+    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \
+        --kappa-accel 1 --hold-share 1 --leader-table T.pt         # its table solved for those margins
 
 The followers' learners are updated in one batched step by default (``learner=team``,
 ``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
@@ -61,6 +63,7 @@ def parse_args(argv=None):
                    help="drive by this min-time table (recipes/min_time_leader.py --table) instead of the learned "
                         "leader's policy, under that leader's limit (--leader formation-aware --follower-accel A; "
                         "kept in leader.json for --resume)")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
                    help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -108,7 +111,8 @@ def leader_files(args, run_dir: Path) -> dict:
 FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
                "--follower-accel": ("follower.max_accel",), "--leader": ("feasibility.enabled",),
                "--estimator": ("control.leader_estimator",), "--observer": ("control.disturbance_observer",),
-               "--leader-plan": ("control.leader_plan",), "--gains": ("control.kp", "control.kd")}
+               "--leader-plan": ("control.leader_plan",), "--gains": ("control.kp", "control.kd"),
+               "--kappa-accel": ("feasibility.kappa_accel",), "--hold-share": ("feasibility.accel_hold_share",)}
 
 
 def _given(args, key: str) -> str:
@@ -158,6 +162,7 @@ def main(argv=None) -> dict:
     overrides = parse_overrides(args.set)
     train_cfg = FOLLOWER_PRESETS[preset].replace(**overrides)
     leader_kind, accel = args.leader or "shipped", args.follower_accel
+    margins_given = args.kappa_accel is not None or args.hold_share is not None
     files = leader_files(args, run_dir)
     leader_file = files["checkpoint"]
     if args.resume and (run_dir / "config.json").exists():          # the run's own leader, formation, limit
@@ -167,6 +172,10 @@ def main(argv=None) -> dict:
             leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
         if accel is None:
             accel = saved.get("follower", {}).get("max_accel") or None
+        kept = saved.get("feasibility", {})
+        if kept.get("follower_max_accel"):                           # the run's own margins, unless given
+            args.kappa_accel = kept["kappa_accel"] if args.kappa_accel is None else args.kappa_accel
+            args.hold_share = kept["accel_hold_share"] if args.hold_share is None else args.hold_share
     if args.feedback == "sqrt" and accel is None:
         raise ConfigError("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     disturbance = disturbance_preset(args.disturbance or "nominal")
@@ -174,7 +183,7 @@ def main(argv=None) -> dict:
     if note:
         print(note)
     base = FormationEnvConfig(formation=FormationConfig(name=formation), leader_deterministic=False,
-                              feasibility=limit,
+                              feasibility=cli.with_accel_margins(args, limit),
                               disturbance=disturbance,
                               follower=FollowerConfig(max_accel=accel or 0.0),
                               control=ControlConfig(feedback=args.feedback or ("sqrt" if accel else "pd"),
@@ -184,7 +193,7 @@ def main(argv=None) -> dict:
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
     if files["table"] is not None:
-        if not (limit.accel_enabled and limit.observe):
+        if not (env_cfg.feasibility.accel_enabled and env_cfg.feasibility.observe):
             raise ConfigError("--leader-table drives under a follower acceleration limit: --leader formation-aware "
                               "--follower-accel A")
         try:
@@ -206,7 +215,7 @@ def main(argv=None) -> dict:
             given["train"] = train_cfg.to_dict()
         if (args.formation is not None or args.env_set or args.disturbance is not None or accel is not None
                 or args.estimator is not None or args.observer is not None or args.leader_plan
-                or args.gains is not None):
+                or args.gains is not None or margins_given):
             given["env"] = env_cfg.to_dict()
         cli.refuse_resume_conflicts(run_dir, given, FollowerTrainer.BUDGET_FIELDS)
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,

@@ -301,6 +301,13 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
                                                "3", "--leader-table", str(small_line_table), "--run-dir",
                                                str(tmp_path / "r3"), *tiny])
     assert not (tmp_path / "r3").exists()
+    with pytest.raises(ConfigError, match="--leader-table .*max_change"):              # solved for kappa_a = 0.9
+        load_recipe("sac_followers_per").main(base + ["--kappa-accel", "1", "--leader-table", str(small_line_table),
+                                                      "--run-dir", str(tmp_path / "rk"), *tiny])
+    assert not (tmp_path / "rk").exists()
+    with pytest.raises(ConfigError, match="--env-set feasibility.kappa_accel=0.8 contradicts --kappa-accel"):
+        load_recipe("sac_followers_per").main(base + ["--kappa-accel", "1", "--env-set", "feasibility.kappa_accel=0.8",
+                                                      "--run-dir", str(tmp_path / "rk"), *tiny])
 
 
 def test_the_leader_snaps_to_the_nearest_state_in_its_table():
