@@ -193,3 +193,26 @@ def fig_min_time_steps(bearing0, learned, learned_ok, min_time, min_time_ok, est
     a.legend(fontsize=8, markerscale=3)
     b.legend(fontsize=8)
     return _save(fig, path)
+
+
+def fig_margin_tradeoff(points: list[dict], path, step_target: float | None = None, err_target: float | None = None,
+                        title: str = "") -> Path:
+    """What a faster leader costs its followers: per leader (``points``: ``label``, ``steps``, ``steps_ci`` and
+    AvgPosErr ``ff``, ``hm``, ``floor`` with ``*_ci``), the followers' AvgPosErr against the leader's mean steps,
+    for FF + sqrt, HM-DRL and the certified floor, with the targets as dashed lines."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    steps = np.array([p["steps"] for p in points])
+    order = np.argsort(steps)
+    for key, name, style in (("ff", "FF + sqrt", "o-"), ("hm", "HM-DRL", "s-"), ("floor", "certified floor", "^--")):
+        ax.errorbar(steps[order], [points[i][key] for i in order], yerr=[points[i][key + "_ci"] for i in order],
+                    xerr=[points[i]["steps_ci"] for i in order], fmt=style, capsize=3, label=name)
+    for p in points:
+        ax.annotate(p["label"], (p["steps"], p["ff"]), textcoords="offset points", xytext=(4, 6), fontsize=8)
+    if step_target is not None:
+        ax.axvline(step_target, color="gray", ls=":", label=f"steps target {step_target:g}")
+    if err_target is not None:
+        ax.axhline(err_target, color="gray", ls="-.", label=f"HM-DRL target {err_target:g} m")
+    ax.set(xlabel="leader's mean steps to the target (1 000 test episodes)",
+           ylabel="AvgPosErr [m] (200 test episodes)", title=title)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
