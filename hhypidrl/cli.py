@@ -215,7 +215,8 @@ def add_accel_leader_flags(p: argparse.ArgumentParser, checkpoint_help: str) -> 
     p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--speed-steps", type=int_in(1, 16), default=4, help="speed moves per a_max dt (default 4)")
     p.add_argument("--steer-steps", type=int_in(1, 16), default=4, help="steering moves per steer-rate dt (default 4)")
-    p.add_argument("--grid", choices=("uniform", "curvature"), default="uniform",
+    from .leader_relaxation import GRIDS
+    p.add_argument("--grid", choices=GRIDS, default="uniform",
                    help="the (speed, steering) grid: uniform, or finer near straight ahead, where a fast leader "
                         "steers, with speed steps that reach the limit's straight-line change "
                         "(hhypidrl.leader_relaxation.move_grid; default uniform)")
@@ -239,10 +240,10 @@ def with_accel_margins(args, feasibility):
     """``feasibility`` with the margins of :func:`add_accel_margin_flags` that were given; a
     :class:`~hhypidrl.config.ConfigError` where it has no acceleration limit for them to set."""
     from .config import ConfigError
-    given = {field: v for flag, field in (("kappa_accel", "kappa_accel"), ("hold_share", "accel_hold_share"))
-             if (v := getattr(args, flag)) is not None}
+    fields = {"--kappa-accel": "kappa_accel", "--hold-share": "accel_hold_share"}
+    given = {field: v for flag, field in fields.items() if (v := getattr(args, flag[2:].replace("-", "_"))) is not None}
     if given and not feasibility.accel_enabled:
-        flag = "--kappa-accel" if "kappa_accel" in given else "--hold-share"
+        flag = next(flag for flag, field in fields.items() if field in given)
         raise ConfigError(f"{flag} sets a margin of the leader's acceleration limit: give --follower-accel with a "
                           "leader under one")
     return feasibility.replace(**given) if given else feasibility

@@ -1,7 +1,7 @@
 """A scripted leader that drives by the minimum-time table of :mod:`hhypidrl.min_time` (issue 19).
 
 Every step it tries each move of the table's grid that is feasible under the table's slot limit from the current
-state (snapped to the nearest grid state), carries the target through the move exactly as the env's Euler step does
+state (snapped to the nearest grid state in the table), carries the target through the move exactly as the env's Euler step does
 (:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the table: the
 greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what the best
 leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on the table.
