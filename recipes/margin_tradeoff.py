@@ -61,7 +61,9 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--formation", required=True)
     p.add_argument("--point", nargs=4, action="append", required=True,
-                   metavar=("LABEL", "LEADER_JSON", "FOLLOWERS_JSON", "BOUND_JSON"))
+                   metavar=("LABEL", "LEADER_JSON", "FOLLOWERS_JSON", "BOUND_JSON"),
+                   help="one leader: its label on the figure (e.g. its margins, '1 / 0.5') and the three files")
+    p.add_argument("--label-name", default="kappa_a / eta", help="what the labels are, for the title")
     p.add_argument("--step-target", type=cli.float_in(0.0, 1e4, lo_open=True), default=None)
     p.add_argument("--err-target", type=cli.float_in(0.0, 10.0, lo_open=True), default=None)
     p.add_argument("--json", type=cli.json_file, default=None)
@@ -80,7 +82,8 @@ def main(argv=None) -> dict:
         write_json(out, args.json)
     if args.figure:
         fig_margin_tradeoff(rows, args.figure, args.step_target, args.err_target,
-                            title=f"{args.formation}, a_f = {rows[0]['follower_accel']:g} m/s^2: the leader's margins")
+                            title=f"{args.formation}, a_f = {rows[0]['follower_accel']:g} m/s^2 "
+                                  f"(labels: {args.label_name})")
     return out
 
 
