@@ -193,9 +193,6 @@ def main(argv=None) -> dict:
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
     if files["table"] is not None:
-        if not (env_cfg.feasibility.accel_enabled and env_cfg.feasibility.observe):
-            raise ConfigError("--leader-table drives under a follower acceleration limit: --leader formation-aware "
-                              "--follower-accel A")
         try:
             leader = MinTimeLeader.from_file(files["table"], env_cfg.feasibility, env_cfg.leader, env_cfg.world)
         except ValueError as e:
