@@ -210,7 +210,8 @@ def main(argv=None) -> dict:
         given = {"seed": args.seed} if args.seed is not None else {}
         if args.preset is not None:
             given["train"] = train_cfg.to_dict()
-        if (args.formation is not None or args.env_set or args.disturbance is not None or accel is not None
+        if (args.formation is not None or args.env_set or args.disturbance is not None
+                or args.follower_accel is not None
                 or args.estimator is not None or args.observer is not None or args.leader_plan
                 or args.gains is not None or margins_given):
             given["env"] = env_cfg.to_dict()

@@ -289,8 +289,14 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
             "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
     base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress"]
     load_recipe("sac_followers_per").main(base + ["--leader-table", str(small_line_table), "--run-dir", str(run),
-                                                  "--test-episodes", "2", *tiny])
+                                                  "--test-episodes", "2", "--env-set", "control.residual_hold=3",
+                                                  *tiny, "keep_buffer=true"])
     assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table)}
+    out = load_recipe("sac_followers_per").main(["--run-dir", str(run), "--resume", "--no-progress", "--test-episodes",
+                                                 "2", "--set", "max_frames=96"])   # its own limit, env and table
+    assert out["frames"] == 96
+    saved = json.loads((run / "config.json").read_text())["env"]
+    assert saved["control"]["residual_hold"] == 3 and saved["follower"]["max_accel"] == 2
     other = tmp_path / "other.pt"
     other.write_bytes(small_line_table.read_bytes())
     with pytest.raises(ConfigError, match="a resumed run keeps its leader"):
