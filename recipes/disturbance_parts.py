@@ -1,11 +1,11 @@
 """What each part of a disturbance preset costs a no-learning controller (docs/disturbances.md).
 
     python recipes/disturbance_parts.py --out docs/results/disturbance_parts/paper
-    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
+    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \\
         --out docs/results/disturbance_parts/formation_aware
-    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
+    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \\
         --estimator kalman --leader-plan --observer on --out docs/results/disturbance_parts/link
-    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \
+    python recipes/disturbance_parts.py --leader formation-aware --ff-source intent --controllers ff+pd \\
         --estimator kalman --leader-plan --observer on --gains deadbeat --out docs/results/disturbance_parts/link_deadbeat
 
 For each formation and controller, on the same ``--episodes`` test episodes from ``--seed``: nominal, each non-zero

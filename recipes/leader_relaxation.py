@@ -1,8 +1,8 @@
 """How many steps could any leader need at least, under a follower acceleration limit? A relaxation's estimate.
 
-    python recipes/leader_relaxation.py --formation line --follower-accel 2 --episodes 1000 --seed 0 \
+    python recipes/leader_relaxation.py --formation line --follower-accel 2 --episodes 1000 --seed 0 \\
         --json out.json --figure out.png
-    python recipes/leader_relaxation.py --formation triangle --follower-accel 2 \
+    python recipes/leader_relaxation.py --formation triangle --follower-accel 2 \\
         --checkpoint hhypidrl/assets/leader_triangle_a3.pt        # the a_f = 3 leader, planning for 2
 
 For the leader shipped for ``--formation`` and ``--follower-accel`` (or ``--checkpoint``'s, planning for that

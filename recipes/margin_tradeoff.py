@@ -1,6 +1,6 @@
 """What a faster leader costs its followers: the trade-off of the acceleration limit's design margins (issue 19).
 
-    python recipes/margin_tradeoff.py --formation triangle --step-target 75 --err-target 0.08 \
+    python recipes/margin_tradeoff.py --formation triangle --step-target 75 --err-target 0.08 \\
         --point "0.9 / 0.5" LEADER.json FOLLOWERS.json BOUND.json --point "1 / 1" ... --json out.json --figure out.png
 
 Each ``--point`` is one leader: a label, its ``min_time_leader.py --json`` (steps over its test episodes), an

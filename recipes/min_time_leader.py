@@ -1,10 +1,10 @@
 """How fast can a leader reach its targets under a follower acceleration limit? One that drives by a minimum-time table.
 
-    python recipes/min_time_leader.py --formation line --follower-accel 2 --episodes 1000 --seed 0 \
+    python recipes/min_time_leader.py --formation line --follower-accel 2 --episodes 1000 --seed 0 \\
         --table runs/min_time/line_a2.pt --json out.json --figure out.png
-    python recipes/min_time_leader.py --formation triangle --follower-accel 2 \
+    python recipes/min_time_leader.py --formation triangle --follower-accel 2 \\
         --checkpoint hhypidrl/assets/leader_triangle_a3.pt        # the a_f = 3 leader, planning for 2
-    python recipes/min_time_leader.py --formation line --follower-accel 2 --grid curvature --speed-steps 3 \
+    python recipes/min_time_leader.py --formation line --follower-accel 2 --grid curvature --speed-steps 3 \\
         --escape                                                   # steering at speed, the edge escape on top
 
 Solves the minimum-time table of :mod:`hhypidrl.min_time` (the whole problem but the walls, by value iteration on a

@@ -1,6 +1,6 @@
 """Overlay the evaluation curves (success, steps, reward) of several leader runs.
 
-    python recipes/plot_leader_runs.py paper=runs/long_paper potential=runs/long_potential \
+    python recipes/plot_leader_runs.py paper=runs/long_paper potential=runs/long_potential \\
         --out docs/figures/leader_reward_comparison.png
 """
 from __future__ import annotations

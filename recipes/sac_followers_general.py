@@ -4,7 +4,7 @@ N = 2 … 6 (issue 21; docs/formations_any.md).
     python recipes/sac_followers_general.py --run-dir runs/general_s0                  # ~30 min on 1 CPU thread
     python recipes/sac_followers_general.py --run-dir runs/general_s1 --seed 1
     python recipes/sac_followers_general.py --run-dir runs/x --set disturbances='["nominal", "disturbed:0.5", "disturbed"]'
-    python recipes/sac_followers_general.py --run-dir runs/y --set disturbances='["disturbed"]' \
+    python recipes/sac_followers_general.py --run-dir runs/y --set disturbances='["disturbed"]' \\
         --estimator kalman --observer on --leader-plan                # the link stack of docs/link.md
     python recipes/sac_followers_general.py --run-dir runs/z --follower-accel 3   # a_f = 3 m/s^2 (docs/acceleration.md)
     python recipes/sac_followers_general.py --run-dir runs/general_s0 --resume

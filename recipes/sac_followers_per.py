@@ -7,11 +7,11 @@
     python recipes/sac_followers_per.py --run-dir runs/x --resume
     python recipes/sac_followers_per.py --set learner=list       # the followers' learners one after the other
     python recipes/sac_followers_per.py --leader formation-aware --follower-accel 3   # issue 19: a_f = 3 m/s^2
-    python recipes/sac_followers_per.py --leader formation-aware --formation line --follower-accel 2 \
+    python recipes/sac_followers_per.py --leader formation-aware --formation line --follower-accel 2 \\
         --leader-checkpoint hhypidrl/assets/leader_line_a3.pt      # behind the a_f = 3 leader, planning for 2
-    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \
+    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \\
         --leader-table runs/min_time/triangle_a2.pt                # behind the min-time leader
-    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \
+    python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \\
         --kappa-accel 1 --hold-share 1 --leader-table T.pt         # its table solved for those margins
 
 The followers' learners are updated in one batched step by default (``learner=team``,

@@ -1,6 +1,6 @@
 """HM-DRL over training seeds against FF + PD, paired on the same test episodes (issue 12, part 6).
 
-    python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \
+    python recipes/seed_study.py --followers runs/a/best.pt runs/b/best.pt runs/c/best.pt --formation triangle \\
         --leader formation-aware --disturbance disturbed --episodes 200 --seed 0 --out docs/results/x
 
 ``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are

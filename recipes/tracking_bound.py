@@ -1,7 +1,7 @@
 """The lowest AvgPosErr any follower controller could reach on the test episodes (issue 4).
 
     python recipes/tracking_bound.py --out docs/results/tracking_bound
-    python recipes/tracking_bound.py --leader formation-aware --ff-source intent \
+    python recipes/tracking_bound.py --leader formation-aware --ff-source intent \\
         --out docs/results/tracking_bound_formation_aware_intent
 
 Part 1: rolls out FF + PD on the test episodes (``--leader``, default the shipped paper leader; deterministic,
