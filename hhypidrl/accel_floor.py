@@ -136,3 +136,43 @@ def accel_tracking_bounds(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Ten
     errors = (p0.unsqueeze(1) + dt * velocity.cumsum(1) - desired).norm(dim=-1)
     return {"lower": accel_dual_bound(lam, eta, p0, v0, desired, valid, v_max, a, dt),
             "upper": (errors * w_all).sum(-1), "optimum": optimum, "velocity": velocity}
+
+
+
+def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, valid: torch.Tensor,
+                            v_max: float, a_f: float, dt: float, horizon: int) -> dict[str, torch.Tensor]:
+    """The error sums ``[P]`` (float64) of the closed-loop follower that previews the next ``horizon`` desired
+    positions: at each step it solves ``E*_a``'s problem over that window from where it is (its position and last
+    velocity), applies the first velocity through the actuator (:func:`feasible_velocities`) and repeats. Arguments
+    as :func:`accel_tracking_bounds`'. It bounds nothing: it is what a causal controller that knows the leader's plan
+    ``horizon`` steps ahead reaches, between the floor (a ``horizon`` covering the episode gives the floor's sum, by
+    the principle of optimality) and a one-step greedy tracker (``horizon = 1``). One SOCP per follower and step
+    (one compiled problem). Returns ``errors`` and ``velocity`` ``[P, T, 2]`` (past the valid steps: the last)."""
+    if not (v_max > 0 and a_f > 0 and dt > 0) or not all(map(math.isfinite, (v_max, a_f, dt))):
+        raise ValueError(f"receding_horizon_errors: v_max, a_f and dt must be finite and > 0, got {v_max}, {a_f}, "
+                         f"{dt}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"receding_horizon_errors: horizon must be an int >= 1, got {horizon!r}")
+    n, t_max = desired.shape[:2]
+    if valid.shape != (n, t_max) or p0.shape != (n, 2) or v0.shape != (n, 2) or desired.shape[2:] != (2,):
+        raise ValueError(f"receding_horizon_errors: shapes p0 {tuple(p0.shape)}, v0 {tuple(v0.shape)}, desired "
+                         f"{tuple(desired.shape)}, valid {tuple(valid.shape)} do not match ([P, 2], [P, 2], "
+                         "[P, T, 2], [P, T])")
+    a, desired = a_f * dt, desired.double()
+    pad = torch.cat((desired, desired[:, -1:].expand(n, horizon, 2)), 1).numpy()
+    w_all = torch.cat((valid.double(), torch.zeros(n, horizon, dtype=torch.float64)), 1)
+    socp = _Socp(horizon)
+    errors, velocity = torch.zeros(n, dtype=torch.float64), torch.zeros(n, t_max, 2, dtype=torch.float64)
+    for i in range(n):
+        p, v = p0[i].double(), _project(v0[i].double(), torch.as_tensor(v_max, dtype=torch.float64))
+        for t in range(t_max):
+            if w_all[i, t] == 0:
+                velocity[i, t:] = v
+                break
+            _, plan, _, _ = socp.solve(pad[i, t:t + horizon] - p.numpy(), v.numpy(), w_all[i, t:t + horizon].numpy(),
+                                       v_max, a, dt)
+            v = feasible_velocities(torch.from_numpy(np.asarray(plan[:1]))[None], v[None], v_max, a)[0, 0]
+            p = p + dt * v
+            velocity[i, t] = v
+            errors[i] += (p - desired[i, t]).norm()
+    return {"errors": errors, "velocity": velocity}

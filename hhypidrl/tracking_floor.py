@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from .accel_floor import accel_tracking_bounds
+from .accel_floor import accel_tracking_bounds, receding_horizon_errors
 from .config import FeasibilityConfig, FormationConfig, FormationEnvConfig
 from .envs import make_formation_env
 from .follower_eval import ZeroResidual
@@ -99,3 +99,17 @@ def per_episode_mean(error_sums: torch.Tensor, valid: torch.Tensor) -> torch.Ten
     """Each episode's AvgPosErr ``[E]`` from the followers' error sums ``[E, N]`` and the step mask ``valid [E, T]``:
     ``sum_i S_i / (N T_k)``."""
     return error_sums.sum(-1) / (error_sums.shape[-1] * valid.sum(-1).to(error_sums.dtype))
+
+
+def receding_error_sums(ep: dict, horizon: int) -> torch.Tensor:
+    """:func:`hhypidrl.accel_floor.receding_horizon_errors` for every episode and follower of :func:`floor_episodes`'
+    ``ep`` (which needs ``ep["max_accel"] > 0``): the error sums ``[E, N]`` of the follower that previews the next
+    ``horizon`` desired positions, from the same starts, on the same paths as the floor."""
+    if not ep.get("max_accel", 0.0) > 0:
+        raise ValueError("receding_error_sums: the episodes have no follower acceleration limit")
+    e, t, n, _ = ep["desired"].shape
+    flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)
+    valid = ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t)
+    out = receding_horizon_errors(ep["p0"].reshape(e * n, 2), ep["v0"].reshape(e * n, 2), flat, valid,
+                                  ep["max_speed"], ep["max_accel"], ep["dt"], horizon)
+    return out["errors"].reshape(e, n)

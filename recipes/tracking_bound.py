@@ -34,6 +34,10 @@ plans for ``--follower-accel``'s), ``--leader-escape`` behind the scripted edge 
 adds the floor under that limit as well (:func:`hhypidrl.accel_floor.accel_tracking_bounds`: a second-order cone
 program per follower, from rest) beside the speed-only one on the same episodes. Part 3 is skipped under the limit:
 its simulation of the followers (:func:`hhypidrl.oracle.simulate_hybrid_followers`) has no acceleration limit.
+``--horizons H ...`` (under ``--follower-accel``): what previewing the leader's plan is worth to a causal follower.
+At every step each follower re-solves the floor's problem over the next ``H`` desired positions only, from where it
+is, and applies the first velocity (:func:`hhypidrl.accel_floor.receding_horizon_errors`; collisions off, the floor's
+episodes). A horizon covering the episode reaches the floor; ``H = 1`` sees one step ahead, as the feed-forward does.
 Prints and writes ``bound.json`` and ``bound.md``.
 """
 from __future__ import annotations
@@ -56,7 +60,7 @@ from hhypidrl.oracle import plan_residual
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
-from hhypidrl.tracking_floor import error_sum_bounds, floor_config, floor_episodes, per_episode_mean
+from hhypidrl.tracking_floor import error_sum_bounds, floor_config, floor_episodes, per_episode_mean, receding_error_sums
 
 PAPER = {"triangle": 0.191}
 NO_PLAN_UNDER_ACCEL = ("part 3 (planned residual) skipped under --follower-accel: its follower simulation "
@@ -147,6 +151,15 @@ def bound(formation: str, args) -> dict:
         row["accel_gap_max"] = float((b["accel_upper"] - b["accel_lower"]).max())
         print(f"{formation:8s} under a_f = {args.follower_accel:g} m/s^2: lower bound {row['accel_lower']:.4f}, upper "
               f"{row['accel_upper']:.4f} (SOCP, {row['accel_solve_wall_s']:.1f} s)", flush=True)
+    row["receding"] = []
+    for h in args.horizons:
+        t0 = time.perf_counter()
+        sums = per_episode_mean(receding_error_sums(ep, h), ep["valid"])
+        q = {"horizon": h, "solve_wall_s": time.perf_counter() - t0}
+        q["avg_pos_err"], q["avg_pos_err_ci95"] = mean_ci(sums)
+        row["receding"].append(q)
+        print(f"{formation:8s} previewing {h} steps (receding horizon, collisions off): AvgPosErr "
+              f"{q['avg_pos_err']:.4f} ± {q['avg_pos_err_ci95']:.4f} ({q['solve_wall_s']:.0f} s)", flush=True)
     row["preview"] = preview_rows(formation, args, leader)
     row["planned"] = None
     if args.plan_iters > 0 and args.follower_accel is not None:
@@ -190,6 +203,15 @@ def markdown(rows: list[dict], command: str) -> str:
             lines.append(f"| {r['formation']} | {r['accel_lower']:.4f} | {r['accel_upper']:.4f} | {r['lower']:.4f} | "
                          f"{r['ff_pd']:.3f} ± {r['ff_pd_ci95']:.3f} | {r['accel_gap_max']:.1e} | "
                          f"{r['accel_solve_wall_s']:.0f} s |")
+    receding = [r for r in rows if r.get("receding")]
+    if receding:
+        lines += ["", "The follower that previews the next H desired positions and re-solves the floor's problem over "
+                  "them at every step (receding horizon, collisions off, the same episodes):", "",
+                  "| formation | H [steps] | AvgPosErr [m] | floor (upper bound) | solve |", "|---|---|---|---|---|"]
+        for r in receding:
+            for q in r["receding"]:
+                lines.append(f"| {r['formation']} | {q['horizon']} | {q['avg_pos_err']:.4f} ± "
+                             f"{q['avg_pos_err_ci95']:.4f} | {r['accel_upper']:.4f} | {q['solve_wall_s']:.0f} s |")
     lines += ["", "FF + PD + preview residual (knows the leader's next move; deadbeat within its authority), "
               "tested like every controller" + (" (under the acceleration limit, which clips its deadbeat request: "
                                                 "a controller, no longer a one-step oracle):" if accel is not None
@@ -233,6 +255,10 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--follower-accel", type=cli.float_in(0.0, 1000.0, lo_open=True), default=None, metavar="A",
                    help="follower acceleration limit a_f [m/s^2] in every rollout, and the floor under it beside the "
                         "speed-only one (default: off, the paper's instant velocity; part 3 is skipped under it)")
+    p.add_argument("--horizons", type=cli.int_in(1, 300), nargs="+", default=[], metavar="H",
+                   help="with --follower-accel: also the follower that previews the next H desired positions and "
+                        "re-solves the floor's problem over them at every step (hhypidrl.accel_floor."
+                        "receding_horizon_errors), on the floor's episodes; one SOCP per follower and step")
     p.add_argument("--accel-leader", action="store_true",
                    help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
                         "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")
@@ -260,6 +286,9 @@ def main(argv=None) -> list[dict]:
     if args.leader_table is not None and (len(args.formations) != 1 or args.follower_accel is None):
         raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
                          "acceleration limit: give one --formations and --follower-accel")
+    if args.horizons and args.follower_accel is None:
+        raise SystemExit("error: --horizons previews the floor's problem under a follower acceleration limit: give "
+                         "--follower-accel")
     args.max_accel = 0.0 if args.follower_accel is None else args.follower_accel
     torch.set_num_threads(args.threads)
     rows = [bound(f, args) for f in args.formations]

@@ -9,7 +9,7 @@ import pytest
 from _recipes import load_recipe
 import torch
 
-from hhypidrl.accel_floor import accel_dual_bound, accel_tracking_bounds, feasible_velocities
+from hhypidrl.accel_floor import accel_dual_bound, accel_tracking_bounds, feasible_velocities, receding_horizon_errors
 from hhypidrl.oracle import tracking_bounds
 
 V, DT = 5.4, 0.1
@@ -150,3 +150,48 @@ def test_recipe_writes_the_floor_under_the_limit_and_refuses_a_bad_limit(tmp_pat
             recipe.main(["--follower-accel", bad])
         assert err.value.code == 2
     assert "argument --follower-accel: must be a" in capsys.readouterr().err
+
+
+def test_a_horizon_covering_the_episode_reaches_the_floor():
+    """The principle of optimality: re-solving from the optimal path's state keeps it, so the receding-horizon
+    follower that sees the whole rest of the episode reaches the floor's error sum (to the solver's tolerance)."""
+    p0, d = _circle(n=3, t=30)
+    valid = torch.ones(d.shape[:2], dtype=torch.bool)
+    valid[1, 20:] = False
+    b = accel_tracking_bounds(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT)
+    rh = receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT, horizon=30)
+    assert torch.allclose(rh["errors"], b["upper"], rtol=1e-5, atol=1e-6)
+
+
+def test_a_short_horizon_is_a_feasible_controller_above_the_floor():
+    p0, d = _circle(n=3, t=30, seed=1)
+    valid = torch.ones(d.shape[:2], dtype=torch.bool)
+    b = accel_tracking_bounds(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT)
+    for horizon in (1, 5):
+        rh = receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT, horizon=horizon)
+        assert bool((rh["errors"] >= b["lower"] - 1e-6).all())
+        v = rh["velocity"]
+        change = torch.cat((v[:, :1], v[:, 1:] - v[:, :-1]), 1).norm(dim=-1)       # from rest
+        assert float(change.max()) <= 2.0 * DT + 1e-9 and float(v.norm(dim=-1).max()) <= V + 1e-9
+        path = p0.unsqueeze(1) + DT * v.cumsum(1)
+        assert torch.allclose(rh["errors"], (path - d).norm(dim=-1).sum(-1), rtol=1e-9)
+    short = receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT, horizon=1)["errors"]
+    assert bool((short > b["upper"] * 1.05).all())        # a 0.7 m start offset: seeing one step ahead costs
+
+
+def test_one_step_of_preview_from_rest_accelerates_flat_out_toward_a_far_target():
+    """Horizon 1, target 1 m ahead, from rest: each step the velocity grows by a_f dt toward it, so the positions
+    are a_f dt^2 (1, 3, 6, 10) while the target is out of reach."""
+    d = torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(1, 4, 2)
+    rh = receding_horizon_errors(torch.zeros(1, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.float64), d,
+                                 torch.ones(1, 4, dtype=torch.bool), V, 2.0, DT, horizon=1)
+    x = (DT * rh["velocity"].cumsum(1))[0, :, 0]
+    assert torch.allclose(x, 2.0 * DT * DT * torch.tensor([1.0, 3.0, 6.0, 10.0], dtype=torch.float64), atol=1e-6)
+    assert float(rh["errors"]) == pytest.approx(float((1 - x).sum()), abs=1e-9)
+
+
+@pytest.mark.parametrize("horizon", [0, -1, True, 2.5])
+def test_a_bad_horizon_is_refused(horizon):
+    p0, d = _circle(n=1, t=3)
+    with pytest.raises(ValueError, match="horizon must be an int >= 1"):
+        receding_horizon_errors(p0, torch.zeros_like(p0), d, torch.ones(1, 3, dtype=torch.bool), V, 2.0, DT, horizon)
