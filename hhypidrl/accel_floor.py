@@ -139,29 +139,38 @@ def accel_tracking_bounds(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Ten
 
 
 
+
 def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, valid: torch.Tensor,
-                            v_max: float, a_f: float, dt: float, horizon: int) -> dict[str, torch.Tensor]:
+                            v_max: float, a_f: float, dt: float, horizon: int,
+                            extrapolate: int = 0) -> dict[str, torch.Tensor]:
     """The error sums ``[P]`` (float64) of the closed-loop follower that previews the next ``horizon`` desired
     positions: at each step it solves ``E*_a``'s problem over that window from where it is (its position and last
     velocity), applies the first velocity through the actuator (:func:`feasible_velocities`) and repeats. Arguments
-    as :func:`accel_tracking_bounds`'. It bounds nothing: it is what a causal controller that knows the leader's plan
-    ``horizon`` steps ahead reaches, between the floor (a ``horizon`` covering the episode gives the floor's sum, by
-    the principle of optimality) and a one-step greedy tracker (``horizon = 1``). One SOCP per follower and step
-    (one compiled problem). Returns ``errors`` and ``velocity`` ``[P, T, 2]`` (past the valid steps: the last)."""
+    as :func:`accel_tracking_bounds`'.
+
+    ``extrapolate`` steps more carry the window's last desired velocity on (``d_{t+H-1} - d_{t+H-2}`` per step, zero
+    velocity before the first step: the leader starts at rest), counted like the preview unless the preview already
+    holds the episode's end: without them a short window ends at full speed toward its last point and overshoots
+    past it. It bounds nothing: it is what a causal follower that knows the leader's plan ``horizon`` steps ahead
+    reaches, from a one-step preview (the feed-forward's) up to the floor (a preview covering the episode gives the
+    floor's sum, by the principle of optimality). One SOCP per follower and step (one compiled problem). Returns
+    ``errors`` and ``velocity`` ``[P, T, 2]`` (past the valid steps: the last)."""
     if not (v_max > 0 and a_f > 0 and dt > 0) or not all(map(math.isfinite, (v_max, a_f, dt))):
         raise ValueError(f"receding_horizon_errors: v_max, a_f and dt must be finite and > 0, got {v_max}, {a_f}, "
                          f"{dt}")
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-        raise ValueError(f"receding_horizon_errors: horizon must be an int >= 1, got {horizon!r}")
+    for name, value, lo in (("horizon", horizon, 1), ("extrapolate", extrapolate, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+            raise ValueError(f"receding_horizon_errors: {name} must be an int >= {lo}, got {value!r}")
     n, t_max = desired.shape[:2]
     if valid.shape != (n, t_max) or p0.shape != (n, 2) or v0.shape != (n, 2) or desired.shape[2:] != (2,):
         raise ValueError(f"receding_horizon_errors: shapes p0 {tuple(p0.shape)}, v0 {tuple(v0.shape)}, desired "
                          f"{tuple(desired.shape)}, valid {tuple(valid.shape)} do not match ([P, 2], [P, 2], "
                          "[P, T, 2], [P, T])")
     a, desired = a_f * dt, desired.double()
-    pad = torch.cat((desired, desired[:, -1:].expand(n, horizon, 2)), 1).numpy()
+    pad = torch.cat((desired[:, :1], desired, desired[:, -1:].expand(n, horizon, 2)), 1)   # pad[:, k + 1] = d_k
     w_all = torch.cat((valid.double(), torch.zeros(n, horizon, dtype=torch.float64)), 1)
-    socp = _Socp(horizon)
+    ahead = torch.arange(1, extrapolate + 1, dtype=torch.float64)[:, None]
+    socp = _Socp(horizon + extrapolate)
     errors, velocity = torch.zeros(n, dtype=torch.float64), torch.zeros(n, t_max, 2, dtype=torch.float64)
     for i in range(n):
         p, v = p0[i].double(), _project(v0[i].double(), torch.as_tensor(v_max, dtype=torch.float64))
@@ -169,8 +178,11 @@ def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.T
             if w_all[i, t] == 0:
                 velocity[i, t:] = v
                 break
-            _, plan, _, _ = socp.solve(pad[i, t:t + horizon] - p.numpy(), v.numpy(), w_all[i, t:t + horizon].numpy(),
-                                       v_max, a, dt)
+            seen, w = pad[i, t + 1:t + 1 + horizon], w_all[i, t:t + horizon]
+            last, before = seen[-1], pad[i, t + horizon - 1]
+            window = torch.cat((seen, last + ahead * (last - before)))
+            w = torch.cat((w, w[-1].expand(extrapolate)))
+            _, plan, _, _ = socp.solve((window - p).numpy(), v.numpy(), w.numpy(), v_max, a, dt)
             v = feasible_velocities(torch.from_numpy(np.asarray(plan[:1]))[None], v[None], v_max, a)[0, 0]
             p = p + dt * v
             velocity[i, t] = v

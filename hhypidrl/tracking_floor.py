@@ -101,15 +101,16 @@ def per_episode_mean(error_sums: torch.Tensor, valid: torch.Tensor) -> torch.Ten
     return error_sums.sum(-1) / (error_sums.shape[-1] * valid.sum(-1).to(error_sums.dtype))
 
 
-def receding_error_sums(ep: dict, horizon: int) -> torch.Tensor:
+def receding_error_sums(ep: dict, horizon: int, extrapolate: int = 0) -> torch.Tensor:
     """:func:`hhypidrl.accel_floor.receding_horizon_errors` for every episode and follower of :func:`floor_episodes`'
     ``ep`` (which needs ``ep["max_accel"] > 0``): the error sums ``[E, N]`` of the follower that previews the next
-    ``horizon`` desired positions, from the same starts, on the same paths as the floor."""
+    ``horizon`` desired positions (and ``extrapolate`` more at the last one's velocity), from the same starts, on the
+    same paths as the floor."""
     if not ep.get("max_accel", 0.0) > 0:
         raise ValueError("receding_error_sums: the episodes have no follower acceleration limit")
     e, t, n, _ = ep["desired"].shape
     flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)
     valid = ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t)
     out = receding_horizon_errors(ep["p0"].reshape(e * n, 2), ep["v0"].reshape(e * n, 2), flat, valid,
-                                  ep["max_speed"], ep["max_accel"], ep["dt"], horizon)
+                                  ep["max_speed"], ep["max_accel"], ep["dt"], horizon, extrapolate)
     return out["errors"].reshape(e, n)

@@ -37,7 +37,8 @@ its simulation of the followers (:func:`hhypidrl.oracle.simulate_hybrid_follower
 ``--horizons H ...`` (under ``--follower-accel``): what previewing the leader's plan is worth to a causal follower.
 At every step each follower re-solves the floor's problem over the next ``H`` desired positions only, from where it
 is, and applies the first velocity (:func:`hhypidrl.accel_floor.receding_horizon_errors`; collisions off, the floor's
-episodes). A horizon covering the episode reaches the floor; ``H = 1`` sees one step ahead, as the feed-forward does.
+episodes). A horizon covering the episode reaches the floor; ``H = 1`` sees one step ahead, as the feed-forward does;
+``--extrapolate M`` carries each window on for ``M`` steps at its last desired velocity.
 Prints and writes ``bound.json`` and ``bound.md``.
 """
 from __future__ import annotations
@@ -154,11 +155,12 @@ def bound(formation: str, args) -> dict:
     row["receding"] = []
     for h in args.horizons:
         t0 = time.perf_counter()
-        sums = per_episode_mean(receding_error_sums(ep, h), ep["valid"])
-        q = {"horizon": h, "solve_wall_s": time.perf_counter() - t0}
+        sums = per_episode_mean(receding_error_sums(ep, h, args.extrapolate), ep["valid"])
+        q = {"horizon": h, "extrapolate": args.extrapolate, "solve_wall_s": time.perf_counter() - t0}
         q["avg_pos_err"], q["avg_pos_err_ci95"] = mean_ci(sums)
         row["receding"].append(q)
-        print(f"{formation:8s} previewing {h} steps (receding horizon, collisions off): AvgPosErr "
+        print(f"{formation:8s} previewing {h} steps (+ {args.extrapolate} extrapolated; receding horizon, collisions "
+              f"off): AvgPosErr "
               f"{q['avg_pos_err']:.4f} ± {q['avg_pos_err_ci95']:.4f} ({q['solve_wall_s']:.0f} s)", flush=True)
     row["preview"] = preview_rows(formation, args, leader)
     row["planned"] = None
@@ -207,10 +209,11 @@ def markdown(rows: list[dict], command: str) -> str:
     if receding:
         lines += ["", "The follower that previews the next H desired positions and re-solves the floor's problem over "
                   "them at every step (receding horizon, collisions off, the same episodes):", "",
-                  "| formation | H [steps] | AvgPosErr [m] | floor (upper bound) | solve |", "|---|---|---|---|---|"]
+                  "| formation | H [steps] | extrapolated [steps] | AvgPosErr [m] | floor (upper bound) | solve |",
+                  "|---|---|---|---|---|---|"]
         for r in receding:
             for q in r["receding"]:
-                lines.append(f"| {r['formation']} | {q['horizon']} | {q['avg_pos_err']:.4f} ± "
+                lines.append(f"| {r['formation']} | {q['horizon']} | {q['extrapolate']} | {q['avg_pos_err']:.4f} ± "
                              f"{q['avg_pos_err_ci95']:.4f} | {r['accel_upper']:.4f} | {q['solve_wall_s']:.0f} s |")
     lines += ["", "FF + PD + preview residual (knows the leader's next move; deadbeat within its authority), "
               "tested like every controller" + (" (under the acceleration limit, which clips its deadbeat request: "
@@ -259,6 +262,9 @@ def main(argv=None) -> list[dict]:
                    help="with --follower-accel: also the follower that previews the next H desired positions and "
                         "re-solves the floor's problem over them at every step (hhypidrl.accel_floor."
                         "receding_horizon_errors), on the floor's episodes; one SOCP per follower and step")
+    p.add_argument("--extrapolate", type=cli.int_in(0, 300), default=0, metavar="M",
+                   help="with --horizons: M steps more beyond each preview at its last desired velocity (a short "
+                        "window without them overshoots its end)")
     p.add_argument("--accel-leader", action="store_true",
                    help="with --leader formation-aware --follower-accel A: the leader trained under the acceleration "
                         "limit too (assets/leader_<formation>_a<A>.pt), instead of the speed-limited one")

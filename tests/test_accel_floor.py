@@ -190,8 +190,25 @@ def test_one_step_of_preview_from_rest_accelerates_flat_out_toward_a_far_target(
     assert float(rh["errors"]) == pytest.approx(float((1 - x).sum()), abs=1e-9)
 
 
-@pytest.mark.parametrize("horizon", [0, -1, True, 2.5])
-def test_a_bad_horizon_is_refused(horizon):
+def test_extrapolating_a_straight_path_at_its_velocity_is_exact():
+    """A path at constant velocity from the start: the window carried on at its last velocity is the path itself, so
+    a one-step preview with the rest extrapolated reaches the floor; without extrapolation it does not."""
+    t, speed = 40, 1.5
+    d = torch.stack((DT * speed * torch.arange(1, t + 1.0, dtype=torch.float64), torch.zeros(t, dtype=torch.float64)),
+                    -1)[None] + torch.tensor([0.0, 0.5], dtype=torch.float64)
+    p0, valid = torch.zeros(1, 2, dtype=torch.float64), torch.ones(1, t, dtype=torch.bool)
+    b = accel_tracking_bounds(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT)
+    carried = receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT, horizon=2, extrapolate=t)
+    assert float(carried["errors"]) == pytest.approx(float(b["upper"]), rel=1e-4)
+    bare = receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, 2.0, DT, horizon=2)
+    assert float(bare["errors"]) > 1.05 * float(b["upper"])
+
+
+@pytest.mark.parametrize("field, horizon, extrapolate", [("horizon", 0, 0), ("horizon", -1, 0), ("horizon", True, 0),
+                                                         ("horizon", 2.5, 0), ("extrapolate", 1, -1),
+                                                         ("extrapolate", 1, 1.0)])
+def test_a_bad_horizon_is_refused(field, horizon, extrapolate):
     p0, d = _circle(n=1, t=3)
-    with pytest.raises(ValueError, match="horizon must be an int >= 1"):
-        receding_horizon_errors(p0, torch.zeros_like(p0), d, torch.ones(1, 3, dtype=torch.bool), V, 2.0, DT, horizon)
+    with pytest.raises(ValueError, match=f"{field} must be an int >= "):
+        receding_horizon_errors(p0, torch.zeros_like(p0), d, torch.ones(1, 3, dtype=torch.bool), V, 2.0, DT, horizon,
+                                extrapolate)
