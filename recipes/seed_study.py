@@ -6,7 +6,9 @@
 ``--follower-accel A`` tests residuals trained for followers limited to ``A`` m/s^2 (issue 19): the followers are
 limited, the leader is the one shipped for that limit, and FF + PD runs each residual's own feedback law (the
 square-root law of ``recipes/sac_followers_per.py --follower-accel``). ``--leader-checkpoint F`` tests behind another
-learned leader (one trained under another acceleration limit plans for ``--follower-accel``'s).
+learned leader (one trained under another acceleration limit plans for ``--follower-accel``'s); ``--leader-table T``
+behind the min-time leader of that table (``recipes/min_time_leader.py --table``) under the same limit, with
+``--kappa-accel`` / ``--hold-share`` the margins it was solved for.
 
 Each checkpoint (one per training seed) is tested on the same ``--episodes`` episodes from ``--seed`` with its own
 residual settings (``a_scaling``, ``residual_hold``, ``ff_source``), beside FF + PD with the same feed-forward on
@@ -24,8 +26,9 @@ import torch
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
-from hhypidrl.config import (DISTURBANCE_PRESETS, ControlConfig, FollowerConfig, FormationConfig, FormationEnvConfig,
-                             disturbance_preset)
+from hhypidrl.agents.min_time_leader import MinTimeLeader
+from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
+                             FormationEnvConfig, disturbance_preset)
 from hhypidrl.follower_eval import evaluate_with_ff_pd
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
@@ -42,6 +45,10 @@ def parse_args(argv=None):
     p.add_argument("--leader-checkpoint", type=cli.input_path, default=None,
                    help="the leader's policy file instead of the one shipped for --leader; one trained under another "
                         "follower acceleration limit plans for --follower-accel's")
+    p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
+                   help="the leader drives by this min-time table (recipes/min_time_leader.py --table) instead of its "
+                        "policy, under --follower-accel's limit")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
@@ -87,9 +94,18 @@ def main(argv=None) -> dict:
     leader, limit, note = leader_and_limit(args.leader, args.leader_checkpoint, args.formation, accel, args.device)
     if note:
         print(note)
+    try:
+        limit = cli.with_accel_margins(args, limit)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}")
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
                               follower=FollowerConfig(max_accel=accel or 0.0), feasibility=limit,
                               disturbance=disturbance_preset(args.disturbance))
+    if args.leader_table is not None:
+        try:
+            leader = MinTimeLeader.from_file(args.leader_table, limit, base.leader, base.world)
+        except ValueError as e:
+            raise SystemExit(f"error: --leader-table {e}")
     link = cli.link_fields(args, base.disturbance)
     t0, rows = time.perf_counter(), []
     for path in args.followers:
@@ -116,6 +132,8 @@ def main(argv=None) -> dict:
                      **res, "paired": paired})
     summary = {"formation": args.formation, "leader": args.leader, "disturbance": args.disturbance,
                "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
+               "leader_table": None if args.leader_table is None else str(args.leader_table),
+               "kappa_accel": limit.kappa_accel, "accel_hold_share": limit.accel_hold_share,
                "follower_accel": accel, "episodes": args.episodes, "seed": args.seed,
                "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,
                "wall_s": time.perf_counter() - t0}
@@ -127,7 +145,8 @@ def main(argv=None) -> dict:
 
 def table(s: dict) -> str:
     limit = "" if s.get("follower_accel") is None else f", a_f = {s['follower_accel']:g} m/s²"
-    leader = s["leader"] + (f" ({s['leader_checkpoint']})" if s.get("leader_checkpoint") else "")
+    leader = s["leader"] + (f" ({s['leader_checkpoint']})" if s.get("leader_checkpoint") else "") + \
+        (f", min-time table {s['leader_table']}" if s.get("leader_table") else "")
     head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {leader}, {s['disturbance']}{limit}, {s['episodes']} test "
             f"episodes from seed {s['seed']}\n\n"
             "| checkpoint | AvgPosErr [m] | AvgDistErr [m] | success | FF + PD AvgPosErr / AvgDistErr [m] | "

@@ -248,8 +248,11 @@ def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table
     rows = load_recipe("tracking_bound").main(["--leader", "formation-aware", "--formations", "line",
                                                "--follower-accel", "2", "--accel-leader", "--episodes", "2",
                                                "--leader-table", str(small_line_table), "--plan-iters", "0",
-                                               "--authority", "1", "--iters", "50", "--leader-escape"])
+                                               "--authority", "1", "--iters", "50", "--leader-escape", "--horizons",
+                                               "2", "--extrapolate", "3"])
     assert rows[0]["leader_table"] == str(small_line_table) and rows[0]["feasibility"]["accel_axis_fallback"]
+    (q,) = rows[0]["receding"]
+    assert (q["horizon"], q["extrapolate"]) == (2, 3) and q["avg_pos_err"] >= rows[0]["accel_lower"] - 1e-6
 
 
 @pytest.mark.parametrize("recipe, extra, names", [
@@ -297,6 +300,17 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
     assert out["frames"] == 96
     saved = json.loads((run / "config.json").read_text())["env"]
     assert saved["control"]["residual_hold"] == 3 and saved["follower"]["max_accel"] == 2
+    table = ["--formation", "line", "--follower-accel", "2", "--leader-table", str(small_line_table), "--episodes", "2"]
+    study = load_recipe("seed_study").main(["--followers", str(run / "best.pt"), "--out", str(tmp_path / "s"), *table])
+    ref = load_recipe("evaluate_followers").main(["--leader", "formation-aware", "--controller", "hm-drl",
+                                                  "--followers", str(run / "best.pt"), "--paired", "--no-figures",
+                                                  *table])
+    assert study["leader_table"] == str(small_line_table) and study["kappa_accel"] == 0.9
+    assert study["rows"][0]["hm-drl"]["avg_pos_err"] == pytest.approx(ref["avg_pos_err"], rel=1e-6)
+    assert study["rows"][0]["ff+pd"]["avg_pos_err"] == pytest.approx(ref["ff_pd"]["avg_pos_err"], rel=1e-6)
+    with pytest.raises(SystemExit, match="--leader-table .*max_change"):                 # solved for kappa_a = 0.9
+        load_recipe("seed_study").main(["--followers", str(run / "best.pt"), "--out", str(tmp_path / "s1"),
+                                        "--kappa-accel", "1", *table])
     other = tmp_path / "other.pt"
     other.write_bytes(small_line_table.read_bytes())
     with pytest.raises(ConfigError, match="a resumed run keeps its leader"):
