@@ -39,7 +39,7 @@ At every step each follower re-solves the floor's problem over the next ``H`` de
 is, and applies the first velocity (:func:`hhypidrl.accel_floor.receding_horizon_errors`; collisions off, the floor's
 episodes). A horizon covering the episode reaches the floor; ``H = 1`` sees one step ahead, as the feed-forward does;
 ``--extrapolate M`` carries each window on for ``M`` steps at its last desired velocity.
-Prints and writes ``bound.json`` and ``bound.md``.
+Prints and writes ``bound.json`` and ``bound.md`` (and ``preview.png`` with ``--horizons``).
 """
 from __future__ import annotations
 
@@ -58,12 +58,15 @@ from hhypidrl.config import ConfigError
 from hhypidrl.envs import make_formation_env
 from hhypidrl.follower_eval import evaluate
 from hhypidrl.oracle import plan_residual
+from hhypidrl.plotting.followers import fig_preview_horizon
 from hhypidrl.oracle_residuals import OpenLoopResidual, PreviewResidual
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 from hhypidrl.tracking_floor import error_sum_bounds, floor_config, floor_episodes, per_episode_mean, receding_error_sums
 
 PAPER = {"triangle": 0.191}
+#: issue 19's bound on HM-DRL's AvgPosErr [m], drawn in ``preview.png``
+HM_DRL_TARGET = 0.08
 NO_PLAN_UNDER_ACCEL = ("part 3 (planned residual) skipped under --follower-accel: its follower simulation "
                        "(hhypidrl.oracle.simulate_hybrid_followers) has no acceleration limit")
 
@@ -303,6 +306,8 @@ def main(argv=None) -> list[dict]:
         args.out.mkdir(parents=True, exist_ok=True)
         write_json({"command": command, "rows": rows}, args.out / "bound.json")
         (args.out / "bound.md").write_text(markdown(rows, command))
+        if any(r["receding"] for r in rows):
+            fig_preview_horizon(rows, args.out / "preview.png", err_target=HM_DRL_TARGET)
         print(f"wrote {args.out / 'bound.json'}, {args.out / 'bound.md'}")
     return rows
 

@@ -249,10 +249,11 @@ def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table
                                                "--follower-accel", "2", "--accel-leader", "--episodes", "2",
                                                "--leader-table", str(small_line_table), "--plan-iters", "0",
                                                "--authority", "1", "--iters", "50", "--leader-escape", "--horizons",
-                                               "2", "--extrapolate", "3"])
+                                               "2", "--extrapolate", "3", "--out", str(tmp_path / "b")])
     assert rows[0]["leader_table"] == str(small_line_table) and rows[0]["feasibility"]["accel_axis_fallback"]
     (q,) = rows[0]["receding"]
     assert (q["horizon"], q["extrapolate"]) == (2, 3) and q["avg_pos_err"] >= rows[0]["accel_lower"] - 1e-6
+    assert (tmp_path / "b" / "preview.png").stat().st_size > 0 and "| line | 2 | 3 |" in (tmp_path / "b" / "bound.md").read_text()
 
 
 @pytest.mark.parametrize("recipe, extra, names", [

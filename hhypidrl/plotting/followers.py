@@ -109,3 +109,23 @@ def follower_run_figures(run_dir, evals: list[dict], n_followers: int) -> list[P
     if evals:
         out.append(fig_formation_training(evals, fig_dir / "fig8_formation_training.png"))
     return out
+
+
+def fig_preview_horizon(rows: list[dict], path, err_target: float | None = None) -> Path:
+    """What previewing the leader's plan is worth: per formation (``rows`` of ``recipes/tracking_bound.py`` with
+    ``receding``), the receding-horizon follower's AvgPosErr against its preview ``H`` [steps], beside the certified
+    floor under the acceleration limit on the same episodes."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for r in rows:
+        q = sorted(r["receding"], key=lambda x: x["horizon"])
+        line = ax.errorbar([x["horizon"] for x in q], [x["avg_pos_err"] for x in q],
+                           yerr=[x["avg_pos_err_ci95"] for x in q], fmt="o-", capsize=3,
+                           label=f"{r['formation']}: previewing H steps (+ {q[0]['extrapolate']} extrapolated)")
+        ax.axhline(r["accel_upper"], color=line[0].get_color(), ls="--", label=f"{r['formation']}: certified floor")
+    if err_target is not None:
+        ax.axhline(err_target, color="gray", ls="-.", label=f"target {err_target:g} m")
+    ax.set_xscale("log")
+    ax.set(xlabel="preview H [steps of the leader's plan]", ylabel="AvgPosErr [m] (collisions off)",
+           title="A follower re-solving the floor's problem over its preview")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
