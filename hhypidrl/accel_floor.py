@@ -96,6 +96,19 @@ def accel_dual_bound(lam: torch.Tensor, eta: torch.Tensor, p0: torch.Tensor, v0:
             - v_max * (dt * tail + eta - eta_next).norm(dim=-1).sum(-1))
 
 
+def _check_problem(who: str, p0, v0, desired, valid, v_max: float, a_f: float, dt: float) -> None:
+    """One ``ValueError`` naming ``who`` for limits that are not finite and positive, shapes that do not match
+    (``p0``, ``v0 [P, 2]``, ``desired [P, T, 2]``, ``valid [P, T]``) or a start velocity above ``v_max``."""
+    if not (v_max > 0 and a_f > 0 and dt > 0) or not all(map(math.isfinite, (v_max, a_f, dt))):
+        raise ValueError(f"{who}: v_max, a_f and dt must be finite and > 0, got {v_max}, {a_f}, {dt}")
+    n, t_max = desired.shape[:2]
+    if valid.shape != (n, t_max) or p0.shape != (n, 2) or v0.shape != (n, 2) or desired.shape[2:] != (2,):
+        raise ValueError(f"{who}: shapes p0 {tuple(p0.shape)}, v0 {tuple(v0.shape)}, desired {tuple(desired.shape)}, "
+                         f"valid {tuple(valid.shape)} do not match ([P, 2], [P, 2], [P, T, 2], [P, T])")
+    if bool((v0.double().norm(dim=-1) > v_max * (1 + 1e-9)).any()):
+        raise ValueError(f"{who}: a start velocity exceeds v_max = {v_max}")
+
+
 def accel_tracking_bounds(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, valid: torch.Tensor,
                           v_max: float, a_f: float, dt: float, bucket: int = 25) -> dict[str, torch.Tensor]:
     """Bounds on ``E*_a`` per problem for starts ``p0 [P, 2]``, start velocities ``v0 [P, 2]`` (``||v0|| <= v_max``),
@@ -108,16 +121,9 @@ def accel_tracking_bounds(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Ten
     feasible path), ``optimum`` (the solver's objective, between the two up to its tolerance) and ``velocity``
     ``[P, T, 2]`` (that feasible path's velocities; past the valid steps they hold the last one).
     """
-    if not (v_max > 0 and a_f > 0 and dt > 0) or not all(map(math.isfinite, (v_max, a_f, dt))):
-        raise ValueError(f"accel_tracking_bounds: v_max, a_f and dt must be finite and > 0, got {v_max}, {a_f}, {dt}")
+    _check_problem("accel_tracking_bounds", p0, v0, desired, valid, v_max, a_f, dt)
     n, t_max = desired.shape[:2]
-    if valid.shape != (n, t_max) or p0.shape != (n, 2) or v0.shape != (n, 2) or desired.shape[2:] != (2,):
-        raise ValueError(f"accel_tracking_bounds: shapes p0 {tuple(p0.shape)}, v0 {tuple(v0.shape)}, desired "
-                         f"{tuple(desired.shape)}, valid {tuple(valid.shape)} do not match ([P, 2], [P, 2], "
-                         "[P, T, 2], [P, T])")
     p0, v0, desired = p0.double(), v0.double(), desired.double()
-    if bool((v0.norm(dim=-1) > v_max * (1 + 1e-9)).any()):
-        raise ValueError(f"accel_tracking_bounds: a start velocity exceeds v_max = {v_max}")
     a = a_f * dt
     lengths = valid.sum(-1).tolist()
     w_all = valid.double()
@@ -155,17 +161,11 @@ def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.T
     reaches, from a one-step preview (the feed-forward's) up to the floor (a preview covering the episode gives the
     floor's sum, by the principle of optimality). One SOCP per follower and step (one compiled problem). Returns
     ``errors`` and ``velocity`` ``[P, T, 2]`` (past the valid steps: the last)."""
-    if not (v_max > 0 and a_f > 0 and dt > 0) or not all(map(math.isfinite, (v_max, a_f, dt))):
-        raise ValueError(f"receding_horizon_errors: v_max, a_f and dt must be finite and > 0, got {v_max}, {a_f}, "
-                         f"{dt}")
+    _check_problem("receding_horizon_errors", p0, v0, desired, valid, v_max, a_f, dt)
     for name, value, lo in (("horizon", horizon, 1), ("extrapolate", extrapolate, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < lo:
             raise ValueError(f"receding_horizon_errors: {name} must be an int >= {lo}, got {value!r}")
     n, t_max = desired.shape[:2]
-    if valid.shape != (n, t_max) or p0.shape != (n, 2) or v0.shape != (n, 2) or desired.shape[2:] != (2,):
-        raise ValueError(f"receding_horizon_errors: shapes p0 {tuple(p0.shape)}, v0 {tuple(v0.shape)}, desired "
-                         f"{tuple(desired.shape)}, valid {tuple(valid.shape)} do not match ([P, 2], [P, 2], "
-                         "[P, T, 2], [P, T])")
     a, desired = a_f * dt, desired.double()
     pad = torch.cat((desired[:, :1], desired, desired[:, -1:].expand(n, horizon, 2)), 1)   # pad[:, k + 1] = d_k
     w_all = torch.cat((valid.double(), torch.zeros(n, horizon, dtype=torch.float64)), 1)
@@ -173,7 +173,7 @@ def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.T
     socp = _Socp(horizon + extrapolate)
     errors, velocity = torch.zeros(n, dtype=torch.float64), torch.zeros(n, t_max, 2, dtype=torch.float64)
     for i in range(n):
-        p, v = p0[i].double(), _project(v0[i].double(), torch.as_tensor(v_max, dtype=torch.float64))
+        p, v = p0[i].double(), v0[i].double()
         for t in range(t_max):
             if w_all[i, t] == 0:
                 velocity[i, t:] = v

@@ -212,3 +212,14 @@ def test_a_bad_horizon_is_refused(field, horizon, extrapolate):
     with pytest.raises(ValueError, match=f"{field} must be an int >= "):
         receding_horizon_errors(p0, torch.zeros_like(p0), d, torch.ones(1, 3, dtype=torch.bool), V, 2.0, DT, horizon,
                                 extrapolate)
+
+
+def test_the_receding_follower_refuses_what_the_floor_refuses():
+    p0, d = _circle(n=1, t=3)
+    valid = torch.ones(1, 3, dtype=torch.bool)
+    with pytest.raises(ValueError, match="receding_horizon_errors: a start velocity exceeds"):
+        receding_horizon_errors(p0, torch.tensor([[V + 1, 0.0]]), d, valid, V, 2.0, DT, 2)
+    with pytest.raises(ValueError, match="receding_horizon_errors: shapes"):
+        receding_horizon_errors(p0, torch.zeros(2, 2), d, valid, V, 2.0, DT, 2)
+    with pytest.raises(ValueError, match="receding_horizon_errors: v_max, a_f and dt"):
+        receding_horizon_errors(p0, torch.zeros_like(p0), d, valid, V, float("inf"), DT, 2)
