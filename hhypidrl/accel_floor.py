@@ -66,7 +66,7 @@ class _Socp:
         self.dt.value, self.v_max.value, self.a.value = dt, v_max, a
         self.problem.solve(solver=cp.CLARABEL)
         if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            raise RuntimeError(f"accel_tracking_bounds: the solver returned {self.problem.status}")
+            raise RuntimeError(f"accel_floor: the SOCP solver returned {self.problem.status}")
         return float(self.problem.value), self.v.value, -self.err.dual_value, -self.acc.dual_value
 
 
@@ -142,8 +142,6 @@ def accel_tracking_bounds(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Ten
     errors = (p0.unsqueeze(1) + dt * velocity.cumsum(1) - desired).norm(dim=-1)
     return {"lower": accel_dual_bound(lam, eta, p0, v0, desired, valid, v_max, a, dt),
             "upper": (errors * w_all).sum(-1), "optimum": optimum, "velocity": velocity}
-
-
 
 
 def receding_horizon_errors(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, valid: torch.Tensor,

@@ -74,15 +74,22 @@ def floor_episodes(config: FormationEnvConfig, n: int, seed: int, leader) -> dic
             "offsets": env.base_env.offsets.double()}
 
 
+def _per_follower(ep: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """``ep``'s desired paths ``[E, T, N, 2]`` as one problem per episode and follower, ``[E N, T, 2]``, with their
+    step masks ``[E N, T]``."""
+    e, t, n, _ = ep["desired"].shape
+    return (ep["desired"].transpose(1, 2).reshape(e * n, t, 2),
+            ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t))
+
+
 def error_sum_bounds(ep: dict, iters: int = 4000, timings: dict | None = None) -> dict[str, torch.Tensor]:
     """:func:`hhypidrl.oracle.tracking_bounds` for every episode and follower of :func:`floor_episodes`' ``ep``:
     ``lower``, ``upper``, ``greedy`` bounds on the least error sum of a speed-limited follower, each ``[E, N]``
     (float64). With ``ep["max_accel"] > 0`` also ``accel_lower``, ``accel_upper``: the bounds of
     :func:`hhypidrl.accel_floor.accel_tracking_bounds` under the acceleration limit as well, from the followers'
     start velocities. ``timings``, if given, gets the wall seconds of each: ``speed_s``, ``accel_s``."""
-    e, t, n, _ = ep["desired"].shape
-    flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)            # [E, T, N, 2] -> [E N, T, 2]
-    valid = ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t)
+    e, _, n, _ = ep["desired"].shape
+    flat, valid = _per_follower(ep)
     t0 = time.perf_counter()
     b = tracking_bounds(ep["p0"].reshape(e * n, 2), flat, valid, ep["step"], iters=iters)
     t1 = time.perf_counter()
@@ -108,9 +115,8 @@ def receding_error_sums(ep: dict, horizon: int, extrapolate: int = 0) -> torch.T
     same paths as the floor."""
     if not ep.get("max_accel", 0.0) > 0:
         raise ValueError("receding_error_sums: the episodes have no follower acceleration limit")
-    e, t, n, _ = ep["desired"].shape
-    flat = ep["desired"].transpose(1, 2).reshape(e * n, t, 2)
-    valid = ep["valid"].unsqueeze(1).expand(e, n, t).reshape(e * n, t)
+    e, _, n, _ = ep["desired"].shape
+    flat, valid = _per_follower(ep)
     out = receding_horizon_errors(ep["p0"].reshape(e * n, 2), ep["v0"].reshape(e * n, 2), flat, valid,
                                   ep["max_speed"], ep["max_accel"], ep["dt"], horizon, extrapolate)
     return out["errors"].reshape(e, n)
