@@ -163,8 +163,8 @@ def bound(formation: str, args) -> dict:
         q["avg_pos_err"], q["avg_pos_err_ci95"] = mean_ci(sums)
         row["receding"].append(q)
         print(f"{formation:8s} previewing {h} steps (+ {args.extrapolate} extrapolated; receding horizon, collisions "
-              f"off): AvgPosErr "
-              f"{q['avg_pos_err']:.4f} ± {q['avg_pos_err_ci95']:.4f} ({q['solve_wall_s']:.0f} s)", flush=True)
+              f"off): AvgPosErr {q['avg_pos_err']:.4f} ± {q['avg_pos_err_ci95']:.4f} ({q['solve_wall_s']:.0f} s)",
+              flush=True)
     row["preview"] = preview_rows(formation, args, leader)
     row["planned"] = None
     if args.plan_iters > 0 and args.follower_accel is not None:
@@ -295,6 +295,8 @@ def main(argv=None) -> list[dict]:
     if args.leader_table is not None and (len(args.formations) != 1 or args.follower_accel is None):
         raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
                          "acceleration limit: give one --formations and --follower-accel")
+    if args.extrapolate and not args.horizons:
+        raise SystemExit("error: --extrapolate carries the --horizons previews on: give --horizons")
     if args.horizons and args.follower_accel is None:
         raise SystemExit("error: --horizons previews the floor's problem under a follower acceleration limit: give "
                          "--follower-accel")

@@ -196,6 +196,7 @@ CLI = [
     ("compare_hierarchies", "--follower-accel 0", "--follower-accel: must be a finite number in (0.0, 1000.0]"),
     ("tracking_bound", "--accel-leader", "--accel-leader needs --leader formation-aware and --follower-accel"),
     ("tracking_bound", "--horizons 5", "--horizons previews the floor's problem under a follower acceleration limit"),
+    ("tracking_bound", "--extrapolate 5", "--extrapolate carries the --horizons previews on: give --horizons"),
     ("tracking_bound", "--leader pursuit --leader-checkpoint {leader}",
      "--leader-checkpoint replaces the shipped file of a learned --leader"),
     ("tracking_bound", "--leader-escape", "the edge escape needs a leader that observes an acceleration limit"),
