@@ -9,6 +9,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..runs import read_scalar  # noqa: E402
@@ -125,6 +126,9 @@ def fig_preview_horizon(rows: list[dict], path, err_target: float | None = None)
     if err_target is not None:
         ax.axhline(err_target, color="gray", ls="-.", label=f"target {err_target:g} m")
     ax.set_xscale("log")
+    ticks = sorted({q["horizon"] for r in rows for q in r["receding"]})
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks(ticks, [str(h) for h in ticks])
     ax.set(xlabel="preview H [steps of the leader's plan]", ylabel="AvgPosErr [m] (collisions off)",
            title="A follower re-solving the floor's problem over its preview")
     ax.legend(fontsize=8)
