@@ -9,6 +9,10 @@ from hhypidrl import cli
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
+#: ``sac_followers_per.py`` flags for a training smoke run of seconds (append more ``--set`` values after it)
+TINY_TRAINING = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4",
+                 "frames_per_batch=32", "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
+
 
 def load_recipe(name: str):
     spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")

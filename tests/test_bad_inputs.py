@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 import torch
-from _recipes import RECIPES, load_recipe as _recipe, one_error_line
+from _recipes import RECIPES, TINY_TRAINING, load_recipe as _recipe, one_error_line
 
 from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy, shipped_followers_path
@@ -318,8 +318,7 @@ def test_square_formation_trains_and_tests_end_to_end(tmp_path):
     """A 4-follower residual trains, then is tested on its own formation only (triangle/line have 3)."""
     report = _recipe("sac_followers_per").main([
         "--formation", "square", "--run-dir", str(tmp_path / "sq"), "--no-progress", "--test-episodes", "2",
-        "--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
-        "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"])
+        *TINY_TRAINING])
     assert "square" in report and "triangle" not in report and "line" not in report
     assert (tmp_path / "sq" / "final_eval.json").exists()
     assert report["square"]["hm-drl"]["episodes"] == 2

@@ -286,11 +286,10 @@ def test_from_file_needs_an_observed_acceleration_limit(small_line_table):
 
 
 def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(small_line_table, tmp_path):
-    from _recipes import load_recipe
+    from _recipes import TINY_TRAINING, load_recipe
     from hhypidrl.config import ConfigError
     run = tmp_path / "r"
-    tiny = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
-            "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
+    tiny = TINY_TRAINING
     base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress"]
     load_recipe("sac_followers_per").main(base + ["--leader-table", str(small_line_table), "--run-dir", str(run),
                                                   "--test-episodes", "2", "--env-set", "control.residual_hold=3",

@@ -2,7 +2,7 @@
 from pathlib import Path
 
 import pytest
-from _recipes import load_recipe as _recipe
+from _recipes import TINY_TRAINING, load_recipe as _recipe
 
 ASSETS = Path(__file__).resolve().parents[1] / "hhypidrl" / "assets"
 
@@ -148,8 +148,7 @@ def test_a_residual_trained_behind_a_leader_file_planning_for_another_limit_is_t
     planning for 2 (kept in ``leader.json``), seed_study tests it behind the same leader and limit as
     evaluate_followers does, and a resumed run refuses another leader file."""
     leader, run = ASSETS / "leader_triangle_a3.pt", tmp_path / "r"
-    tiny = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4", "frames_per_batch=32",
-            "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
+    tiny = TINY_TRAINING
     _recipe("sac_followers_per").main(["--leader", "formation-aware", "--leader-checkpoint", str(leader),
                                        "--follower-accel", "2", "--run-dir", str(run), "--no-progress",
                                        "--test-episodes", "2", *tiny])
