@@ -253,7 +253,8 @@ def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table
     assert rows[0]["leader_table"] == str(small_line_table) and rows[0]["feasibility"]["accel_axis_fallback"]
     (q,) = rows[0]["receding"]
     assert (q["horizon"], q["extrapolate"]) == (2, 3) and q["avg_pos_err"] >= rows[0]["accel_lower"] - 1e-6
-    assert (tmp_path / "b" / "preview.png").stat().st_size > 0 and "| line | 2 | 3 |" in (tmp_path / "b" / "bound.md").read_text()
+    assert (tmp_path / "b" / "preview.png").stat().st_size > 0
+    assert "| line | 2 | 3 |" in (tmp_path / "b" / "bound.md").read_text()
 
 
 @pytest.mark.parametrize("recipe, extra, names", [
@@ -289,11 +290,10 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
     from _recipes import TINY_TRAINING, load_recipe
     from hhypidrl.config import ConfigError
     run = tmp_path / "r"
-    tiny = TINY_TRAINING
     base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress"]
     load_recipe("sac_followers_per").main(base + ["--leader-table", str(small_line_table), "--run-dir", str(run),
                                                   "--test-episodes", "2", "--env-set", "control.residual_hold=3",
-                                                  *tiny, "keep_buffer=true"])
+                                                  *TINY_TRAINING, "keep_buffer=true"])
     assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table)}
     out = load_recipe("sac_followers_per").main(["--run-dir", str(run), "--resume", "--no-progress", "--test-episodes",
                                                  "2", "--set", "max_frames=96"])   # its own limit, env and table
@@ -319,15 +319,15 @@ def test_the_residual_trains_behind_the_min_time_leader_and_keeps_it_on_resume(s
     with pytest.raises(ConfigError, match="--leader-table .*another problem"):
         load_recipe("sac_followers_per").main(["--leader", "formation-aware", "--formation", "line", "--follower-accel",
                                                "3", "--leader-table", str(small_line_table), "--run-dir",
-                                               str(tmp_path / "r3"), *tiny])
+                                               str(tmp_path / "r3"), *TINY_TRAINING])
     assert not (tmp_path / "r3").exists()
     with pytest.raises(ConfigError, match="--leader-table .*max_change"):              # solved for kappa_a = 0.9
         load_recipe("sac_followers_per").main(base + ["--kappa-accel", "1", "--leader-table", str(small_line_table),
-                                                      "--run-dir", str(tmp_path / "rk"), *tiny])
+                                                      "--run-dir", str(tmp_path / "rk"), *TINY_TRAINING])
     assert not (tmp_path / "rk").exists()
     with pytest.raises(ConfigError, match="--env-set feasibility.kappa_accel=0.8 contradicts --kappa-accel"):
         load_recipe("sac_followers_per").main(base + ["--kappa-accel", "1", "--env-set", "feasibility.kappa_accel=0.8",
-                                                      "--run-dir", str(tmp_path / "rk"), *tiny])
+                                                      "--run-dir", str(tmp_path / "rk"), *TINY_TRAINING])
 
 
 def test_the_leader_snaps_to_the_nearest_state_in_its_table():

@@ -148,10 +148,9 @@ def test_a_residual_trained_behind_a_leader_file_planning_for_another_limit_is_t
     planning for 2 (kept in ``leader.json``), seed_study tests it behind the same leader and limit as
     evaluate_followers does, and a resumed run refuses another leader file."""
     leader, run = ASSETS / "leader_triangle_a3.pt", tmp_path / "r"
-    tiny = TINY_TRAINING
     _recipe("sac_followers_per").main(["--leader", "formation-aware", "--leader-checkpoint", str(leader),
                                        "--follower-accel", "2", "--run-dir", str(run), "--no-progress",
-                                       "--test-episodes", "2", *tiny])
+                                       "--test-episodes", "2", *TINY_TRAINING])
     import json
     assert json.loads((run / "leader.json").read_text()) == {"checkpoint": str(leader)}
     env = json.loads((run / "config.json").read_text())["env"]
