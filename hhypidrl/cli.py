@@ -168,6 +168,9 @@ figure_file = output_file(".png", ".pdf", ".svg")
 seed_type = int_in(0, SEED_MAX)
 episodes_type = int_in(1, 1_000_000)
 threads_type = int_in(1, 256)
+preview_type = int_in(1, 50)
+
+
 def formation_type(text: str):
     """``--formation``: a name, a JSON object of ``FormationConfig`` fields, or a JSON file holding one
     (``FormationConfig.from_arg``), checked at parse time: a bad value is one argparse line."""

@@ -185,18 +185,24 @@ def command_velocity(v_ff: torch.Tensor, v_pd: torch.Tensor, v_rl: torch.Tensor,
 def hm_drl_command(*, error: torch.Tensor, error_rate: torch.Tensor, leader_theta: torch.Tensor,
                    leader_v: torch.Tensor, omega: torch.Tensor, alpha: torch.Tensor, offsets: torch.Tensor,
                    action: torch.Tensor, dt: float, control: ControlConfig, follower: FollowerConfig,
-                   leader_v_next: torch.Tensor | None = None,
-                   omega_next: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                   leader_v_next: torch.Tensor | None = None, omega_next: torch.Tensor | None = None,
+                   preview: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The full HM-DRL law for one step from the state at ``t`` (SPEC §5).
 
     ``error``/``error_rate [B, N, 2]`` are ``e_t`` and its derivative estimate in ``O_L``, leader
     values ``[B]``, ``action [B, N, 2]``. With ``control.ff_source = "intent"`` the feed-forward is
     :func:`feedforward_intent` of ``leader_v_next, omega_next [B]`` (required then) instead of the paper's
     four terms of ``v_t, omega_t, alpha_t``. With ``control.feedback = "sqrt"`` the PD is replaced by the
-    square-root feedback of :func:`sqrt_law`. Returns ``v_world`` (the
+    square-root feedback of :func:`sqrt_law`; with ``control.preview_horizon > 0`` both by the preview law's velocity
+    ``preview [B, N, 2]`` (world frame, required then; :func:`preview_law`). Returns ``v_world`` (the
     saturated command), ``v_local`` (the unsaturated sum), and the parts ``v_ff``, ``v_pd`` (the feedback),
     ``v_rl``, all ``[B, N, 2]``.
     """
+    if control.preview_horizon:
+        if preview is None:
+            raise ValueError("ControlConfig.preview_horizon > 0 needs preview (the preview law's velocity)")
+        return preview_law(preview=preview, action=action, leader_theta=leader_theta, control=control,
+                           follower=follower)
     if control.ff_source == "intent":
         if leader_v_next is None or omega_next is None:
             raise ValueError("ControlConfig.ff_source = 'intent' needs leader_v_next and omega_next "
@@ -236,6 +242,19 @@ def sqrt_law(*, error, v_ff, v_rl, leader_theta, leader_v, omega, offsets, dt: f
     v_local = ff + v_fb + (v_rl if control.use_rl else zero)
     v_world = saturate_follower_velocity(rotate(v_local, theta), follower)
     return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": v_fb, "v_rl": v_rl}
+
+
+def preview_law(*, preview, action, leader_theta, control: ControlConfig,
+                follower: FollowerConfig) -> dict[str, torch.Tensor]:
+    """``v = v_preview + v_rl`` (``control.preview_horizon > 0``): the preview law's velocity ``preview [B, N, 2]``
+    (world frame, :func:`hhypidrl.preview.preview_plan`'s first step) in place of the feed-forward and feedback, the
+    residual on top in ``O_L``, saturated once. ``v_ff`` is the preview velocity in ``O_L``, ``v_pd`` zero."""
+    theta = leader_theta.unsqueeze(-1)
+    v_ff = world_to_local(preview, theta)
+    v_rl = residual_velocity(action, control.a_scaling)
+    v_local = v_ff + v_rl if control.use_rl else v_ff
+    v_world = saturate_follower_velocity(rotate(v_local, theta), follower)
+    return {"v_world": v_world, "v_local": v_local, "v_ff": v_ff, "v_pd": torch.zeros_like(v_ff), "v_rl": v_rl}
 
 
 def pd_closed_loop_matrix(kp: float, kd: float, dt: float, derivative: str = "filtered",

@@ -137,6 +137,10 @@ def main(argv=None) -> dict:
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the feedback of the law: the paper's PD, or the square-root controller for a finite "
                         "acceleration (default: sqrt with --follower-accel, else pd)")
+    p.add_argument("--preview", type=cli.preview_type, default=None, metavar="H",
+                   help="the preview law in place of the feed-forward and feedback: each follower plans over its "
+                        "slot's next H steps of the leader's plan (control.preview_horizon; hhypidrl.preview); "
+                        "needs --follower-accel")
     cli.add_link_flags(p)
     p.add_argument("--device", type=cli.device_type, default="cpu")
     p.add_argument("--threads", type=cli.threads_type, default=1)
@@ -155,6 +159,10 @@ def main(argv=None) -> dict:
                 "undefined)")
     if args.feedback == "sqrt" and args.follower_accel is None:
         p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
+    if args.preview is not None and args.follower_accel is None:
+        p.error("--preview plans with the followers' acceleration limit: give --follower-accel")
+    if args.preview is not None and args.feedback is not None:
+        p.error(f"--preview replaces the feed-forward and the feedback: drop --feedback {args.feedback}")
     if args.gives_way is not None and args.kappa is None:
         p.error("--gives-way says what yields under the limit that --kappa sets: give --kappa (without it the "
                 "leader keeps the limit it was trained with)")
@@ -173,7 +181,7 @@ def main(argv=None) -> dict:
     control = controller_config(args.controller, ControlConfig(
         derivative=args.derivative, ff_signs=args.ff_signs, ff_centripetal_scale=args.ff_centripetal_scale, **gains,
         ff_source=args.ff_source or ("intent" if args.leader == "formation-aware" else "backward"),
-        feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"),
+        feedback=args.feedback or ("sqrt" if args.follower_accel else "pd"), preview_horizon=args.preview or 0,
         **cli.link_fields(args, disturbance_preset(args.disturbance))))
     label = formation_label(args.formation)
     policy = None
@@ -229,7 +237,8 @@ def main(argv=None) -> dict:
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
                    follower_accel=args.follower_accel, leader_escape=args.leader_escape,
                    leader_table=None if args.leader_table is None else str(args.leader_table))
-    limit = f" / a_f = {args.follower_accel:g} m/s^2, {control.feedback} feedback" if args.follower_accel else ""
+    law = f"preview H = {control.preview_horizon}" if control.preview_horizon else f"{control.feedback} feedback"
+    limit = f" / a_f = {args.follower_accel:g} m/s^2, {law}" if args.follower_accel else ""
     print(f"{args.controller} / {label} / leader={args.leader} / {args.disturbance}{limit}: "
           f"{summary['episodes']} episodes, seed {args.seed}")
     print(f"  AvgPosErr  {summary['avg_pos_err']:.3f} +- {summary['avg_pos_err_ci95']:.3f} m")

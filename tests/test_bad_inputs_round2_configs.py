@@ -221,6 +221,22 @@ def test_with_overrides_names_the_whole_dotted_key():
         with_overrides(FormationEnvConfig(), {"feasibility.formation.spacing.x": 1})
 
 
+def test_overrides_valid_only_together_apply_in_either_order():
+    """A config is validated once with all its overrides: the preview law needs a follower acceleration and a
+    deterministic leader, and each alone is refused."""
+    pairs = {"control.preview_horizon": 10, "follower.max_accel": 2.0, "leader_deterministic": True}
+    for order in (list(pairs), list(reversed(pairs))):
+        cfg = with_overrides(FormationEnvConfig(leader_deterministic=False), {k: pairs[k] for k in order})
+        assert (cfg.control.preview_horizon, cfg.follower.max_accel, cfg.leader_deterministic) == (10, 2.0, True)
+    with pytest.raises(ConfigError, match="deterministic"):
+        with_overrides(FormationEnvConfig(leader_deterministic=False),
+                       {"control.preview_horizon": 10, "follower.max_accel": 2.0})
+    with pytest.raises(ConfigError, match="given whole and by its fields"):
+        with_overrides(FormationEnvConfig(), {"control": {}, "control.kp": 1.0})
+    with pytest.raises(ConfigError, match=r"must be a bool, got 'True' \(overrides take JSON: true / false\)"):
+        with_overrides(FormationEnvConfig(), {"leader_deterministic": "True"})
+
+
 def test_input_path_type():
     """J: a file a recipe reads must be named; what it holds is its loader's to check."""
     import argparse

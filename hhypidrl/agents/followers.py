@@ -52,7 +52,7 @@ class FollowerPolicy(TensorDictModuleBase):
 
     observation = "paper"            # the follower observation it acts on (make_formation_env's ``observation``)
     RESIDUAL_FIELDS = ("a_scaling", "residual_hold", "ff_source", "feedback", "law_accel", "brake_share", "brake_floor",
-                       "kp", "kd")
+                       "kp", "kd", "preview_horizon", "preview_extrapolate", "preview_iters")
 
     def __init__(self, actors: list[nn.Module], group: str = GROUP, env_config: dict | None = None):
         super().__init__()

@@ -63,7 +63,8 @@ class Config:
             if hint is str and not isinstance(value, str):
                 raise ConfigError(f"{name} must be a string, got {value!r}")
             if hint is bool and not isinstance(value, bool):
-                raise ConfigError(f"{name} must be a bool, got {value!r}")
+                hint = " (overrides take JSON: true / false)" if value in ("True", "False") else ""
+                raise ConfigError(f"{name} must be a bool, got {value!r}{hint}")
             if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
                 raise ConfigError(f"{name} must be an int, got {value!r}")
             if hint is float:
@@ -164,21 +165,27 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
 def with_overrides(cfg: Config, overrides: dict[str, Any], _prefix: str = "") -> Config:
     """Apply dotted overrides to a nested config: ``{"control.ff_signs": "paper", "world.dt": 0.05}``.
 
-    Every level is validated as it is rebuilt; an unknown name raises ``ConfigError`` naming the whole dotted key
-    the user gave; a value the user may not give (:meth:`Config.check_given`) too.
+    Every level is rebuilt once with all its overrides and validated then, so settings that are only valid together
+    (``control.preview_horizon=10 leader_deterministic=true``) may come in any order; an unknown name raises
+    ``ConfigError`` naming the whole dotted key the user gave; a value the user may not give
+    (:meth:`Config.check_given`) too.
     """
+    nested: dict[str, dict[str, Any]] = {}
+    flat: dict[str, Any] = {}
     for dotted, value in overrides.items():
         head, _, rest = dotted.partition(".")
         if rest:
-            child = getattr(cfg, head, None)
-            if not isinstance(child, Config):
+            if not isinstance(getattr(cfg, head, None), Config):
                 raise ConfigError(f"{type(cfg).__name__} has no nested config {head!r} (in override "
                                   f"{_prefix + dotted!r})")
-            cfg = cfg.replace(**{head: with_overrides(child, {rest: value}, f"{_prefix}{head}.")})
+            nested.setdefault(head, {})[rest] = value
         else:
             type(cfg).check_given(head, value)
-            cfg = cfg.replace(**{head: value})
-    return cfg
+            flat[head] = value
+    if both := sorted(set(nested) & set(flat)):
+        raise ConfigError(f"override {_prefix + both[0]!r} is given whole and by its fields: give one of them")
+    changes = {head: with_overrides(getattr(cfg, head), rest, f"{_prefix}{head}.") for head, rest in nested.items()}
+    return cfg.replace(**changes, **flat) if changes or flat else cfg
 
 
 def describe(cfg_cls: type[Config]) -> list[tuple[str, Any, str, str]]:

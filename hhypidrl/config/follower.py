@@ -78,6 +78,15 @@ class ControlConfig(Config):
                                    "brake_floor a_f)")
     brake_floor: float = param(0.5, lo=0.0, hi=1.0,
                                doc="the least share of a_f the 'sqrt' law's braking curve assumes")
+    preview_horizon: int = param(0, lo=0, hi=50,
+                                 doc="H > 0: the feed-forward and feedback are replaced by the preview law (issue 19, "
+                                     "hhypidrl.preview): the leader broadcasts its next H planned steps, each follower "
+                                     "solves the certified floor's problem over its slot's next H positions (and "
+                                     "preview_extrapolate more) and sends the first velocity; 0 = off")
+    preview_extrapolate: int = param(20, lo=0, hi=200,
+                                     doc="steps past the preview the preview law plans over, its slot carrying on at "
+                                         "the last previewed step's velocity (so a short window does not overshoot)")
+    preview_iters: int = param(200, lo=1, hi=10000, doc="ADMM iterations of the preview law's solver per step")
     leader_estimator: str = param("none", choices=("none", "predict", "kalman"),
                                   doc="leader state over a delayed, noisy link (issue 20, hhypidrl.leader_estimator): "
                                       "'none' uses the message as received; 'predict' rolls it forward over the "
@@ -109,6 +118,9 @@ class ControlConfig(Config):
     def validate(self) -> None:
         if not (self.use_ff or self.use_pd or self.use_rl):
             raise ConfigError("ControlConfig: at least one of use_ff, use_pd, use_rl must be True")
+        if self.preview_horizon and not (self.use_ff and self.use_pd):
+            raise ConfigError("ControlConfig.preview_horizon > 0 replaces the feed-forward and the feedback together: "
+                              "it needs use_ff = use_pd = True (preview_horizon = 0 switches it off)")
 
 
 @dataclass(frozen=True)
@@ -152,9 +164,15 @@ class FormationEnvConfig(Config):
 
     def validate(self) -> None:
         check_spawn(self.world, self.leader)
-        if self.control.feedback == "sqrt" and not (self.control.law_accel > 0 or self.follower.accel_limited):
-            raise ConfigError("ControlConfig.feedback = 'sqrt' needs an acceleration to plan with: set "
-                              "follower.max_accel > 0 or control.law_accel > 0")
+        ctl = self.control
+        for name, on in (("feedback = 'sqrt'", ctl.feedback == "sqrt"), ("preview_horizon > 0", ctl.preview_horizon > 0)):
+            if on and not (ctl.law_accel > 0 or self.follower.accel_limited):
+                raise ConfigError(f"ControlConfig.{name} needs an acceleration to plan with: set "
+                                  "follower.max_accel > 0 or control.law_accel > 0")
+        if ctl.preview_horizon and (self.disturbance.sensing_enabled or not self.leader_deterministic):
+            raise ConfigError("ControlConfig.preview_horizon > 0 needs the leader's plan exactly: a deterministic "
+                              "leader (leader_deterministic = True) and no leader sensing disturbances (the plan "
+                              "over a delayed link is not built)")
         check_slots_fit(self.formation, self.world)
 
     @property

@@ -65,6 +65,7 @@ from ..geometry import world_to_local
 from ..kinematics import ackermann_step, limit_velocity_change, omni_step, saturate_follower_velocity, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
+from ..preview import preview_plan, preview_window
 from ..rewards import follower_reward_terms
 from ..spawn import sample_start_and_target
 from ._reset_merge import RowResetMerge
@@ -377,10 +378,11 @@ class FormationEnv(RowResetMerge, EnvBase):
                 commanded = dist.delayed(d_root["leader_intent_history"])[:, -2:]
             if self._intent:
                 intent = (commanded[:, 0], commanded[:, 1])
+        preview = self._preview((x, y, th, v1, phi1), target, f, slots) if cfg.control.preview_horizon else None
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=slots,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
-                             leader_v_next=intent[0], omega_next=intent[1])
+                             leader_v_next=intent[0], omega_next=intent[1], preview=preview)
         vel = cmd["v_world"]
         if self._observer:
             vel, model1 = self._compensate(vel, f)
@@ -487,18 +489,40 @@ class FormationEnv(RowResetMerge, EnvBase):
         out["leader_sensed"] = est.estimated_state(pose, newest, previous, dt)
         return out
 
-    def _leader_plan(self, x: torch.Tensor, y: torch.Tensor, th: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
-                     target: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
-        """``control.leader_plan``: the leader's next ``k`` commands ``[B, 2k]`` (``I_{t+1} ... I_{t+k}``, each
-        ``(v, omega)``), from rolling its own policy and limits forward from its new state (``[B]`` each). Exact
-        for a deterministic leader: it is the motion it will drive unless its episode ends."""
-        plan = []
-        for _ in range(self.config.disturbance.leader_delay):
+    def leader_rollout(self, x: torch.Tensor, y: torch.Tensor, th: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
+                       target: torch.Tensor, steps: int, offsets: torch.Tensor | None = None) -> list[tuple]:
+        """The leader's next ``steps`` states ``(x, y, theta, v, phi)`` (each ``[B]``), from rolling its own policy
+        and limits forward from the state given. Exact for a deterministic leader: it is the motion it will drive
+        unless its episode ends."""
+        states = []
+        for _ in range(steps):
             obs = leader_raw_observation(x, y, th, v, target)
             x, y, th, v, phi = self.leader_move(torch.stack((x, y, th), -1), v, phi,
                                                 self.leader_action(obs, phi, offsets), offsets)
-            plan.append(torch.stack((v, yaw_rate(v, phi, self.config.leader.wheelbase)), -1))
-        return torch.cat(plan, -1)
+            states.append((x, y, th, v, phi))
+        return states
+
+    def _leader_plan(self, x: torch.Tensor, y: torch.Tensor, th: torch.Tensor, v: torch.Tensor, phi: torch.Tensor,
+                     target: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """``control.leader_plan``: the leader's next ``k`` commands ``[B, 2k]`` (``I_{t+1} ... I_{t+k}``, each
+        ``(v, omega)``) of :meth:`leader_rollout` from its new state."""
+        states = self.leader_rollout(x, y, th, v, phi, target, self.config.disturbance.leader_delay, offsets)
+        return torch.cat([torch.stack((s[3], yaw_rate(s[3], s[4], self.config.leader.wheelbase)), -1)
+                          for s in states], -1)
+
+    def _preview(self, new_state: tuple, target: torch.Tensor, f: TensorDictBase,
+                 slots: torch.Tensor) -> torch.Tensor:
+        """``control.preview_horizon = H``: the preview law's velocity ``[B, N, 2]`` (world frame) for every
+        follower, over its slot after the leader's step (``new_state``) and the next ``H - 1`` of its plan
+        (:meth:`leader_rollout`), from the follower's position and velocity in ``f`` (:mod:`hhypidrl.preview`)."""
+        ctl, fol, dt = self.config.control, self.config.follower, self.config.world.dt
+        pooled = None if self.formation_pool is None else slots
+        states = [new_state, *self.leader_rollout(*new_state, target, ctl.preview_horizon - 1, pooled)]
+        ahead = torch.stack([desired_positions(torch.stack(s[:2], -1), s[2], slots) for s in states], -2)
+        window = preview_window(ahead, f.get("desired_position"), ctl.preview_extrapolate)
+        a_f = ctl.law_accel if ctl.law_accel > 0 else fol.max_accel
+        return preview_plan(f.get("position"), f.get("velocity"), window, fol.max_speed, a_f, dt,
+                            iters=ctl.preview_iters)[..., 0, :]
 
 
 def _checked_pool(pool, config: FormationEnvConfig) -> torch.Tensor:
