@@ -12,12 +12,15 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from hhypidrl.accel_floor import _Socp, receding_horizon_errors
+from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.scripted import PursuitLeader
 from hhypidrl.config import ConfigError, ControlConfig, DisturbanceConfig, FollowerConfig, FormationEnvConfig
+from hhypidrl.config.follower_sac import FollowerSACConfig
 from hhypidrl.control import hm_drl_command
 from hhypidrl.envs import FormationEnv
 from hhypidrl.geometry import rotate
 from hhypidrl.preview import preview_plan, preview_window
+from hhypidrl.training.followers import FollowerTrainer
 
 V, DT, A_F = 5.4, 0.1, 2.0
 
@@ -149,3 +152,15 @@ def test_the_env_law_is_the_receding_follower_of_the_floor_study():
     err_ref = (p_ref - desired).norm(dim=-1)[:, :steps]
     print(f"velocity gap max {float(gap.max()):.1e} m/s, mean error {float(err.mean()):.4f} vs {float(err_ref.mean()):.4f} m")
     assert float(gap.max()) < 5e-2 and abs(float(err.mean() - err_ref.mean())) < 2e-3
+
+
+def test_a_residual_trained_on_the_preview_law_is_tested_on_it(tmp_path):
+    cfg = FollowerSACConfig(num_envs=4, frames_per_batch=32, updates_per_batch=1, max_frames=64, max_minutes=0.0,
+                            batch_size=16, buffer_size=1000, eval_every_frames=64, eval_episodes=2, hidden=16,
+                            critic_warmup_updates=1)
+    base = _env_config(3, preview_extrapolate=4)
+    env_cfg = base.replace(control=base.control.replace(use_rl=True, a_scaling=0.3, preview_iters=20))
+    FollowerTrainer(tmp_path / "run", cfg, env_cfg, seed=0, progress=False,
+                    leader_policy=PursuitLeader(cruise_speed=1.0, steer_gain=0.5)).run()
+    control = load_follower_policy(tmp_path / "run" / "best.pt").residual_control(ControlConfig())
+    assert (control.preview_horizon, control.preview_extrapolate, control.preview_iters) == (3, 4, 20)
