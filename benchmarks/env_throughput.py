@@ -12,7 +12,10 @@ through the plain numpy ``gymnasium.Env`` of ``benchmarks/numpy_formation_env.py
 to it. A step is ``policy`` + ``env.step_and_maybe_reset`` (what a collector does per step, partial
 resets included, no trajectory stacking), median of ``--repeats`` timed windows after a warm-up.
 For B in ``--compile-sizes`` the transformed formation env is also timed with ``compile_step=True``
-(``compiled`` column; its compile time in ``compile_s``).
+(``compiled`` column; its compile time in ``compile_s``). ``--preview H ...`` adds transformed formation rows with
+the preview follower law (``control.preview_horizon = H``, followers at ``a_f = 2``; ``preview`` column):
+
+    python benchmarks/env_throughput.py --only formation --sizes 16 200 --preview 5 10 --compile-sizes
 Every row records ``os.getloadavg()``: on a shared machine, compare ratios from one run.
 """
 from __future__ import annotations
@@ -32,6 +35,7 @@ from tensordict.nn import TensorDictModule
 from hhypidrl import cli
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.agents.scripted import PursuitLeader
+from hhypidrl.config import ControlConfig, FollowerConfig, FormationEnvConfig
 from hhypidrl.envs import AckermannNavEnv, FormationEnv, make_formation_env, make_leader_env
 from hhypidrl.follower_eval import ZeroResidual
 
@@ -130,6 +134,20 @@ def formation_rows(sizes, device, seconds, repeats, leader_policies=("none", "ml
     return rows
 
 
+def preview_rows(sizes, device, seconds, repeats, horizons) -> list[dict]:
+    """The transformed formation env behind the scripted leader with the preview law of each horizon
+    (:mod:`hhypidrl.preview`; followers at ``a_f = 2``, the preview's defaults otherwise)."""
+    rows = []
+    for h in horizons:
+        cfg = FormationEnvConfig(follower=FollowerConfig(max_accel=2.0), control=ControlConfig(preview_horizon=h))
+        for B in sizes:
+            env = make_formation_env(cfg, num_envs=B, device=device, leader_policy=PursuitLeader())
+            policy = ZeroResidual(env.full_action_spec["followers", "action"].shape)
+            rows.append({"env": "formation", "B": B, "transforms": True, "leader_policy": "none", "compiled": False,
+                         "preview": h, "env_steps_per_s": _calibrated(env, policy, seconds, repeats)})
+    return rows
+
+
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
@@ -141,6 +159,8 @@ def main(argv=None) -> list[dict]:
                    default=["leader", "formation", "numpy"])
     p.add_argument("--compile-sizes", type=int, nargs="*", default=[4096],
                    help="B values that also get a FormationEnv(compile_step=True) row")
+    p.add_argument("--preview", type=cli.preview_type, nargs="*", default=[], metavar="H",
+                   help="also time the formation env with the preview law of these horizons")
     p.add_argument("--json", type=cli.json_file, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -151,6 +171,8 @@ def main(argv=None) -> list[dict]:
         kinds = {"leader": leader_rows(args.sizes, dev, args.seconds, args.repeats) if "leader" in args.only else [],
                  "formation": formation_rows(args.sizes, dev, args.seconds, args.repeats,
                                              compile_sizes=args.compile_sizes) if "formation" in args.only else []}
+        if "formation" in args.only:
+            kinds["formation"] += preview_rows(args.sizes, dev, args.seconds, args.repeats, args.preview)
         for r in kinds["leader"] + kinds["formation"]:
             rows.append({**r, "device": str(dev), "loadavg": os.getloadavg()[0], **meta})
     if "numpy" in args.only:
@@ -160,12 +182,13 @@ def main(argv=None) -> list[dict]:
         for r in rows:
             if r["env"] == "formation":
                 r["ratio_to_numpy"] = r["env_steps_per_s"] / rate
-    print(f"{'env':15s} {'device':6s} {'B':>6s} {'transforms':>10s} {'leader':>6s} {'compiled':>8s} {'env-steps/s':>14s} "
+    print(f"{'env':15s} {'device':6s} {'B':>6s} {'transforms':>10s} {'leader':>6s} {'compiled':>8s} {'preview':>7s} "
+          f"{'env-steps/s':>14s} "
           f"{'x numpy':>8s} {'load':>5s}   ({meta['machine']}, {args.threads} thread(s), {meta['date']})")
     for r in rows:
         ratio = f"{r['ratio_to_numpy']:8.1f}" if "ratio_to_numpy" in r else " " * 8
         print(f"{r['env']:15s} {r['device']:6s} {r['B']:6d} {str(r['transforms']):>10s} {r['leader_policy']:>6s} "
-              f"{str(r.get('compiled', '')):>8s} "
+              f"{str(r.get('compiled', '')):>8s} {r.get('preview', 0):7d} "
               f"{r['env_steps_per_s']:14,.0f} {ratio} {r['loadavg']:5.2f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

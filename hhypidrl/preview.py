@@ -2,7 +2,7 @@
 (issue 19, ``ControlConfig.preview_horizon``).
 
 A follower that knows where its slot will be over the next ``H`` steps (the leader's plan: the min-time leader is
-deterministic, :meth:`hhypidrl.envs.FormationEnv.leader_preview`) solves, from where it is (``p_0``, its last
+deterministic; the env rolls it forward, :meth:`hhypidrl.envs.FormationEnv.leader_rollout`) solves, from where it is (``p_0``, its last
 velocity ``v_{-1}``), the certified floor's problem (:mod:`hhypidrl.accel_floor`) over that window
 
     min_v  sum_{t=1..T} ||p_0 + dt sum_{k<t} v_k - d_t||    s.t.  ||v_k|| <= v_max,  ||v_k - v_{k-1}|| <= a_f dt,
@@ -10,10 +10,12 @@ velocity ``v_{-1}``), the certified floor's problem (:mod:`hhypidrl.accel_floor`
 and sends the first velocity; ``T = H + M``, the ``M`` steps past the preview carrying its last slot velocity on
 (:func:`preview_window`), so a short window does not end at full speed toward its last point. It is the closed loop
 of :func:`hhypidrl.accel_floor.receding_horizon_errors`, there solved one follower at a time with cvxpy; here every
-follower of every world at once by ADMM (the alternating direction method of multipliers; Boyd et al. 2011, §4.4:
-error, speed and acceleration split off, each with its closed-form proximal step, the ``T x T`` linear system
-factored once per horizon), a fixed number of iterations so a step costs the same every time. The actuator clips
-what an inexact solution asks beyond ``a_f dt`` (:func:`hhypidrl.kinematics.limit_velocity_change`).
+follower of every world at once by ADMM (the alternating direction method of multipliers, Boyd et al. 2011: the
+error, speed and acceleration split off, each with its closed-form proximal step, the linear system solved once per
+horizon), a fixed number of iterations so a step costs the same every time. Its penalties were tuned on windows near
+the slot (where the closed loop runs): there the first velocity is within about 1e-3 m/s of Clarabel's, in the env
+the law's AvgPosErr within 0.5 mm of the cvxpy follower's (docs/acceleration.md). The actuator clips what an inexact
+solution asks beyond ``a_f dt`` (:func:`hhypidrl.kinematics.limit_velocity_change`).
 """
 from __future__ import annotations
 

@@ -24,8 +24,9 @@ def _run(script: str, *args: str) -> None:
 def test_env_throughput_writes_rows(tmp_path):
     out = tmp_path / "env.json"
     _run("env_throughput.py", "--sizes", "2", "--seconds", "0.05", "--repeats", "1", "--device", "cpu",
-         "--json", str(out))
+         "--preview", "3", "--json", str(out))
     rows = json.loads(out.read_text())
+    assert [r["B"] for r in rows if r.get("preview") == 3] == [2]
     kinds = {(r["env"], r["transforms"], r["leader_policy"]) for r in rows}
     assert ("formation", True, "mlp") in kinds and ("formation", False, "none") in kinds
     assert ("leader", True, "none") in kinds and any(r["env"] == "numpy_baseline" for r in rows)
