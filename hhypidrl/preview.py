@@ -38,29 +38,16 @@ def preview_window(ahead: torch.Tensor, now: torch.Tensor, extrapolate: int) -> 
 
 @functools.lru_cache(maxsize=16)
 def _operator(horizon: int, dt: float, rho: tuple[float, float, float], device: str, dtype: torch.dtype):
-    """``G = W K W' P`` ``[3T, 3T]`` and ``F = K W' P`` ``[T, 3T]`` in float64, then cast: ``W = [S; I; D]`` stacks the
-    position map ``S = dt * lower-triangular ones`` (``p_t - p_0 = (S v)_t``), the identity and the difference ``D``
+    """``G = W K W' P`` ``[3T, 3T]`` (computed in float64, then cast): ``W = [S; I; D]`` stacks the position map
+    ``S = dt * lower-triangular ones`` (``p_t - p_0 = (S v)_t``), the identity and the difference ``D``
     (``(D v)_k = v_k - v_{k-1}``, ``v_{-1}`` moved to the offset), ``P`` the splits' penalties and
-    ``K = (W' P W)^-1``: the x-update ``v = F (o + z - u)`` maps straight to the splits, ``W v = G (o + z - u)``."""
+    ``K = (W' P W)^-1``: the x-update ``v = K W' P (o + z - u)`` seen through the splits, ``W v = G (o + z - u)``."""
     t = horizon
     eye = torch.eye(t, dtype=torch.float64)
     w = torch.cat((dt * torch.tril(torch.ones(t, t, dtype=torch.float64)), eye,
                    eye - torch.diag(torch.ones(t - 1, dtype=torch.float64), -1)))
     pen = torch.repeat_interleave(torch.tensor(rho, dtype=torch.float64), t)
-    f = torch.linalg.solve(w.T @ (pen[:, None] * w), w.T * pen)
-    return (w @ f).to(device=device, dtype=dtype), f.to(device=device, dtype=dtype)
-
-
-def _ball(x: torch.Tensor, radius: float) -> torch.Tensor:
-    """Each 2-vector of ``x`` projected onto the ball of ``radius``."""
-    n = x.norm(dim=-1, keepdim=True)
-    return x * (radius / n.clamp_min(radius))
-
-
-def _shrink(x: torch.Tensor, threshold: float) -> torch.Tensor:
-    """Block soft-threshold: the proximal step of ``threshold * ||x||`` on each 2-vector."""
-    n = x.norm(dim=-1, keepdim=True)
-    return x * (1 - threshold / n.clamp_min(threshold))
+    return (w @ torch.linalg.solve(w.T @ (pen[:, None] * w), w.T * pen)).to(device=device, dtype=dtype)
 
 
 def preview_plan(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, v_max: float, a_f: float, dt: float,
@@ -76,19 +63,22 @@ def preview_plan(p0: torch.Tensor, v0: torch.Tensor, desired: torch.Tensor, v_ma
     """
     shape = torch.broadcast_shapes(p0.shape[:-1], v0.shape[:-1], desired.shape[:-2])
     t = desired.shape[-2]
-    g, _ = _operator(t, float(dt), tuple(map(float, rho)), str(desired.device), desired.dtype)
+    g = _operator(t, float(dt), tuple(map(float, rho)), str(desired.device), desired.dtype)
     r = (desired - p0.unsqueeze(-2)).expand(*shape, t, 2).reshape(-1, t, 2).transpose(0, 1)   # [T, P, 2]
     c = torch.zeros_like(r)
     c[0] = v0.expand(*shape, 2).reshape(-1, 2)
     o = torch.cat((r, torch.zeros_like(r), c))                  # W v - o = (S v - r, v, D v - c)
-    flat = lambda x: x.reshape(3 * t, -1)                       # noqa: E731  [3T, 2P] for the product
-    go = (g @ flat(o)).view_as(o) - o
+    go = ((g @ o.view(3 * t, -1)).view_as(o) - o).view(3 * t, -1)
+    # the three proximal steps as one: x * (offset + sign * radius / max(|x|, radius)) on each 2-vector is the
+    # error's block soft-threshold (1 - thr / max(|x|, thr), thr = 1 / rho_e) and the balls' projections
+    size = torch.tensor([1.0 / rho[0], v_max, a_f * dt], dtype=o.dtype, device=o.device)
+    radius = size.repeat_interleave(t)[:, None, None]
+    offset = torch.tensor([1.0, 0.0, 0.0], dtype=o.dtype, device=o.device).repeat_interleave(t)[:, None, None]
+    sign = 1 - 2 * offset
     z, u = torch.zeros_like(o), torch.zeros_like(o)
-    radius = (1.0 / rho[0], v_max, a_f * dt)
     for _ in range(iters):
-        ax = (g @ flat(z - u)).view_as(o) + go
-        hat = relax * ax + (1 - relax) * z
-        e, v, a = (hat + u).split(t)
-        z = torch.cat((_shrink(e, radius[0]), _ball(v, radius[1]), _ball(a, radius[2])))
-        u = u + hat - z
+        ax = torch.addmm(go, g, (z - u).view(3 * t, -1)).view_as(o)
+        x = torch.lerp(z, ax, relax) + u                        # over-relaxed split plus its scaled dual
+        z = x * (offset + sign * (radius / torch.maximum(x.norm(dim=-1, keepdim=True), radius)))
+        u = x - z
     return z[t:2 * t].transpose(0, 1).reshape(*shape, t, 2)

@@ -164,3 +164,17 @@ def test_a_residual_trained_on_the_preview_law_is_tested_on_it(tmp_path):
                     leader_policy=PursuitLeader(cruise_speed=1.0, steer_gain=0.5)).run()
     control = load_follower_policy(tmp_path / "run" / "best.pt").residual_control(ControlConfig())
     assert (control.preview_horizon, control.preview_extrapolate, control.preview_iters) == (3, 4, 20)
+
+
+def test_the_kept_plan_is_where_the_leader_goes():
+    """``leader_preview`` after each step holds the leader's next ``H - 1`` states, grown by one step each step from
+    the last one's: they must be the states the leader then reaches (its plan is its own deterministic policy)."""
+    h, steps = 4, 20
+    env = FormationEnv(_env_config(h), batch_size=[2], seed=1, leader_policy=PursuitLeader(cruise_speed=1.0))
+    td = env.rollout(steps, break_when_any_done=False)
+    assert not bool(td.get(("next", "done")).any())
+    nxt = td.get("next")
+    actual = torch.cat((nxt.get("leader_pose"), nxt.get("leader_speed"), nxt.get("leader_steer")), -1)  # [B, T, 5]
+    kept = nxt.get("leader_preview")                                                                 # [B, T, H-1, 5]
+    for t in range(steps - h):
+        assert torch.allclose(kept[:, t], actual[:, t + 1:t + h], atol=1e-5)

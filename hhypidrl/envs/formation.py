@@ -40,6 +40,8 @@ disturbances on it arrives ``leader_delay`` steps late (no noise: it is a digita
 With ``control.leader_estimator`` on (and leader sensing on) the broadcast is kept whatever the feed-forward, and
 ``leader_sensed`` is the estimate of the leader now (:mod:`hhypidrl.leader_estimator`); ``kalman`` adds
 ``leader_filter_mean [B, 3]`` and ``leader_filter_cov [B, 3, 3]`` (the filtered pose ``k`` steps ago).
+With ``control.preview_horizon = H > 1`` the followers' law previews the leader's plan (:mod:`hhypidrl.preview`), kept
+in ``leader_preview [B, H-1, 5]`` (the leader's ``(x, y, theta, v, phi)`` after each of its next ``H - 1`` steps).
 With ``control.disturbance_observer`` the followers' command passes through the observer
 (:mod:`hhypidrl.disturbance_observer`), which keeps ``("followers", k)`` for k in ``observer_model [B, N, 2]``,
 ``observer_theta [B, N, 3]`` (estimated gain and drift) and ``observer_cov [B, N, 3, 3]``.
@@ -186,6 +188,8 @@ class FormationEnv(RowResetMerge, EnvBase):
             extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2 * self._broadcast)
         if self._estimator == "kalman":
             extra["leader_filter_mean"], extra["leader_filter_cov"] = flt(*bs, 3), flt(*bs, 3, 3)
+        if self.config.control.preview_horizon > 1:
+            extra["leader_preview"] = flt(*bs, self.config.control.preview_horizon - 1, 5)
         self.full_observation_spec = Composite(
             leader_pose=flt(*bs, 3), leader_speed=flt(*bs, 1), leader_steer=flt(*bs, 1), leader_target=flt(*bs, 2),
             leader_omega=flt(*bs, 1), leader_alpha=flt(*bs, 1), leader_accel=flt(*bs, 1),
@@ -312,6 +316,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         followers = {"position": p, "velocity": vel, "error_rate": torch.zeros_like(vel), **feats,
                      "reward_terms": {t: zn.clone() for t in FOLLOWER_REWARD_TERMS},
                      "done": no_n, "terminated": no_n.clone(), "truncated": no_n.clone(), **d_group}
+        if self.config.control.preview_horizon > 1:       # rolled at the episode's first step (step_count 0)
+            d_root = {**d_root, "leader_preview": torch.zeros(k, self.config.control.preview_horizon - 1, 5, device=dev)}
         return {**d_root, "leader_pose": pose, "leader_speed": z1, "leader_steer": z1.clone(), "leader_target": goal,
                 "leader_omega": z1.clone(), "leader_alpha": z1.clone(), "leader_accel": z1.clone(),
                 "leader_observation": leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros, goal),
@@ -345,7 +351,7 @@ class FormationEnv(RowResetMerge, EnvBase):
                                                                       offsets)), -1)
         mode = ExplorationType.DETERMINISTIC if cfg.leader_deterministic else ExplorationType.RANDOM
         with torch.no_grad(), set_exploration_type(mode):
-            out = self.leader_policy(fast_tensordict({"observation": obs}, self.batch_size, self.device))
+            out = self.leader_policy(fast_tensordict({"observation": obs}, obs.shape[:1], self.device))
         return out.get("action").clamp(-1.0, 1.0)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -378,7 +384,10 @@ class FormationEnv(RowResetMerge, EnvBase):
                 commanded = dist.delayed(d_root["leader_intent_history"])[:, -2:]
             if self._intent:
                 intent = (commanded[:, 0], commanded[:, 1])
-        preview = self._preview((x, y, th, v1, phi1), target, f, slots) if cfg.control.preview_horizon else None
+        preview = None
+        if cfg.control.preview_horizon:
+            preview, kept = self._preview((x, y, th, v1, phi1), target, tensordict, slots)
+            d_root.update(kept)
         cmd = hm_drl_command(error=e_t, error_rate=f.get("error_rate"), leader_theta=lead_c[0],
                              leader_v=lead_c[1], omega=lead_c[2], alpha=lead_c[3], offsets=slots,
                              action=f.get("action"), dt=dt, control=cfg.control, follower=fol,
@@ -510,19 +519,42 @@ class FormationEnv(RowResetMerge, EnvBase):
         return torch.cat([torch.stack((s[3], yaw_rate(s[3], s[4], self.config.leader.wheelbase)), -1)
                           for s in states], -1)
 
-    def _preview(self, new_state: tuple, target: torch.Tensor, f: TensorDictBase,
-                 slots: torch.Tensor) -> torch.Tensor:
+    def _leader_future(self, new_state: tuple, target: torch.Tensor, tensordict: TensorDictBase,
+                       pooled: torch.Tensor | None) -> torch.Tensor:
+        """The leader's states ``[B, H - 1, 5]`` after the next ``H - 1`` steps of its plan from ``new_state``
+        (:meth:`leader_rollout`). A deterministic leader's plan only grows at its end, so the last step's
+        (``leader_preview``) is shifted and rolled one step on; worlds that start an episode roll all ``H - 1``."""
+        h = self.config.control.preview_horizon
+        now = torch.stack(new_state, -1)
+        cached = tensordict.get("leader_preview")
+        last = torch.stack(self.leader_rollout(*cached[:, -1].unbind(-1), target, 1, pooled)[0], -1)
+        future = torch.cat((cached[:, 1:], last.unsqueeze(1)), 1)
+        fresh = (tensordict.get("step_count")[:, 0] == 0).nonzero().view(-1)
+        if fresh.numel():
+            sub = self.leader_rollout(*now[fresh].unbind(-1), target[fresh], h - 1,
+                                      None if pooled is None else pooled[fresh])
+            future = future.index_copy(0, fresh, torch.stack([torch.stack(s, -1) for s in sub], 1))
+        return future
+
+    def _preview(self, new_state: tuple, target: torch.Tensor, tensordict: TensorDictBase,
+                 slots: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """``control.preview_horizon = H``: the preview law's velocity ``[B, N, 2]`` (world frame) for every
         follower, over its slot after the leader's step (``new_state``) and the next ``H - 1`` of its plan
-        (:meth:`leader_rollout`), from the follower's position and velocity in ``f`` (:mod:`hhypidrl.preview`)."""
+        (:meth:`_leader_future`), from the follower's position and velocity (:mod:`hhypidrl.preview`); and the
+        plan to keep (``{"leader_preview": [B, H - 1, 5]}``, empty for ``H = 1``)."""
         ctl, fol, dt = self.config.control, self.config.follower, self.config.world.dt
+        f = tensordict.get(GROUP)
         pooled = None if self.formation_pool is None else slots
-        states = [new_state, *self.leader_rollout(*new_state, target, ctl.preview_horizon - 1, pooled)]
-        ahead = torch.stack([desired_positions(torch.stack(s[:2], -1), s[2], slots) for s in states], -2)
+        states, kept = torch.stack(new_state, -1).unsqueeze(1), {}
+        if ctl.preview_horizon > 1:
+            kept["leader_preview"] = self._leader_future(new_state, target, tensordict, pooled)
+            states = torch.cat((states, kept["leader_preview"]), 1)
+        ahead = torch.stack([desired_positions(states[:, k, :2], states[:, k, 2], slots)
+                             for k in range(states.shape[1])], -2)
         window = preview_window(ahead, f.get("desired_position"), ctl.preview_extrapolate)
         a_f = ctl.law_accel if ctl.law_accel > 0 else fol.max_accel
         return preview_plan(f.get("position"), f.get("velocity"), window, fol.max_speed, a_f, dt,
-                            iters=ctl.preview_iters)[..., 0, :]
+                            iters=ctl.preview_iters)[..., 0, :], kept
 
 
 def _checked_pool(pool, config: FormationEnvConfig) -> torch.Tensor:
