@@ -137,6 +137,10 @@ def main(argv=None) -> dict:
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
                    help="the feedback of the law: the paper's PD, or the square-root controller for a finite "
                         "acceleration (default: sqrt with --follower-accel, else pd)")
+    p.add_argument("--leader-accel", type=cli.follower_accel_type, default=None, metavar="A_L",
+                   help="the follower acceleration the leader's limit (and --leader-table) plans for, instead of "
+                        "--follower-accel's: a leader that asks more of the slots than the followers' a_f, for "
+                        "followers that see its plan (--preview)")
     p.add_argument("--preview", type=cli.preview_type, default=None, metavar="H",
                    help="the preview law in place of the feed-forward and feedback: each follower plans over its "
                         "slot's next H steps of the leader's plan (control.preview_horizon; hhypidrl.preview); "
@@ -161,6 +165,9 @@ def main(argv=None) -> dict:
         p.error("--feedback sqrt plans with the followers' acceleration limit: give --follower-accel")
     if args.preview is not None and args.follower_accel is None:
         p.error("--preview plans with the followers' acceleration limit: give --follower-accel")
+    if args.leader_accel is not None and (args.follower_accel is None or args.leader != "formation-aware"):
+        p.error("--leader-accel sets the acceleration a formation-aware leader's limit plans for: give --leader "
+                "formation-aware --follower-accel A_F")
     if args.preview is not None and args.feedback is not None:
         p.error(f"--preview replaces the feed-forward and the feedback: drop --feedback {args.feedback}")
     if args.gives_way is not None and args.kappa is None:
@@ -198,6 +205,8 @@ def main(argv=None) -> dict:
     leader, trained = resolve_leader(args)
     try:
         feasibility = cli.with_accel_margins(args, feasibility_from_args(args, trained))
+        if args.leader_accel is not None:
+            feasibility = feasibility.replace(follower_max_accel=args.leader_accel)
     except ConfigError as e:
         p.error(str(e))
     config = FormationEnvConfig(formation=args.formation, control=control,
@@ -235,7 +244,8 @@ def main(argv=None) -> dict:
                                  args.episodes, policy=policy, seed=args.seed)
     summary.update(wall_s=time.perf_counter() - t0, controller=args.controller, formation=label,
                    leader=args.leader, disturbance=args.disturbance, seed=args.seed, config=config.to_dict(),
-                   follower_accel=args.follower_accel, leader_escape=args.leader_escape,
+                   follower_accel=args.follower_accel, leader_accel=args.leader_accel,
+                   leader_escape=args.leader_escape,
                    leader_table=None if args.leader_table is None else str(args.leader_table))
     law = f"preview H = {control.preview_horizon}" if control.preview_horizon else f"{control.feedback} feedback"
     limit = f" / a_f = {args.follower_accel:g} m/s^2, {law}" if args.follower_accel else ""

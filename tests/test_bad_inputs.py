@@ -165,6 +165,8 @@ CLI = [
     ("evaluate_followers", "--follower-accel x", "--follower-accel: must be a number in (0.0, 1000.0], got 'x'"),
     ("evaluate_followers", "--feedback sqrt", "--feedback sqrt plans with the followers' acceleration limit"),
     ("evaluate_followers", "--preview 10", "--preview plans with the followers' acceleration limit"),
+    ("evaluate_followers", "--leader-accel 2.5 --follower-accel 2", "--leader-accel sets the acceleration a "
+     "formation-aware leader's limit plans for"),
     ("evaluate_followers", "--preview 0 --follower-accel 2", "--preview: must be in [1, 50], got 0"),
     ("evaluate_followers", "--preview 5 --follower-accel 2 --feedback sqrt",
      "--preview replaces the feed-forward and the feedback: drop --feedback sqrt"),

@@ -8,6 +8,7 @@ velocity on a slot already tracked (the optimum has zero error, where the error'
 5e-3 m/s); the window's extrapolation is exact."""
 import numpy as np
 import pytest
+from _recipes import load_recipe
 import torch
 from torchrl.envs.utils import check_env_specs
 
@@ -178,3 +179,14 @@ def test_the_kept_plan_is_where_the_leader_goes():
     kept = nxt.get("leader_preview")                                                                 # [B, T, H-1, 5]
     for t in range(steps - h):
         assert torch.allclose(kept[:, t], actual[:, t + 1:t + h], atol=1e-5)
+
+
+def test_the_recipe_runs_the_law_behind_a_leader_planning_for_more(tmp_path):
+    """``evaluate_followers.py --preview H --leader-accel A_L``: the followers keep ``--follower-accel``, the leader's
+    limit plans for ``A_L``, and the law is the preview's."""
+    out = load_recipe("evaluate_followers").main(
+        ["--leader", "formation-aware", "--formation", "triangle", "--follower-accel", "2", "--leader-accel", "2.5",
+         "--preview", "3", "--episodes", "2", "--seed", "0", "--no-figures", "--json", str(tmp_path / "e.json")])
+    cfg = out["config"]
+    assert (cfg["follower"]["max_accel"], cfg["feasibility"]["follower_max_accel"]) == (2.0, 2.5)
+    assert cfg["control"]["preview_horizon"] == 3 and out["episodes"] == 2 and out["accel_p95"] <= 2.0 + 1e-4
