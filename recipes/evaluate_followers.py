@@ -201,6 +201,12 @@ def main(argv=None) -> dict:
             raise SystemExit(f"error: {given} asks for K_p = {control.kp:g}, K_d = {control.kd:g}, but this residual was "
                              f"trained on K_p = {trained.kp:g}, K_d = {trained.kd:g} (a residual only means what it was "
                              "trained on top of): drop the flag or give a residual trained with it")
+        trained_h = ((policy.env_config or {}).get("control") or {}).get("preview_horizon", 0)
+        if args.preview is not None and args.preview != trained_h:
+            was = f"the preview law of H = {trained_h}" if trained_h else "no preview law"
+            raise SystemExit(f"error: --preview {args.preview} asks for the preview law of H = {args.preview}, but this "
+                             f"residual was trained on {was} (a residual only means what it was trained on top of): "
+                             "drop the flag or give a residual trained with it")
         control = trained
     leader, trained = resolve_leader(args)
     try:

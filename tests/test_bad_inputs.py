@@ -165,6 +165,8 @@ CLI = [
     ("evaluate_followers", "--follower-accel x", "--follower-accel: must be a number in (0.0, 1000.0], got 'x'"),
     ("evaluate_followers", "--feedback sqrt", "--feedback sqrt plans with the followers' acceleration limit"),
     ("evaluate_followers", "--preview 10", "--preview plans with the followers' acceleration limit"),
+    ("evaluate_followers", "--controller hm-drl --leader formation-aware --follower-accel 3 --preview 5",
+     "--preview 5 asks for the preview law of H = 5, but this residual was trained on no preview law"),
     ("evaluate_followers", "--leader-accel 2.5 --follower-accel 2", "--leader-accel sets the acceleration a "
      "formation-aware leader's limit plans for"),
     ("evaluate_followers", "--preview 0 --follower-accel 2", "--preview: must be in [1, 50], got 0"),
