@@ -63,8 +63,8 @@ class Config:
             if hint is str and not isinstance(value, str):
                 raise ConfigError(f"{name} must be a string, got {value!r}")
             if hint is bool and not isinstance(value, bool):
-                hint = " (overrides take JSON: true / false)" if value in ("True", "False") else ""
-                raise ConfigError(f"{name} must be a bool, got {value!r}{hint}")
+                note = " (overrides take JSON: true / false)" if value in ("True", "False") else ""
+                raise ConfigError(f"{name} must be a bool, got {value!r}{note}")
             if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
                 raise ConfigError(f"{name} must be an int, got {value!r}")
             if hint is float:
