@@ -122,6 +122,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         self._command_link = self._sensing and (self._intent or self._estimator != "none")
         self._plan = self._command_link and ctl.leader_plan and self.config.disturbance.leader_delay > 0
         self._broadcast = self.config.disturbance.leader_delay + 1 if self._plan else 1
+        self._kept_steps = max(ctl.preview_horizon - 1, 0)     # the leader's plan the preview law keeps (0: none)
         if self._estimator == "kalman":
             like = torch.zeros((), device=self.device)
             self._kalman_q = est.noise_covariance(ctl.kalman_process_pos_std, ctl.kalman_process_heading_std, like)
@@ -188,8 +189,8 @@ class FormationEnv(RowResetMerge, EnvBase):
             extra["leader_intent_history"] = flt(*bs, self.config.disturbance.leader_delay + 1, 2 * self._broadcast)
         if self._estimator == "kalman":
             extra["leader_filter_mean"], extra["leader_filter_cov"] = flt(*bs, 3), flt(*bs, 3, 3)
-        if self.config.control.preview_horizon > 1:
-            extra["leader_preview"] = flt(*bs, self.config.control.preview_horizon - 1, 5)
+        if self._kept_steps:
+            extra["leader_preview"] = flt(*bs, self._kept_steps, 5)
         self.full_observation_spec = Composite(
             leader_pose=flt(*bs, 3), leader_speed=flt(*bs, 1), leader_steer=flt(*bs, 1), leader_target=flt(*bs, 2),
             leader_omega=flt(*bs, 1), leader_alpha=flt(*bs, 1), leader_accel=flt(*bs, 1),
@@ -316,8 +317,8 @@ class FormationEnv(RowResetMerge, EnvBase):
         followers = {"position": p, "velocity": vel, "error_rate": torch.zeros_like(vel), **feats,
                      "reward_terms": {t: zn.clone() for t in FOLLOWER_REWARD_TERMS},
                      "done": no_n, "terminated": no_n.clone(), "truncated": no_n.clone(), **d_group}
-        if self.config.control.preview_horizon > 1:       # rolled at the episode's first step (step_count 0)
-            d_root = {**d_root, "leader_preview": torch.zeros(k, self.config.control.preview_horizon - 1, 5, device=dev)}
+        if self._kept_steps:                              # rolled at the episode's first step (step_count 0)
+            d_root = {**d_root, "leader_preview": torch.zeros(k, self._kept_steps, 5, device=dev)}
         return {**d_root, "leader_pose": pose, "leader_speed": z1, "leader_steer": z1.clone(), "leader_target": goal,
                 "leader_omega": z1.clone(), "leader_alpha": z1.clone(), "leader_accel": z1.clone(),
                 "leader_observation": leader_raw_observation(pose[:, 0], pose[:, 1], pose[:, 2], zeros, goal),
@@ -524,14 +525,13 @@ class FormationEnv(RowResetMerge, EnvBase):
         """The leader's states ``[B, H - 1, 5]`` after the next ``H - 1`` steps of its plan from ``new_state``
         (:meth:`leader_rollout`). A deterministic leader's plan only grows at its end, so the last step's
         (``leader_preview``) is shifted and rolled one step on; worlds that start an episode roll all ``H - 1``."""
-        h = self.config.control.preview_horizon
         now = torch.stack(new_state, -1)
         cached = tensordict.get("leader_preview")
         last = torch.stack(self.leader_rollout(*cached[:, -1].unbind(-1), target, 1, pooled)[0], -1)
         future = torch.cat((cached[:, 1:], last.unsqueeze(1)), 1)
         fresh = (tensordict.get("step_count")[:, 0] == 0).nonzero().view(-1)
         if fresh.numel():
-            sub = self.leader_rollout(*now[fresh].unbind(-1), target[fresh], h - 1,
+            sub = self.leader_rollout(*now[fresh].unbind(-1), target[fresh], self._kept_steps,
                                       None if pooled is None else pooled[fresh])
             future = future.index_copy(0, fresh, torch.stack([torch.stack(s, -1) for s in sub], 1))
         return future
@@ -546,7 +546,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         f = tensordict.get(GROUP)
         pooled = None if self.formation_pool is None else slots
         states, kept = torch.stack(new_state, -1).unsqueeze(1), {}
-        if ctl.preview_horizon > 1:
+        if self._kept_steps:
             kept["leader_preview"] = self._leader_future(new_state, target, tensordict, pooled)
             states = torch.cat((states, kept["leader_preview"]), 1)
         ahead = torch.stack([desired_positions(states[:, k, :2], states[:, k, 2], slots)
