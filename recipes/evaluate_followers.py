@@ -273,7 +273,8 @@ def main(argv=None) -> dict:
     out = args.out or (args.json.parent if args.json else None)
     if out is not None and not args.no_figures:
         from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
-        stem = f"{args.controller}_{label}".replace("+", "")
+        law_tag = f"_preview{control.preview_horizon}" if control.preview_horizon else ""
+        stem = f"{args.controller}{law_tag}_{label}".replace("+", "")
         title = f"{args.controller}, {label}, leader={args.leader}"
         summary["figure"] = str(fig_formation_trajectory(traj, Path(out) / f"{stem}.png", title=title))
         summary["animation"] = str(animate_formation(traj, Path(out) / f"{stem}.gif", title=title))

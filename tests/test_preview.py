@@ -6,6 +6,8 @@ Tolerances: the ADMM runs a fixed number of iterations, so its first velocity is
 (printed by the test; asserted as 1e-2 m/s near the slot, 2e-2 m/s from a spawn-like start), and so is the
 velocity on a slot already tracked (the optimum has zero error, where the error's norm has no gradient: measured
 5e-3 m/s); the window's extrapolation is exact."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _recipes import load_recipe
@@ -186,7 +188,8 @@ def test_the_recipe_runs_the_law_behind_a_leader_planning_for_more(tmp_path):
     limit plans for ``A_L``, and the law is the preview's."""
     out = load_recipe("evaluate_followers").main(
         ["--leader", "formation-aware", "--formation", "triangle", "--follower-accel", "2", "--leader-accel", "2.5",
-         "--preview", "3", "--episodes", "2", "--seed", "0", "--no-figures", "--json", str(tmp_path / "e.json")])
+         "--preview", "3", "--episodes", "2", "--seed", "0", "--json", str(tmp_path / "e.json")])
+    assert Path(out["figure"]).name == "ffpd_preview3_triangle.png", "a preview run's figure names its law"
     cfg = out["config"]
     assert (cfg["follower"]["max_accel"], cfg["feasibility"]["follower_max_accel"]) == (2.0, 2.5)
     assert cfg["control"]["preview_horizon"] == 3 and out["episodes"] == 2 and out["accel_p95"] <= 2.0 + 1e-4
