@@ -68,6 +68,9 @@ def main(argv=None) -> dict:
     p.add_argument("--escape", nargs="?", const="zone", default=None, choices=ESCAPE_TRIGGERS,
                    help="both leaders drive with the scripted edge escape on top and the limit's axis fallback "
                         "(hhypidrl.agents.escape: the table has no walls); its trigger: zone (the default) or predict")
+    p.add_argument("--lookahead", type=int, choices=(1, 2), default=1,
+                   help="moves the min-time leader looks ahead of the table: 1 (greedy in it) or 2 (the best second "
+                        "move after each first one; K times the lookups)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar for the value iteration")
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
@@ -115,7 +118,7 @@ def main(argv=None) -> dict:
               "steps: the table has not converged")
     print(f"table: {table.value.shape[0]} reachable states x {args.bearing_bins} bearings x {args.dist_bins} "
           f"distances, {table.iterations} iterations ({table_wall:.0f} s)")
-    planner = MinTimeLeader(table, robot=config.robot, world=config.world)
+    planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead)
     if args.escape:
         escape = EdgeEscapeConfig(trigger=args.escape)
         planner, feasibility = with_edge_escape(planner, config.world, config.robot, limit, escape)
@@ -128,7 +131,8 @@ def main(argv=None) -> dict:
     both = mt["success"] & le["success"]
     gap, gap_ci = mean_ci((mt["steps"] - le["steps"])[both]) if both.any() else (math.nan, math.nan)
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
-               "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "escape": args.escape,
+               "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "lookahead": args.lookahead,
+               "escape": args.escape,
                "kappa_accel": limit.kappa_accel, "hold_share": limit.accel_hold_share,
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None

@@ -122,8 +122,9 @@ def test_straight_ahead_without_a_binding_limit_takes_the_closed_form_ramp(free_
     assert free_table.residual <= 1e-3
 
 
+@pytest.mark.parametrize("lookahead", [1, 2])
 @pytest.mark.parametrize("kind", ["uniform", "curvature"])
-def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(kind, request):
+def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(kind, lookahead, request):
     from hhypidrl.envs.leader import AckermannNavEnv
     free_table = request.getfixturevalue("free_table" if kind == "uniform" else "free_curvature_table")
     env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(2,), seed=0)
@@ -132,7 +133,7 @@ def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(kind, req
     target = torch.tensor([[9.0, 5.0], [3.0, 11.0]])                 # 6 m straight ahead of both
     td.set("pose", pose)
     td.set("target", target)
-    leader = MinTimeLeader(free_table)
+    leader = MinTimeLeader(free_table, lookahead=lookahead)
     steps = torch.zeros(2, dtype=torch.long)
     for n in range(1, 60):
         raw = leader_raw_observation(td["pose"][:, 0], td["pose"][:, 1], td["pose"][:, 2], td["speed"][:, 0],
@@ -145,6 +146,73 @@ def test_the_leader_drives_the_env_to_a_target_ahead_in_the_ramp_steps(kind, req
             break
     assert (steps > 0).all()
     assert (steps - _ramp_steps(6.0)).abs().max() <= 1
+
+
+def _observation(v: float, phi: float, dist: float, bearing: float) -> torch.Tensor:
+    """The leader's normalised observation ``[1, 9]`` at (10, 10) heading 0, speed ``v``, steering ``phi``, the
+    target ``dist`` away at ``bearing``."""
+    one = lambda x: torch.tensor([x])  # noqa: E731
+    target = torch.tensor([[10.0 + dist * math.cos(bearing), 10.0 + dist * math.sin(bearing)]])
+    raw = leader_raw_observation(one(10.0), one(10.0), one(0.0), one(v), target)
+    return torch.cat((normalize_leader_observation(raw, WORLD, ROBOT), one(phi / ROBOT.max_steer)[:, None]), -1)
+
+
+def test_the_two_move_lookahead_takes_the_best_pair_of_moves():
+    """``lookahead = 2`` against a brute force over every feasible pair of moves, one start at a time: the first
+    move it takes scores (steps left after it) the fewest of any first move, where a first move that reaches the
+    target scores 0 and one with no feasible second move scores the table's ``V`` after it."""
+    table = min_time_table(LINE, physical_limit(2.0, 5.4, DT), speed_steps=2, steer_steps=2, bearing_bins=12,
+                           dist_bins=12, max_dist=12.0, max_iters=30)
+    leader, g = MinTimeLeader(table, lookahead=2), table.grid
+    n_phi = g.angles.numel()
+    gen = torch.Generator().manual_seed(3)
+    starts = table.states[torch.randint(len(table.states), (40,), generator=gen)]
+
+    def v_at(state: int, dist: float, bearing: float) -> float:
+        return float(table.lookup(table.row_of[state], torch.tensor(dist), torch.tensor(bearing)))
+
+    def carried(state: int, dist: float, bearing: float, k: int):
+        nxt = int(g.successor[state, k])
+        v1, p1 = float(g.speeds[nxt // n_phi]), float(g.angles[nxt % n_phi])
+        d, b = target_after_move(torch.tensor(dist), torch.tensor(bearing), torch.tensor(v1),
+                                 torch.tensor(v1 * math.tan(p1) / ROBOT.wheelbase * DT), DT)
+        return nxt, v1, p1, float(d), float(b)
+
+    def score(state: int, dist: float, bearing: float, k: int) -> float:
+        nxt, _, _, d, b = carried(state, dist, bearing, k)
+        if d < table.target_radius:
+            return 0.0
+        seconds = []
+        for k2 in range(g.successor.shape[1]):
+            if bool(g.feasible[nxt, k2]):
+                nxt2, _, _, d2, b2 = carried(nxt, d, b, k2)
+                seconds.append(1.0 + v_at(nxt2, d2, b2))
+        return min(seconds) if seconds else v_at(nxt, d, b)
+
+    def taken_score(policy, s: int, dist: float, bearing: float) -> float:
+        v, phi = float(g.speeds[s // n_phi]), float(g.angles[s % n_phi])
+        action = policy(TensorDict({"observation": _observation(v, phi, dist, bearing)}, [1]))["action"][0]
+        v1, p1 = v + float(action[0]) * ROBOT.max_accel * DT, float(action[1]) * ROBOT.max_steer
+        taken = [k for k in moves(s) if abs(carried(s, dist, bearing, k)[1] - v1) < 1e-4
+                 and abs(carried(s, dist, bearing, k)[2] - p1) < 1e-4]
+        assert taken
+        return score(s, dist, bearing, taken[0])
+
+    def moves(s: int) -> list[int]:
+        return [k for k in range(g.successor.shape[1]) if bool(g.feasible[s, k])]
+
+    greedy, greedy_off = MinTimeLeader(table), 0
+    for i, s in enumerate(starts.tolist()):
+        dist, bearing = 1.0 + 8.0 * float(torch.rand((), generator=gen)), float(torch.rand((), generator=gen)) * 6 - 3
+        best = min(score(s, dist, bearing, k) for k in moves(s))
+        assert taken_score(leader, s, dist, bearing) == pytest.approx(best, abs=1e-4), i
+        greedy_off += taken_score(greedy, s, dist, bearing) > best + 1e-4
+    assert greedy_off > 0, "the starts should include one where the greedy move is not the best pair's first"
+
+
+def test_the_lookahead_is_one_or_two_moves(free_table):
+    with pytest.raises(ValueError, match="lookahead must be 1 or 2"):
+        MinTimeLeader(free_table, lookahead=3)
 
 
 def test_the_leader_needs_the_steering_angle_in_its_observation(free_table):

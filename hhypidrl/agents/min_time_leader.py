@@ -32,11 +32,18 @@ class MinTimeLeader(TensorDictModuleBase):
     then ``phi / phi_max``) and writes ``"action" [B, 2]``. The state snaps to the nearest grid state in the table
     (those reachable from rest; nearest in steps of the leader's reach, ``a_max dt`` and the steer rate's ``dt``):
     after an edge escape's full-lock turn the leader can be where no feasible chain from rest goes. Where that state
-    has no feasible move at all, it holds speed and steering."""
+    has no feasible move at all, it holds speed and steering.
+
+    ``lookahead = 2`` scores each move by the best feasible move after it (``2 + V`` two moves on, ``1`` for a move
+    that reaches the target, ``1 + V`` where no second move is feasible) instead of ``1 + V`` after it: the table's
+    interpolation smears ``V``, and one more exact move leaves less of the choice to it, at ``K`` times the lookups."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
-                 in_key="observation", out_key="action"):
+                 lookahead: int = 1, in_key="observation", out_key="action"):
         super().__init__()
+        if lookahead not in (1, 2):
+            raise ValueError(f"lookahead must be 1 or 2 moves, got {lookahead!r}")
+        self.lookahead = lookahead
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
         self.n_phi = g.angles.numel()
@@ -49,17 +56,32 @@ class MinTimeLeader(TensorDictModuleBase):
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
-    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig) -> "MinTimeLeader":
+    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig,
+                  lookahead: int = 1) -> "MinTimeLeader":
         """The leader of the table saved at ``path`` (:func:`hhypidrl.min_time.save_table`), which must have been
         solved for the limit of ``feasibility`` (a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration
         limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise."""
         if not (feasibility.accel_enabled and feasibility.observe):
             raise ValueError("a min-time leader drives under a follower acceleration limit it observes "
                              "(FeasibilityConfig.follower_max_accel > 0, observe)")
-        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world)
+        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world, lookahead=lookahead)
+
+    def _moves(self, s: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor):
+        """From grid states ``s [...]`` with the target at ``dist, bearing [...]``: each move's feasibility, grid
+        state, speed and steering after it, and the target carried through it (all ``[..., K]``)."""
+        g = self.table.grid
+        nxt = g.successor[s]
+        v1, p1 = g.speeds[nxt // self.n_phi].float(), g.angles[nxt % self.n_phi].float()
+        turn = v1 * torch.tan(p1) / self.robot.wheelbase * self.world.dt
+        d1, b1 = target_after_move(dist.unsqueeze(-1), bearing.unsqueeze(-1), v1, turn, self.world.dt)
+        return g.feasible[s], nxt, v1, p1, d1, b1
+
+    def _steps_left(self, nxt: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor) -> torch.Tensor:
+        """The table's steps left at grid states ``nxt`` with the target at ``dist, bearing`` (all ``[..., K]``)."""
+        return self.table.lookup(self.table.row_of[nxt].clamp_min(0), dist, bearing)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        t, g, robot = self.table, self.table.grid, self.robot
+        t, robot = self.table, self.robot
         obs = tensordict.get(self.in_keys[0])
         if obs.shape[-1] < 9:
             raise ValueError(f"MinTimeLeader reads the steering angle at observation index 8 (a leader env with "
@@ -69,14 +91,14 @@ class MinTimeLeader(TensorDictModuleBase):
         v, phi = raw[..., 3].contiguous(), obs[..., 8].cpu().contiguous() * robot.max_steer
         iv, ip = torch.bucketize(v, self.speed_cuts), torch.bucketize(phi, self.angle_cuts)
         s = self.snap[iv * self.n_phi + ip]
-        ok = g.feasible[s]                                                       # [B, K]
-        nxt = g.successor[s]
-        v1, p1 = g.speeds[nxt // self.n_phi].float(), g.angles[nxt % self.n_phi].float()
-        turn = v1 * torch.tan(p1) / robot.wheelbase * self.world.dt
         dist, bearing = raw[..., 6], raw[..., 7]                                 # psi = atan2(dy, dx) - theta
-        d1, b1 = target_after_move(dist.unsqueeze(-1), bearing.unsqueeze(-1), v1, turn, self.world.dt)
-        rows = t.row_of[nxt].clamp_min(0)                                        # [B, K]
-        steps = t.lookup(rows, d1, b1)
+        ok, nxt, v1, p1, d1, b1 = self._moves(s, dist, bearing)                  # [B, K]
+        steps = self._steps_left(nxt, d1, b1)
+        if self.lookahead == 2:
+            ok2, nxt2, _, _, d2, b2 = self._moves(nxt, d1, b1)                   # [B, K, K]
+            after = torch.where(ok2, self._steps_left(nxt2, d2, b2), torch.full_like(d2, math.inf)).amin(-1)
+            steps = torch.where(d1 < t.target_radius, torch.zeros_like(steps),
+                                torch.where(torch.isfinite(after), 1 + after, steps))
         steps = torch.where(ok, steps, torch.full_like(steps, math.inf))
         best = steps.argmin(-1, keepdim=True)
         accel = ((v1.gather(-1, best)[..., 0] - v) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
