@@ -56,15 +56,14 @@ class MinTimeLeader(TensorDictModuleBase):
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
-    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig,
-                  lookahead: int = 1) -> "MinTimeLeader":
+    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig) -> "MinTimeLeader":
         """The leader of the table saved at ``path`` (:func:`hhypidrl.min_time.save_table`), which must have been
         solved for the limit of ``feasibility`` (a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration
         limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise."""
         if not (feasibility.accel_enabled and feasibility.observe):
             raise ValueError("a min-time leader drives under a follower acceleration limit it observes "
                              "(FeasibilityConfig.follower_max_accel > 0, observe)")
-        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world, lookahead=lookahead)
+        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world)
 
     def _moves(self, s: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor):
         """From grid states ``s [...]`` with the target at ``dist, bearing [...]``: each move's feasibility, grid
