@@ -47,8 +47,9 @@ def leader_rollout(policy, *, episodes: int, seed: int, config: LeaderEnvConfig 
 
 
 def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None = None) -> dict[str, torch.Tensor]:
-    """Per-episode reward, steps, success, start distance and straight-line bound of each world's
-    first episode in a ``[B, T]`` rollout."""
+    """Per-episode reward, steps, success, start distance, straight-line bound and whether it ended out of the world
+    (``left_world``; a failure that is neither is a time-out) of each world's first episode in a ``[B, T]``
+    rollout."""
     config = config or LeaderEnvConfig()
     done = rollout["next", "done"].squeeze(-1)
     first, mask = first_episode_mask(done)
@@ -56,8 +57,10 @@ def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None
     reward = (rollout["next", "reward"].squeeze(-1) * mask).sum(-1)
     success = rollout["next", "reached"].squeeze(-1)[rows, first]
     dist0 = (rollout["target"][:, 0] - rollout["pose"][:, 0, :2]).norm(dim=-1)
+    x, y = rollout["next", "pose"][rows, first, :2].unbind(-1)
+    left = (x < 0) | (x > config.world.width) | (y < 0) | (y > config.world.height)
     return {"reward": reward, "steps": (first + 1).float(), "success": success, "dist0": dist0,
-            "bound_steps": straight_line_steps(dist0, config.robot, config.world)}
+            "bound_steps": straight_line_steps(dist0, config.robot, config.world), "left_world": left}
 
 
 def summarize_leader(stats: dict[str, torch.Tensor]) -> dict[str, float]:

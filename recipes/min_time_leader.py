@@ -50,6 +50,13 @@ def _episodes(policy, args, config) -> tuple[dict, dict, float]:
     return summary, stats, time.perf_counter() - t0
 
 
+def _failures(stats: dict) -> dict:
+    """The failed episodes by cause: out of the world, or out of time (``world.max_steps``)."""
+    failed = ~stats["success"]
+    return {"left_world": int((failed & stats["left_world"]).sum()),
+            "timed_out": int((failed & ~stats["left_world"]).sum())}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     cli.add_accel_leader_flags(p, "the learned leader to pair with, trained under some follower acceleration "
@@ -137,14 +144,16 @@ def main(argv=None) -> dict:
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None
                          else str(args.table), "estimate_mean": float(estimate.mean())},
-               "min_time_leader": {**mt_summary, "wall_s": mt_wall},
-               "learned_leader": {**le_summary, "wall_s": le_wall},
+               "min_time_leader": {**mt_summary, "wall_s": mt_wall, "failures": _failures(mt)},
+               "learned_leader": {**le_summary, "wall_s": le_wall, "failures": _failures(le)},
                "paired_on_both_successes": {"episodes": int(both.sum()), "min_time_minus_learned": [gap, gap_ci],
                                             "min_time_faster_share":
                                                 float((mt["steps"] < le["steps"])[both].float().mean())}}
-    for name, s in (("min-time leader", mt_summary), ("learned leader", le_summary)):
+    for name, s, st in (("min-time leader", mt_summary, mt), ("learned leader", le_summary, le)):
+        f = _failures(st)
         print(f"  {name:16s} {100 * s['success_rate']:5.1f} % success, {s['avg_steps']:.2f} steps "
-              f"({s['avg_steps_success']:.2f} on success)")
+              f"({s['avg_steps_success']:.2f} on success); failed: {f['left_world']} out of the world, "
+              f"{f['timed_out']} out of time")
     print(f"  paired on the {int(both.sum())} episodes both finish: min-time - learned {gap:+.2f} ± {gap_ci:.2f} "
           f"steps; the table's estimate at the starts {float(estimate.mean()):.2f} steps")
     if args.json:

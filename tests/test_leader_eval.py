@@ -95,3 +95,28 @@ def test_welch_difference_hand_computed():
     assert welch_difference([1.0, 1.0], [1.0, 1.0]) == (0.0, 0.0)
     with pytest.raises(ValueError, match="at least two"):
         welch_difference([1.0], [1.0, 2.0])
+
+
+def _constant_leader(accel: float) -> TensorDictModule:
+    """The acceleration command ``accel`` with the steering straight, every step."""
+    def act(obs):
+        return torch.stack([torch.full_like(obs[..., 0], accel), torch.zeros_like(obs[..., 0])], -1)
+    return TensorDictModule(act, in_keys=["observation"], out_keys=["action"])
+
+
+def test_episode_stats_tell_out_of_world_from_out_of_time():
+    """Full throttle with the steering held straight leaves the world from every start heading (the world is 20 m
+    across, 300 steps at up to 3 m/s cover 90 m), so every failure is out of the world, ending where the last pose
+    lies outside; braking at rest forever reaches nothing and leaves nothing: every episode times out."""
+    world = WorldConfig()
+    _, ro = evaluate_leader(_constant_leader(1.0), episodes=32, seed=3)
+    stats = leader_episode_stats(ro)
+    failed = ~stats["success"]
+    assert failed.any() and torch.equal(stats["left_world"], failed)
+    last = ro["next", "pose"][torch.arange(32), stats["steps"].long() - 1]
+    outside = (last[:, 0] < 0) | (last[:, 0] > world.width) | (last[:, 1] < 0) | (last[:, 1] > world.height)
+    assert torch.equal(outside, failed) and (stats["steps"][failed] < world.max_steps).all()
+    _, ro = evaluate_leader(_constant_leader(-1.0), episodes=8, seed=3)
+    stats = leader_episode_stats(ro)
+    assert not stats["success"].any() and not stats["left_world"].any()
+    assert (stats["steps"] == world.max_steps).all()

@@ -266,6 +266,9 @@ def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
     assert saved["checkpoint"].endswith("leader_line_a2.pt") and saved["episodes"] == 4
     assert saved["table"]["iterations"] == 5 and table.exists() and (tmp_path / "s.png").stat().st_size > 0
     assert saved["learned_leader"]["episodes"] == saved["min_time_leader"]["episodes"] == 4
+    for leader in ("min_time_leader", "learned_leader"):                 # every failure has one cause
+        failed = saved[leader]["failures"]
+        assert failed["left_world"] + failed["timed_out"] == round(4 * (1 - saved[leader]["success_rate"]))
     again = mod.main(SMALL + ["--table", str(table)])
     assert "table: " + str(table) in capsys.readouterr().out
     assert (out["kappa_accel"], out["hold_share"]) == (0.9, 0.5)            # the learned leader's own margins
