@@ -2,9 +2,13 @@
 
     python benchmarks/leader_escape.py --formation triangle --follower-accel 3 --episodes 1000 \
         --json docs/results/accel/leader_escape_triangle.json
+    python benchmarks/leader_escape.py --formation line --follower-accel 2 --kappa-accel 1 --hold-share 1 \
+        --leader-table runs/min_time/line_a2_k1_h1_uniform_b360.pt --episodes 1000 --json out.json
 
-Runs the leader shipped for ``--formation`` and ``--follower-accel`` (or ``--checkpoint``) on deterministic episodes
-from ``--seed`` and lists the ones it fails. Then, from the same starts, the same env (its speed and acceleration
+Runs the leader shipped for ``--formation`` and ``--follower-accel`` (or ``--checkpoint``, or the min-time leader of
+``--leader-table`` in that leader's env, with ``--kappa-accel`` / ``--hold-share`` as the table was solved for) on
+deterministic episodes from ``--seed`` and lists the ones it fails, each with its cause (out of the world or out of
+time). Then, from the same starts, the same env (its speed and acceleration
 limits applied to every command) drives a scripted turn in place: ``--hold-steps`` steps at speed 0 with the
 steering going to full lock (no slot's velocity changes while ``v = 0``), then a gentle acceleration command with
 the lock kept, turning left and, separately, right. It reports for each failed start whether the leader stays in
@@ -20,6 +24,8 @@ import torch
 
 from hhypidrl import cli
 from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_config, load_leader_policy
+from hhypidrl.agents.min_time_leader import MinTimeLeader
+from hhypidrl.config import ConfigError
 from hhypidrl.envs.factory import make_leader_env
 from hhypidrl.leader_eval import leader_episode_stats, leader_rollout
 from hhypidrl.runs import write_json
@@ -51,6 +57,10 @@ def main(argv=None) -> dict:
     p.add_argument("--formation", default="triangle", help="the shipped leader's formation (default: triangle)")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=3.0, metavar="A_F")
     p.add_argument("--checkpoint", type=cli.input_path, default=None, help="a leader file (default: the shipped one)")
+    p.add_argument("--leader-table", type=cli.input_path, default=None,
+                   help="drive the min-time leader of this table (recipes/min_time_leader.py --table) instead, in the "
+                        "env of the leader above")
+    cli.add_accel_margin_flags(p)
     p.add_argument("--hold-steps", type=cli.int_in(0, 1000), default=5, help="steps at speed 0 while steering")
     p.add_argument("--accel", type=cli.float_in(0.0, 1.0, lo_open=True), default=0.1,
                    help="the acceleration command after them (fraction of a_max)")
@@ -61,9 +71,19 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     path = args.checkpoint or formation_aware_leader_path(args.formation, args.follower_accel)
     config = load_leader_env_config(path)
+    try:
+        config = config.replace(feasibility=cli.with_accel_margins(args, config.feasibility))
+    except ConfigError as e:
+        p.error(str(e))
+    if args.leader_table is not None:
+        try:
+            leader = MinTimeLeader.from_file(args.leader_table, config.feasibility, config.robot, config.world)
+        except ValueError as e:
+            p.error(f"--leader-table {e}")
+    else:
+        leader = load_leader_policy(path, device=args.device)
     t0 = time.perf_counter()
-    rollout = leader_rollout(load_leader_policy(path, device=args.device), episodes=args.episodes, seed=args.seed,
-                             config=config, device=args.device)
+    rollout = leader_rollout(leader, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     stats = leader_episode_stats(rollout, config)
     failed = torch.nonzero(~stats["success"]).flatten()
     sides = {name: scripted_turn(config, args.episodes, args.seed, steer, hold_steps=args.hold_steps,
@@ -72,19 +92,23 @@ def main(argv=None) -> dict:
     rows = []
     for i in failed.tolist():
         start, target = rollout["pose"][i, 0].tolist(), rollout["target"][i, 0].tolist()
-        row = {"episode": i, "steps": int(stats["steps"][i]), "start": [round(v, 3) for v in start],
+        row = {"episode": i, "steps": int(stats["steps"][i]),
+               "cause": "left_world" if stats["left_world"][i] else "timed_out", "start": [round(v, 3) for v in start],
                "target": [round(v, 3) for v in target]}
         for name, res in sides.items():
-            row[name] = {"inside": bool(res["inside"][i]), "turned_deg": round(float(res["turned"][i]) * 180 / torch.pi, 1),
+            row[name] = {"inside": bool(res["inside"][i]),
+                         "turned_deg": round(float(res["turned"][i]) * 180 / torch.pi, 1),
                          "speed": round(float(res["speed"][i]), 3)}
         rows.append(row)
-        print(f"episode {i:4d}: failed after {row['steps']:3d} steps from {row['start']} | scripted turn left: "
+        print(f"episode {i:4d}: {row['cause']} after {row['steps']:3d} steps from {row['start']} | scripted turn left: "
               f"{'inside' if row['left']['inside'] else 'LEAVES'} ({row['left']['turned_deg']:.0f} deg), right: "
               f"{'inside' if row['right']['inside'] else 'LEAVES'} ({row['right']['turned_deg']:.0f} deg)")
     saved = sum(r["left"]["inside"] or r["right"]["inside"] for r in rows)
     print(f"{len(rows)} of {args.episodes} episodes failed; the scripted turn keeps {saved} of them inside the world "
           f"({time.perf_counter() - t0:.0f} s)")
-    out = {"leader": str(path), "formation": config.feasibility.formation.name, "follower_accel": args.follower_accel,
+    out = {"leader": str(args.leader_table or path), "formation": config.feasibility.formation.name,
+           "follower_accel": args.follower_accel, "kappa_accel": config.feasibility.kappa_accel,
+           "hold_share": config.feasibility.accel_hold_share,
            "episodes": args.episodes, "seed": args.seed, "hold_steps": args.hold_steps, "accel": args.accel,
            "steps": args.steps, "success_rate": float(stats["success"].float().mean()), "failed": rows,
            "saved_by_scripted_turn": saved, "wall_s": time.perf_counter() - t0}

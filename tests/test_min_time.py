@@ -1,6 +1,7 @@
 """The leader's minimum-time table and the scripted leader that drives by it (issue 19)."""
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -343,6 +344,28 @@ def test_the_table_options_refuse_what_they_cannot_drive(recipe, extra, names, s
         argv += ["--accel-leader"]
     assert names in one_error_line(load_recipe(recipe), argv, capsys)
 
+
+
+def test_the_escape_benchmark_lists_the_min_time_leaders_failures_with_their_cause(small_line_table, tmp_path,
+                                                                                    capsys):
+    """``benchmarks/leader_escape.py --leader-table`` drives the table's leader (the same episodes as the min-time
+    recipe's, so the same success rate) and gives each failure the cause the env ended it with."""
+    import importlib.util
+    from _recipes import load_recipe, one_error_line
+    spec = importlib.util.spec_from_file_location(
+        "leader_escape", Path(__file__).resolve().parents[1] / "benchmarks" / "leader_escape.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = bench.main(["--formation", "line", "--follower-accel", "2", "--leader-table", str(small_line_table),
+                  "--episodes", "4", "--steps", "20", "--json", str(tmp_path / "e.json")])
+    mt = load_recipe("min_time_leader").main(SMALL + ["--table", str(small_line_table)])["min_time_leader"]
+    assert out["leader"] == str(small_line_table) and out["success_rate"] == mt["success_rate"]
+    causes = [row["cause"] for row in json.loads((tmp_path / "e.json").read_text())["failed"]]
+    assert causes.count("left_world") == mt["failures"]["left_world"]
+    assert causes.count("timed_out") == mt["failures"]["timed_out"]
+    line = one_error_line(bench, ["--formation", "line", "--follower-accel", "2", "--leader-table",
+                                  str(small_line_table), "--kappa-accel", "1", "--episodes", "4"], capsys)
+    assert "--leader-table" in line and "max_change" in line                # the table is for its own margins
 
 
 def test_from_file_needs_an_observed_acceleration_limit(small_line_table):
