@@ -136,6 +136,7 @@ def main(argv=None) -> dict:
     rest = table.row_of[table.grid.rest]
     estimate = table.lookup(rest, le["dist0"].float(), le["bearing0"].float())
     both = mt["success"] & le["success"]
+    mt_failed, le_failed = _failures(mt), _failures(le)
     gap, gap_ci = mean_ci((mt["steps"] - le["steps"])[both]) if both.any() else (math.nan, math.nan)
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
                "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "lookahead": args.lookahead,
@@ -144,13 +145,12 @@ def main(argv=None) -> dict:
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None
                          else str(args.table), "estimate_mean": float(estimate.mean())},
-               "min_time_leader": {**mt_summary, "wall_s": mt_wall, "failures": _failures(mt)},
-               "learned_leader": {**le_summary, "wall_s": le_wall, "failures": _failures(le)},
+               "min_time_leader": {**mt_summary, "wall_s": mt_wall, "failures": mt_failed},
+               "learned_leader": {**le_summary, "wall_s": le_wall, "failures": le_failed},
                "paired_on_both_successes": {"episodes": int(both.sum()), "min_time_minus_learned": [gap, gap_ci],
                                             "min_time_faster_share":
                                                 float((mt["steps"] < le["steps"])[both].float().mean())}}
-    for name, s, st in (("min-time leader", mt_summary, mt), ("learned leader", le_summary, le)):
-        f = _failures(st)
+    for name, s, f in (("min-time leader", mt_summary, mt_failed), ("learned leader", le_summary, le_failed)):
         print(f"  {name:16s} {100 * s['success_rate']:5.1f} % success, {s['avg_steps']:.2f} steps "
               f"({s['avg_steps_success']:.2f} on success); failed: {f['left_world']} out of the world, "
               f"{f['timed_out']} out of time")
