@@ -27,6 +27,7 @@ from hhypidrl.agents.leader import formation_aware_leader_path, load_leader_env_
 from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import ConfigError
 from hhypidrl.envs.factory import make_leader_env
+from hhypidrl.geometry import outside_world
 from hhypidrl.leader_eval import leader_episode_stats, leader_rollout
 from hhypidrl.runs import write_json
 
@@ -45,8 +46,7 @@ def scripted_turn(config, episodes: int, seed: int, steer: float, *, hold_steps:
         action = torch.tensor([-1.0 if t < hold_steps else accel, steer], device=td.device).expand(episodes, 2)
         td.set("action", action.clone())
         nxt = env.step(td)["next"]
-        x, y = nxt["pose"][:, 0], nxt["pose"][:, 1]
-        inside &= (x >= 0) & (x <= w) & (y >= 0) & (y <= h)
+        inside &= ~outside_world(nxt["pose"][:, 0], nxt["pose"][:, 1], w, h)
         turned += torch.remainder(nxt["pose"][:, 2] - td["pose"][:, 2] + torch.pi, 2 * torch.pi) - torch.pi
         td = nxt.clone()
     return {"inside": inside, "turned": turned.abs(), "speed": td["speed"][:, 0]}

@@ -1,4 +1,4 @@
-"""Angle wrapping and planar rotations: the one place each is done."""
+"""Angle wrapping, planar rotations and the world's bounds: the one place each is done."""
 from __future__ import annotations
 
 import math
@@ -16,6 +16,11 @@ def rotate(vec: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(angle), torch.sin(angle)
     x, y = vec[..., 0], vec[..., 1]
     return torch.stack((c * x - s * y, s * x + c * y), dim=-1)
+
+
+def outside_world(x: torch.Tensor, y: torch.Tensor, width: float, height: float) -> torch.Tensor:
+    """Where positions ``(x, y)`` lie outside the world ``[0, width] x [0, height]`` (its edges count as inside)."""
+    return (x < 0) | (x > width) | (y < 0) | (y > height)
 
 
 def world_to_local(vec_world: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:

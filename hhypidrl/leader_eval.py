@@ -8,6 +8,7 @@ from tensordict import TensorDictBase
 
 from .config import LeaderConfig, LeaderEnvConfig, WorldConfig
 from .envs.factory import make_leader_env
+from .geometry import outside_world
 from .preflight import LEADER_STEP_BYTES, check_memory, rollout_bytes
 from .rollouts import LONG_EVAL, rollout_first_episodes
 from .stats import mean_ci, proportion_ci
@@ -58,9 +59,8 @@ def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None
     success = rollout["next", "reached"].squeeze(-1)[rows, first]
     dist0 = (rollout["target"][:, 0] - rollout["pose"][:, 0, :2]).norm(dim=-1)
     x, y = rollout["next", "pose"][rows, first, :2].unbind(-1)
-    left = (x < 0) | (x > config.world.width) | (y < 0) | (y > config.world.height)
     return {"reward": reward, "steps": (first + 1).float(), "success": success, "dist0": dist0,
-            "bound_steps": straight_line_steps(dist0, config.robot, config.world), "left_world": left}
+            "bound_steps": straight_line_steps(dist0, config.robot, config.world), "left_world": outside_world(x, y, config.world.width, config.world.height)}
 
 
 def summarize_leader(stats: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -120,3 +120,10 @@ def test_episode_stats_tell_out_of_world_from_out_of_time():
     stats = leader_episode_stats(ro)
     assert not stats["success"].any() and not stats["left_world"].any()
     assert (stats["steps"] == world.max_steps).all()
+
+
+def test_outside_world_counts_the_edges_as_inside():
+    from hhypidrl.geometry import outside_world
+    x = torch.tensor([0.0, 20.0, -1e-3, 20.001, 10.0, 10.0])
+    y = torch.tensor([0.0, 20.0, 5.0, 5.0, -1e-3, 20.001])
+    assert outside_world(x, y, 20.0, 20.0).tolist() == [False, False, True, True, True, True]

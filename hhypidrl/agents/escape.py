@@ -24,7 +24,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..config import ConfigError, EdgeEscapeConfig, FeasibilityConfig, LeaderConfig, LeaderEnvConfig, WorldConfig
-from ..geometry import wrap_angle
+from ..geometry import outside_world, wrap_angle
 from ..kinematics import ackermann_step
 from ..observations import leader_obs_scale, leader_raw_observation, normalize_leader_observation
 from ..spawn import EDGE_NORMALS, nearest_edge
@@ -90,7 +90,7 @@ def rollout_leaves_world(policy: nn.Module, obs: torch.Tensor, env_cfg: LeaderEn
                                               max_accel=robot.max_accel, max_steer=robot.max_steer,
                                               max_steer_rate=robot.max_steer_rate)
             lobs = leader_raw_observation(x, y, th, v, target)
-            out = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
+            out = outside_world(x, y, world.width, world.height)
             left[rows[out]] = True
             live = ~(out | (lobs[:, 6] < robot.target_radius))
             if not bool(live.all()):

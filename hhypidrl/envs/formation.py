@@ -63,7 +63,7 @@ from ..control import (error_rate, hm_drl_command, leader_angular_acceleration, 
                        position_error_local)
 from ..formations import (collisions_from_distances, desired_positions, formation_offsets, leader_distances,
                           pairwise_distances, sample_follower_positions, validate_offsets)
-from ..geometry import world_to_local
+from ..geometry import outside_world, world_to_local
 from ..kinematics import ackermann_step, limit_velocity_change, omni_step, saturate_follower_velocity, yaw_rate
 from ..metrics import position_errors, spacing_errors_from_distances
 from ..observations import follower_obs_dim, leader_raw_observation, normalize_leader_observation
@@ -417,7 +417,7 @@ class FormationEnv(RowResetMerge, EnvBase):
         # events and rewards at t+1
         lobs = leader_raw_observation(x, y, th, v1, target)
         reached = lobs[:, 6] < lead.target_radius
-        outside = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
+        outside = outside_world(x, y, world.width, world.height)
         d_fl = leader_distances(p, pose1[:, :2])
         collided = collisions_from_distances(d_ff, d_fl, fol)
         terms = follower_reward_terms(

@@ -24,6 +24,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..config import LeaderEnvConfig
+from ..geometry import outside_world
 from ..kinematics import ackermann_step
 from ..observations import leader_raw_observation
 from ..rewards import leader_reward_terms
@@ -103,7 +104,7 @@ class AckermannNavEnv(RowResetMerge, EnvBase):
             prev = leader_raw_observation(x0, y0, th0, v, target)
             dist_prev, psi_prev = prev[:, 6], prev[:, 7]
         reached = dist < robot.target_radius
-        out = (x < 0) | (x > world.width) | (y < 0) | (y > world.height)
+        out = outside_world(x, y, world.width, world.height)
         terms = leader_reward_terms(dist=dist, psi=psi, v=v1, phi=phi1, phi_prev=phi, dist_prev=dist_prev,
                                     psi_prev=psi_prev, reached=reached, out_of_bounds=out,
                                     cfg=cfg.reward, robot=robot)
