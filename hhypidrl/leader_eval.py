@@ -59,8 +59,10 @@ def leader_episode_stats(rollout: TensorDictBase, config: LeaderEnvConfig | None
     success = rollout["next", "reached"].squeeze(-1)[rows, first]
     dist0 = (rollout["target"][:, 0] - rollout["pose"][:, 0, :2]).norm(dim=-1)
     x, y = rollout["next", "pose"][rows, first, :2].unbind(-1)
+    world = config.world
     return {"reward": reward, "steps": (first + 1).float(), "success": success, "dist0": dist0,
-            "bound_steps": straight_line_steps(dist0, config.robot, config.world), "left_world": outside_world(x, y, config.world.width, config.world.height)}
+            "bound_steps": straight_line_steps(dist0, config.robot, world),
+            "left_world": outside_world(x, y, world.width, world.height)}
 
 
 def summarize_leader(stats: dict[str, torch.Tensor]) -> dict[str, float]:
