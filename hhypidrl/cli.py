@@ -252,6 +252,30 @@ def with_accel_margins(args, feasibility):
     return feasibility.replace(**given) if given else feasibility
 
 
+def add_wall_shield_flags(p: argparse.ArgumentParser) -> None:
+    """``--walls [MARGIN]``: the min-time leader's wall shield (:class:`~hhypidrl.config.WallShieldConfig`), off
+    unless given; :func:`wall_shield` builds it."""
+    from .config import WallShieldConfig
+    d = WallShieldConfig()
+    p.add_argument("--walls", type=float_in(0.0, 2.0), nargs="?", const=d.margin, default=None, metavar="MARGIN",
+                   help="the min-time leader takes only moves after which a backup (brake, full lock, circle at "
+                        f"{d.circle_speed} m/s) keeps it MARGIN m inside the world (default {d.margin}; off unless "
+                        "given; hhypidrl.wall_shield)")
+
+
+def wall_shield(args, table_flag: str | None = None):
+    """The :class:`~hhypidrl.config.WallShieldConfig` of :func:`add_wall_shield_flags`, or ``None``; with
+    ``table_flag`` (the recipe's table option, e.g. ``"--leader-table"``) a
+    :class:`~hhypidrl.config.ConfigError` where ``--walls`` is given without it: only a min-time leader is
+    shielded."""
+    from .config import ConfigError, WallShieldConfig
+    if args.walls is None:
+        return None
+    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
+        raise ConfigError(f"--walls shields the min-time leader: give {table_flag}")
+    return WallShieldConfig(margin=args.walls)
+
+
 def add_episode_flags(p: argparse.ArgumentParser) -> None:
     """``--episodes`` (200), ``--seed`` (0), ``--threads`` (1), ``--device`` (cpu): the test episodes of an
     evaluation recipe and where it runs."""

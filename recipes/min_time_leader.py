@@ -78,6 +78,7 @@ def main(argv=None) -> dict:
     p.add_argument("--lookahead", type=int, choices=(1, 2), default=1,
                    help="moves the min-time leader looks ahead of the table: 1 (greedy in it) or 2 (the best second "
                         "move after each first one; K times the lookups)")
+    cli.add_wall_shield_flags(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar for the value iteration")
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
@@ -125,7 +126,8 @@ def main(argv=None) -> dict:
               "steps: the table has not converged")
     print(f"table: {table.value.shape[0]} reachable states x {args.bearing_bins} bearings x {args.dist_bins} "
           f"distances, {table.iterations} iterations ({table_wall:.0f} s)")
-    planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead)
+    walls = cli.wall_shield(args)
+    planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead, walls=walls)
     if args.escape:
         escape = EdgeEscapeConfig(trigger=args.escape)
         planner, feasibility = with_edge_escape(planner, config.world, config.robot, limit, escape)
@@ -140,7 +142,7 @@ def main(argv=None) -> dict:
     gap, gap_ci = mean_ci((mt["steps"] - le["steps"])[both]) if both.any() else (math.nan, math.nan)
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
                "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "lookahead": args.lookahead,
-               "escape": args.escape,
+               "escape": args.escape, "walls": None if walls is None else walls.to_dict(),
                "kappa_accel": limit.kappa_accel, "hold_share": limit.accel_hold_share,
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None

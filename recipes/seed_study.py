@@ -48,6 +48,7 @@ def parse_args(argv=None):
     p.add_argument("--leader-table", type=cli.input_path, default=None, metavar="PT",
                    help="the leader drives by this min-time table (recipes/min_time_leader.py --table) instead of its "
                         "policy, under --follower-accel's limit")
+    cli.add_wall_shield_flags(p)
     cli.add_accel_margin_flags(p)
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -62,6 +63,8 @@ def parse_args(argv=None):
     if args.episodes < 2:
         p.error("--episodes must be >= 2 here: every checkpoint is paired with FF + PD (the 95 % interval of a "
                 "paired difference over one episode is undefined)")
+    if args.walls is not None and args.leader_table is None:
+        p.error("--walls shields the min-time leader: give --leader-table")
     seen: dict[Path, Path] = {}
     for path in args.followers:
         real = path.resolve()
@@ -101,9 +104,10 @@ def main(argv=None) -> dict:
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
                               follower=FollowerConfig(max_accel=accel or 0.0), feasibility=limit,
                               disturbance=disturbance_preset(args.disturbance))
+    walls = cli.wall_shield(args)
     if args.leader_table is not None:
         try:
-            leader = MinTimeLeader.from_file(args.leader_table, limit, base.leader, base.world)
+            leader = MinTimeLeader.from_file(args.leader_table, limit, base.leader, base.world, walls=walls)
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
     link = cli.link_fields(args, base.disturbance)
@@ -133,6 +137,7 @@ def main(argv=None) -> dict:
     summary = {"formation": args.formation, "leader": args.leader, "disturbance": args.disturbance,
                "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
                "leader_table": None if args.leader_table is None else str(args.leader_table),
+               "leader_walls": None if walls is None else walls.to_dict(),
                "kappa_accel": limit.kappa_accel, "accel_hold_share": limit.accel_hold_share,
                "follower_accel": accel, "episodes": args.episodes, "seed": args.seed,
                "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,
@@ -146,7 +151,8 @@ def main(argv=None) -> dict:
 def table(s: dict) -> str:
     limit = "" if s.get("follower_accel") is None else f", a_f = {s['follower_accel']:g} m/s²"
     leader = s["leader"] + (f" ({s['leader_checkpoint']})" if s.get("leader_checkpoint") else "") + \
-        (f", min-time table {s['leader_table']}" if s.get("leader_table") else "")
+        (f", min-time table {s['leader_table']}" if s.get("leader_table") else "") + \
+        (f", wall shield {s['leader_walls']['margin']:g} m" if s.get("leader_walls") else "")
     head = (f"HM-DRL vs FF + PD, {s['formation']}, leader {leader}, {s['disturbance']}{limit}, {s['episodes']} test "
             f"episodes from seed {s['seed']}\n\n"
             "| checkpoint | AvgPosErr [m] | AvgDistErr [m] | success | FF + PD AvgPosErr / AvgDistErr [m] | "

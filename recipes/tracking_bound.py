@@ -119,7 +119,8 @@ def test_leader(formation: str, args):
     cfg = floor_config(formation, feasibility) if args.leader_table is not None or args.leader_escape else None
     if args.leader_table is not None:
         try:
-            leader = MinTimeLeader.from_file(args.leader_table, feasibility, cfg.leader, cfg.world)
+            leader = MinTimeLeader.from_file(args.leader_table, feasibility, cfg.leader, cfg.world,
+                                             walls=cli.wall_shield(args))
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
     if args.leader_escape:
@@ -140,6 +141,7 @@ def bound(formation: str, args) -> dict:
            "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
            "leader_escape": args.leader_escape,
            "leader_table": None if args.leader_table is None else str(args.leader_table),
+           "leader_walls": None if args.walls is None else cli.wall_shield(args).to_dict(),
            "ff_source": args.ff_source, "episodes": args.episodes, "seed": args.seed, "iters": args.iters,
            "solve_wall_s": wall, "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
@@ -282,6 +284,7 @@ def main(argv=None) -> list[dict]:
                    help="the leader drives by this min-time table (hhypidrl.agents.min_time_leader; solved by "
                         "recipes/min_time_leader.py --table for one formation) instead of its policy, under the same "
                         "limit")
+    cli.add_wall_shield_flags(p)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, default=None)
     args = p.parse_args(argv)
@@ -295,6 +298,8 @@ def main(argv=None) -> list[dict]:
     if args.leader_table is not None and (len(args.formations) != 1 or args.follower_accel is None):
         raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
                          "acceleration limit: give one --formations and --follower-accel")
+    if args.walls is not None and args.leader_table is None:
+        raise SystemExit("error: --walls shields the min-time leader: give --leader-table")
     if args.extrapolate and not args.horizons:
         raise SystemExit("error: --extrapolate carries the --horizons previews on: give --horizons")
     if args.horizons and args.follower_accel is None:

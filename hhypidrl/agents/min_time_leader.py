@@ -5,7 +5,8 @@ state (snapped to the nearest grid state in the table), carries the target throu
 (:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the table: the
 greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what the best
 leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on the table.
-The walls are not in the table: near them it can drive out of the world. Like the edge escape it reads only the
+The walls are not in the table: near them it can drive out of the world, unless ``walls`` shields it
+(:mod:`hhypidrl.wall_shield`: only moves after which a backup manoeuvre keeps it inside). Like the edge escape it reads only the
 normalised observation (with ``feasibility.observe``, whose first extra value is the steering angle), so it drives
 wherever a learned leader does: the leader env, the formation env, the Gym wrapper.
 """
@@ -17,9 +18,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..config import LeaderConfig, WorldConfig
+from ..config import LeaderConfig, WallShieldConfig, WorldConfig
 from ..min_time import MinTimeTable, load_table_for, target_after_move
 from ..observations import leader_obs_scale
+from ..wall_shield import backup_clearance, backup_support
 
 
 def _midpoints(values: torch.Tensor) -> torch.Tensor:
@@ -36,14 +38,20 @@ class MinTimeLeader(TensorDictModuleBase):
 
     ``lookahead = 2`` scores each move by the best feasible move after it (``2 + V`` two moves on, ``1`` for a move
     that reaches the target, ``1 + V`` where no second move is feasible) instead of ``1 + V`` after it: the table's
-    interpolation smears ``V``, and one more exact move leaves less of the choice to it, at ``K`` times the lookups."""
+    interpolation smears ``V``, and one more exact move leaves less of the choice to it, at ``K`` times the lookups.
+
+    ``walls`` (a :class:`~hhypidrl.config.WallShieldConfig`) keeps the choice to the moves after which some backup
+    of :mod:`hhypidrl.wall_shield` stays inside the world, where any does; ``None`` (the default) drives as without
+    walls."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
-                 lookahead: int = 1, in_key="observation", out_key="action"):
+                 lookahead: int = 1, walls: WallShieldConfig | None = None, in_key="observation", out_key="action"):
         super().__init__()
         if lookahead not in (1, 2):
             raise ValueError(f"lookahead must be 1 or 2 moves, got {lookahead!r}")
-        self.lookahead = lookahead
+        if walls is not None and not isinstance(walls, WallShieldConfig):
+            raise TypeError(f"walls must be a WallShieldConfig or None, got {type(walls).__name__}")
+        self.lookahead, self.walls = lookahead, walls
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
         self.n_phi = g.angles.numel()
@@ -53,17 +61,23 @@ class MinTimeLeader(TensorDictModuleBase):
         gap = ((v[:, None] - v[kept]) / (self.robot.max_accel * self.world.dt)) ** 2 + \
             ((phi[:, None] - phi[kept]) / (self.robot.max_steer_rate * self.world.dt)) ** 2
         self.snap = kept[gap.argmin(1)]                                          # [S]: itself where in the table
+        r = self.robot
+        self.backups = None if walls is None else backup_support(
+            g, max_speed=r.max_speed, max_accel=r.max_accel, max_steer_rate=r.max_steer_rate, dt=self.world.dt,
+            circle_speed=walls.circle_speed, circles=walls.circles, horizon=walls.horizon, directions=walls.directions)
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
-    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig) -> "MinTimeLeader":
+    def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig,
+                  walls: WallShieldConfig | None = None) -> "MinTimeLeader":
         """The leader of the table saved at ``path`` (:func:`hhypidrl.min_time.save_table`), which must have been
         solved for the limit of ``feasibility`` (a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration
-        limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise."""
+        limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise. ``walls``: the shield,
+        if any."""
         if not (feasibility.accel_enabled and feasibility.observe):
             raise ValueError("a min-time leader drives under a follower acceleration limit it observes "
                              "(FeasibilityConfig.follower_max_accel > 0, observe)")
-        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world)
+        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world, walls=walls)
 
     def _moves(self, s: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor):
         """From grid states ``s [...]`` with the target at ``dist, bearing [...]``: each move's feasibility, grid
@@ -78,6 +92,28 @@ class MinTimeLeader(TensorDictModuleBase):
     def _steps_left(self, nxt: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor) -> torch.Tensor:
         """The table's steps left at grid states ``nxt`` with the target at ``dist, bearing`` (all ``[..., K]``)."""
         return self.table.lookup(self.table.row_of[nxt].clamp_min(0), dist, bearing)
+
+    def _shield(self, ok: torch.Tensor, steps: torch.Tensor, nxt: torch.Tensor, raw: torch.Tensor, v1: torch.Tensor,
+                p1: torch.Tensor, d1: torch.Tensor, b1: torch.Tensor) -> torch.Tensor:
+        """``steps [B, K]`` with ``inf`` for the moves after which no backup keeps ``margin`` inside the world, in the
+        rows where one does; in the others only the move whose backup comes nearest to it is left. A move that reaches
+        the target, or after which a feasible move does, ends the episode first and counts as safe (the target lies
+        inside the world)."""
+        dist, reached = raw[..., 6], d1 < self.table.target_radius
+        w, dt = self.world, self.world.dt
+        x, y, theta = raw[..., 0:1], raw[..., 1:2], raw[..., 2:3]
+        x1, y1 = x + v1 * torch.cos(theta) * dt, y + v1 * torch.sin(theta) * dt
+        theta1 = theta + v1 * torch.tan(p1) / self.robot.wheelbase * dt
+        clear = backup_clearance(self.backups, nxt, x1, y1, theta1, w.width, w.height).amax(-1)
+        clear = torch.where(ok, clear, torch.full_like(clear, -math.inf))
+        safe = (clear >= self.walls.margin) | (ok & reached)
+        near = (dist < self.table.target_radius + 2 * self.robot.max_speed * dt).nonzero().view(-1)
+        if near.numel():
+            ok2, _, _, _, d2, _ = self._moves(nxt[near], d1[near], b1[near])
+            safe[near] |= ok[near] & (ok2 & (d2 < self.table.target_radius)).any(-1)
+        nearest = torch.zeros_like(safe).scatter_(-1, clear.argmax(-1, keepdim=True), True)
+        keep = torch.where(safe.any(-1, keepdim=True), safe, nearest & torch.isfinite(clear))
+        return torch.where(keep | ~keep.any(-1, keepdim=True), steps, torch.full_like(steps, math.inf))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         t, robot = self.table, self.robot
@@ -99,6 +135,8 @@ class MinTimeLeader(TensorDictModuleBase):
             steps = torch.where(d1 < t.target_radius, torch.zeros_like(steps),
                                 torch.where(torch.isfinite(after), 1 + after, steps))
         steps = torch.where(ok, steps, torch.full_like(steps, math.inf))
+        if self.backups is not None:
+            steps = self._shield(ok, steps, nxt, raw, v1, p1, d1, b1)
         best = steps.argmin(-1, keepdim=True)
         accel = ((v1.gather(-1, best)[..., 0] - v) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
         steer = (p1.gather(-1, best)[..., 0] / robot.max_steer).clamp(-1.0, 1.0)

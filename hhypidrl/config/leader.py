@@ -81,6 +81,21 @@ class EdgeEscapeConfig(Config):
 
 
 @dataclass(frozen=True)
+class WallShieldConfig(Config):
+    """A min-time leader's wall shield (:mod:`hhypidrl.wall_shield`): it takes only moves after which a backup
+    (settle into a steady circle, the sharpest the limit lets it hold at one of ``circles`` speeds from
+    ``circle_speed`` up) keeps it ``margin`` inside the world; where none does, the move whose backup comes nearest."""
+
+    margin: float = param(0.1, lo=0.0, hi=2.0, doc="the backup's path keeps this far [m] inside every edge (covers "
+                                                  "the snap to the grid and the support's direction step)")
+    circle_speed: float = param(0.4, lo=0.0, hi=3.0, lo_open=True, doc="the slowest speed [m/s] a backup circles "
+                                                                      "at (the grid speed nearest it)")
+    circles: int = param(4, lo=1, hi=32, doc="circle speeds, evenly from circle_speed to the leader's top speed")
+    horizon: int = param(120, lo=1, hi=1000, doc="steps a backup is rolled to settle into its circle")
+    directions: int = param(720, lo=8, hi=4096, doc="directions the backups' support function is kept on")
+
+
+@dataclass(frozen=True)
 class LeaderRewardConfig(Config):
     """Leader reward (paper eq. 5-9, SPEC §2).
 
