@@ -13,7 +13,9 @@ limits applied to every command) drives a scripted turn in place: ``--hold-steps
 steering going to full lock (no slot's velocity changes while ``v = 0``), then a gentle acceleration command with
 the lock kept, turning left and, separately, right. It reports for each failed start whether the leader stays in
 the world on each side over ``--steps`` steps and how far it turned. A start saved this way shows that the leader's
-failure there is the policy's, not the limit's (docs/acceleration.md).
+failure there is the policy's, not the limit's (docs/acceleration.md). With ``--leader-table`` and ``--walls``, the
+min-time leader drives the same episodes again with its wall shield (:mod:`hhypidrl.wall_shield`), and each failure
+gets what the shielded leader made of it; ``--figure`` draws the failed episodes' paths both ways.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ from hhypidrl.config import ConfigError
 from hhypidrl.envs.factory import make_leader_env
 from hhypidrl.geometry import outside_world
 from hhypidrl.leader_eval import leader_episode_stats, leader_rollout
+from hhypidrl.plotting.leader import fig_shielded_paths
 from hhypidrl.runs import write_json
 
 
@@ -61,6 +64,9 @@ def main(argv=None) -> dict:
                    help="drive the min-time leader of this table (recipes/min_time_leader.py --table) instead, in the "
                         "env of the leader above")
     cli.add_accel_margin_flags(p)
+    cli.add_wall_shield_flags(p)
+    p.add_argument("--figure", type=cli.figure_file, default=None,
+                   help="with --walls: the failed episodes' paths without and with the shield (PNG)")
     p.add_argument("--hold-steps", type=cli.int_in(0, 1000), default=5, help="steps at speed 0 while steering")
     p.add_argument("--accel", type=cli.float_in(0.0, 1.0, lo_open=True), default=0.1,
                    help="the acceleration command after them (fraction of a_max)")
@@ -75,9 +81,17 @@ def main(argv=None) -> dict:
         config = config.replace(feasibility=cli.with_accel_margins(args, config.feasibility))
     except ConfigError as e:
         p.error(str(e))
+    try:
+        walls = cli.wall_shield(args, "--leader-table")
+    except ConfigError as e:
+        p.error(str(e))
+    if args.figure is not None and walls is None:
+        p.error("--figure draws the failed episodes with and without the wall shield: give --walls")
     if args.leader_table is not None:
         try:
             leader = MinTimeLeader.from_file(args.leader_table, config.feasibility, config.robot, config.world)
+            shielded = None if walls is None else MinTimeLeader.from_file(
+                args.leader_table, config.feasibility, config.robot, config.world, walls=walls)
         except ValueError as e:
             p.error(f"--leader-table {e}")
     else:
@@ -86,6 +100,9 @@ def main(argv=None) -> dict:
     rollout = leader_rollout(leader, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
     stats = leader_episode_stats(rollout, config)
     failed = torch.nonzero(~stats["success"]).flatten()
+    if walls is not None:
+        rollout_s = leader_rollout(shielded, episodes=args.episodes, seed=args.seed, config=config, device=args.device)
+        stats_s = leader_episode_stats(rollout_s, config)
     sides = {name: scripted_turn(config, args.episodes, args.seed, steer, hold_steps=args.hold_steps,
                                  accel=args.accel, steps=args.steps, device=args.device)
              for name, steer in (("left", 1.0), ("right", -1.0))}
@@ -99,19 +116,43 @@ def main(argv=None) -> dict:
             row[name] = {"inside": bool(res["inside"][i]),
                          "turned_deg": round(float(res["turned"][i]) * 180 / torch.pi, 1),
                          "speed": round(float(res["speed"][i]), 3)}
+        if walls is not None:
+            row["shielded"] = {"success": bool(stats_s["success"][i]), "steps": int(stats_s["steps"][i]),
+                               "cause": None if stats_s["success"][i] else
+                               "left_world" if stats_s["left_world"][i] else "timed_out"}
         rows.append(row)
         print(f"episode {i:4d}: {row['cause']} after {row['steps']:3d} steps from {row['start']} | scripted turn left: "
               f"{'inside' if row['left']['inside'] else 'LEAVES'} ({row['left']['turned_deg']:.0f} deg), right: "
-              f"{'inside' if row['right']['inside'] else 'LEAVES'} ({row['right']['turned_deg']:.0f} deg)")
+              f"{'inside' if row['right']['inside'] else 'LEAVES'} ({row['right']['turned_deg']:.0f} deg)" +
+              ("" if walls is None else f" | shielded: {row['shielded']['cause'] or 'reached'} after "
+                                        f"{row['shielded']['steps']} steps"))
     saved = sum(r["left"]["inside"] or r["right"]["inside"] for r in rows)
     print(f"{len(rows)} of {args.episodes} episodes failed; the scripted turn keeps {saved} of them inside the world "
           f"({time.perf_counter() - t0:.0f} s)")
+    shield = None
+    if walls is not None:
+        rescued = [r["shielded"]["steps"] for r in rows if r["shielded"]["success"]]
+        shield = {"walls": walls.to_dict(), "success_rate": float(stats_s["success"].float().mean()),
+                  "avg_steps": float(stats_s["steps"].float().mean()), "rescued": len(rescued),
+                  "rescued_avg_steps": sum(rescued) / len(rescued) if rescued else None}
+        print(f"with the wall shield: {100 * shield['success_rate']:.1f} % success, {shield['avg_steps']:.2f} steps; "
+              f"{len(rescued)} of the {len(rows)} failures reach the target")
+    if args.figure is not None:
+        def paths(r, st):
+            """Each failed episode's poses, the last (after its final step) included."""
+            n = st["steps"].clamp_min(1)
+            return [{"pose": torch.cat((r["pose"][i, :int(n[i])], r["next", "pose"][i, int(n[i]) - 1:int(n[i])])).tolist(),
+                     "target": r["target"][i, 0].tolist(), "success": bool(st["success"][i])} for i in failed.tolist()]
+        fig_shielded_paths(paths(rollout, stats), paths(rollout_s, stats_s), args.figure,
+                           (config.world.width, config.world.height),
+                           f"{config.feasibility.formation.name}, the min-time leader's {len(rows)} failed episodes "
+                           f"of {args.episodes}")
     out = {"leader": str(args.leader_table or path), "formation": config.feasibility.formation.name,
            "follower_accel": args.follower_accel, "kappa_accel": config.feasibility.kappa_accel,
            "hold_share": config.feasibility.accel_hold_share,
            "episodes": args.episodes, "seed": args.seed, "hold_steps": args.hold_steps, "accel": args.accel,
            "steps": args.steps, "success_rate": float(stats["success"].float().mean()), "failed": rows,
-           "saved_by_scripted_turn": saved, "wall_s": time.perf_counter() - t0}
+           "saved_by_scripted_turn": saved, "shield": shield, "wall_s": time.perf_counter() - t0}
     if args.json:
         write_json(out, args.json)                                  # makes the folder
     return out

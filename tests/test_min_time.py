@@ -363,6 +363,11 @@ def test_the_escape_benchmark_lists_the_min_time_leaders_failures_with_their_cau
     causes = [row["cause"] for row in json.loads((tmp_path / "e.json").read_text())["failed"]]
     assert causes.count("left_world") == mt["failures"]["left_world"]
     assert causes.count("timed_out") == mt["failures"]["timed_out"]
+    shielded = bench.main(["--formation", "line", "--follower-accel", "2", "--leader-table", str(small_line_table),
+                           "--episodes", "4", "--steps", "20", "--walls", "--figure", str(tmp_path / "w.png")])
+    mt = load_recipe("min_time_leader").main(SMALL + ["--table", str(small_line_table), "--walls"])["min_time_leader"]
+    assert shielded["shield"]["success_rate"] == mt["success_rate"] and (tmp_path / "w.png").stat().st_size > 0
+    assert shielded["shield"]["rescued"] == sum(r["shielded"]["success"] for r in shielded["failed"])
     line = one_error_line(bench, ["--formation", "line", "--follower-accel", "2", "--leader-table",
                                   str(small_line_table), "--kappa-accel", "1", "--episodes", "4"], capsys)
     assert "--leader-table" in line and "max_change" in line                # the table is for its own margins

@@ -195,6 +195,18 @@ def fig_min_time_steps(bearing0, learned, learned_ok, min_time, min_time_ok, est
     return _save(fig, path)
 
 
+def fig_shielded_paths(free: list[dict], shielded: list[dict], path, world=(20.0, 20.0), title: str = "") -> Path:
+    """The same episodes twice (dicts of :func:`plot_paths`): left as the unshielded leader drives them, right with
+    its wall shield."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.4))
+    for ax, paths, name in ((axes[0], free, "without the wall shield"), (axes[1], shielded, "with the wall shield")):
+        plot_paths(ax, paths, world)
+        done = sum(bool(p.get("success", True)) for p in paths)
+        ax.set_title(f"{name}: {done} of {len(paths)} reach the target", fontsize=10)
+    fig.suptitle(title + " (dashed: failed; o start, x target)", fontsize=10)
+    return _save(fig, path)
+
+
 def fig_margin_tradeoff(points: list[dict], path, step_target: float | None = None, err_target: float | None = None,
                         title: str = "") -> Path:
     """What a faster leader costs its followers: per leader (``points``: ``label``, ``steps``, ``steps_ci`` and
