@@ -13,6 +13,11 @@ RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 TINY_TRAINING = ["--set", "max_frames=64", "eval_every_frames=64", "eval_episodes=2", "num_envs=4",
                  "frames_per_batch=32", "hidden=16", "buffer_size=1000", "batch_size=16", "critic_warmup_updates=1"]
 
+#: ``min_time_leader.py`` flags for a min-time table of seconds on the line at ``a_f = 2`` (append ``--table``)
+SMALL_TABLE = ["--formation", "line", "--follower-accel", "2", "--episodes", "4", "--speed-steps", "1",
+               "--steer-steps", "1", "--bearing-bins", "8", "--dist-bins", "8", "--max-iters", "5", "--no-progress",
+               "--device", "cpu"]
+
 
 def load_recipe(name: str):
     spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _recipes import SMALL_TABLE as SMALL
 from tensordict import TensorDict
 
 from hhypidrl.agents.min_time_leader import MinTimeLeader
@@ -253,8 +254,6 @@ def test_a_table_keeps_its_grid_and_is_refused_for_another(free_curvature_table,
         load_table(path, table_meta(LINE, FREE, ROBOT, WORLD, **res))
 
 
-SMALL = ["--formation", "line", "--follower-accel", "2", "--episodes", "4", "--speed-steps", "1", "--steer-steps", "1",
-         "--bearing-bins", "8", "--dist-bins", "8", "--max-iters", "5", "--no-progress", "--device", "cpu"]
 
 
 def test_recipe_drives_both_leaders_and_reuses_its_table(tmp_path, capsys):
@@ -300,14 +299,6 @@ def test_recipe_refuses_a_table_solved_for_another_problem(tmp_path, capsys):
     capsys.readouterr()
     line = one_error_line(mod, SMALL + ["--table", str(table), "--dist-bins", "9"], capsys)
     assert "--table" in line and "dist_bins" in line
-
-
-@pytest.fixture(scope="module")
-def small_line_table(tmp_path_factory):
-    from _recipes import load_recipe
-    path = tmp_path_factory.mktemp("table") / "line.pt"
-    load_recipe("min_time_leader").main(SMALL + ["--table", str(path)])
-    return path
 
 
 def test_followers_and_the_floor_run_behind_the_min_time_leader(small_line_table, tmp_path):

@@ -3,6 +3,7 @@ import math
 
 import pytest
 import torch
+from _recipes import SMALL_TABLE as SMALL
 from tensordict import TensorDict
 
 from hhypidrl.agents.min_time_leader import MinTimeLeader
@@ -191,17 +192,6 @@ def test_the_leader_takes_only_a_shield_config(limited_table):
     with pytest.raises(TypeError, match="WallShieldConfig"):
         MinTimeLeader(limited_table, walls=0.1)
 
-
-SMALL = ["--formation", "line", "--follower-accel", "2", "--episodes", "4", "--speed-steps", "1", "--steer-steps", "1",
-         "--bearing-bins", "8", "--dist-bins", "8", "--max-iters", "5", "--no-progress", "--device", "cpu"]
-
-
-@pytest.fixture(scope="module")
-def small_line_table(tmp_path_factory):
-    from _recipes import load_recipe
-    path = tmp_path_factory.mktemp("table") / "line.pt"
-    load_recipe("min_time_leader").main(SMALL + ["--table", str(path)])
-    return path
 
 
 def test_the_recipes_drive_the_shielded_leader_and_record_it(small_line_table, tmp_path):
