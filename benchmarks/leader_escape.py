@@ -132,16 +132,23 @@ def main(argv=None) -> dict:
     shield = None
     if walls is not None:
         rescued = [r["shielded"]["steps"] for r in rows if r["shielded"]["success"]]
+        both = stats["success"] & stats_s["success"]
+        extra = (stats_s["steps"] - stats["steps"])[both]
         shield = {"walls": walls.to_dict(), "success_rate": float(stats_s["success"].float().mean()),
                   "avg_steps": float(stats_s["steps"].float().mean()), "rescued": len(rescued),
-                  "rescued_avg_steps": sum(rescued) / len(rescued) if rescued else None}
+                  "rescued_avg_steps": sum(rescued) / len(rescued) if rescued else None,
+                  "paired_on_both_successes": {"episodes": int(both.sum()), "slower": int((extra > 0).sum()),
+                                               "faster": int((extra < 0).sum()),
+                                               "extra_steps": int(extra.sum())}}
         print(f"with the wall shield: {100 * shield['success_rate']:.1f} % success, {shield['avg_steps']:.2f} steps; "
-              f"{len(rescued)} of the {len(rows)} failures reach the target")
+              f"{len(rescued)} of the {len(rows)} failures reach the target; on the {int(both.sum())} episodes both "
+              f"finish it is slower on {int((extra > 0).sum())}, faster on {int((extra < 0).sum())}, "
+              f"{int(extra.sum()):+d} steps in all")
     if args.figure is not None:
         def paths(r, st):
             """Each failed episode's poses, the last (after its final step) included."""
-            n = st["steps"].clamp_min(1)
-            return [{"pose": torch.cat((r["pose"][i, :int(n[i])], r["next", "pose"][i, int(n[i]) - 1:int(n[i])])).tolist(),
+            n = st["steps"].clamp_min(1).long().tolist()
+            return [{"pose": torch.cat((r["pose"][i, :n[i]], r["next", "pose"][i, n[i] - 1:n[i]])).tolist(),
                      "target": r["target"][i, 0].tolist(), "success": bool(st["success"][i])} for i in failed.tolist()]
         fig_shielded_paths(paths(rollout, stats), paths(rollout_s, stats_s), args.figure,
                            (config.world.width, config.world.height),

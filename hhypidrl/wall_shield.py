@@ -163,3 +163,21 @@ def backup_clearance(backups: BackupSupport, states: torch.Tensor, x: torch.Tens
                           height - y - _lookup(sup, states, math.pi / 2 - theta),
                           y - _lookup(sup, states, -math.pi / 2 - theta)), -1)
     return inside.amin(-1)
+
+
+def hold_reaches_target(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor, speed: torch.Tensor, turn: torch.Tensor,
+                        target: torch.Tensor, radius: float, width: float, height: float, margin: float, dt: float,
+                        steps: int) -> torch.Tensor:
+    """Where holding a move (the same ``speed`` and ``turn`` per step, Euler as the env) from poses ``(x, y, theta)``
+    (all ``[...]``) brings the leader within ``radius`` of ``target [..., 2]`` within ``steps`` steps, every pose
+    before that at least ``margin`` inside the world: ``[...]`` bool. The episode ends at the target, so such a move
+    needs no backup."""
+    j = torch.arange(steps, dtype=x.dtype, device=x.device)
+    heading = theta[..., None] + turn[..., None] * j                            # before each held step
+    px = x[..., None] + torch.cumsum(speed[..., None] * dt * torch.cos(heading), -1)
+    py = y[..., None] + torch.cumsum(speed[..., None] * dt * torch.sin(heading), -1)
+    near = torch.hypot(px - target[..., 0:1], py - target[..., 1:2]) < radius
+    out = (px < margin) | (px > width - margin) | (py < margin) | (py > height - margin)
+    first_near = torch.where(near, j, torch.full_like(j, steps)).amin(-1)
+    first_out = torch.where(out, j, torch.full_like(j, steps)).amin(-1)
+    return (first_near < steps) & (first_near <= first_out)

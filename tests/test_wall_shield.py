@@ -12,7 +12,7 @@ from hhypidrl.kinematics import ackermann_step
 from hhypidrl.leader_relaxation import SlotLimit, move_grid
 from hhypidrl.min_time import min_time_table, reachable_states
 from hhypidrl.observations import leader_raw_observation, normalize_leader_observation
-from hhypidrl.wall_shield import backup_clearance, backup_support, steady_circles
+from hhypidrl.wall_shield import backup_clearance, backup_support, hold_reaches_target, steady_circles
 
 LINE = torch.tensor([(-2.0, 0.0), (-4.0, 0.0), (-6.0, 0.0)], dtype=torch.float64)
 FREE = SlotLimit(max_change=1e3)                 # never binds
@@ -125,6 +125,19 @@ def test_the_clearance_is_what_the_env_drives_the_backup_to(limited):
             path = _roll_backup(grid, backups, m, int(states[i]), poses[i].tolist(), 120 + lap)
             tol = float(backups.reach[states[i], m]) * math.pi / backups.directions + 2e-3
             assert abs(_inside(path) - float(clear[i, m])) <= tol, (i, m)
+
+
+def test_a_held_move_reaches_a_target_in_the_closed_form_steps_unless_it_leaves_first():
+    one = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    def reaches(x, theta, speed, turn, target, steps, margin=0.1):
+        return bool(hold_reaches_target(one(x), one(10.0), one(theta), one(speed), one(turn), one(*target)[None], 0.5,
+                                        WORLD.width, WORLD.height, margin, DT, steps)[0])
+    # straight at 1 m/s from x = 5: within 0.5 m of x = 7 after 16 held steps (x = 6.6), not after 15
+    assert reaches(5.0, 0.0, 1.0, 0.0, (7.0, 10.0), 16) and not reaches(5.0, 0.0, 1.0, 0.0, (7.0, 10.0), 15)
+    assert not reaches(18.0, 0.0, 1.0, 0.0, (15.0, 10.0), 200)              # away from it, out of the world
+    assert not reaches(16.0, 0.0, 1.0, 0.0, (19.5, 10.0), 200, margin=1.5)  # within the margin of the edge first
+    # a held left turn of radius 1 m (0.1 rad a step at 1 m/s) from (10, 10) heading 0 passes (11, 11) after ~16 steps
+    assert reaches(10.0, 0.0, 1.0, 0.1, (11.0, 11.0), 20) and not reaches(10.0, 0.0, 1.0, 0.1, (11.0, 11.0), 8)
 
 
 @pytest.fixture(scope="module")

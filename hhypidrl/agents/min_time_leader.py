@@ -1,14 +1,14 @@
 """A scripted leader that drives by the minimum-time table of :mod:`hhypidrl.min_time` (issue 19).
 
 Every step it tries each move of the table's grid that is feasible under the table's slot limit from the current
-state (snapped to the nearest grid state in the table), carries the target through the move exactly as the env's Euler step does
-(:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the table: the
-greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what the best
-leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on the table.
-The walls are not in the table: near them it can drive out of the world, unless ``walls`` shields it
-(:mod:`hhypidrl.wall_shield`: only moves after which a backup manoeuvre keeps it inside). Like the edge escape it reads only the
-normalised observation (with ``feasibility.observe``, whose first extra value is the steering angle), so it drives
-wherever a learned leader does: the leader env, the formation env, the Gym wrapper.
+state (snapped to the nearest grid state in the table), carries the target through the move exactly as the env's
+Euler step does (:func:`hhypidrl.min_time.target_after_move`), and takes the move with the fewest steps left by the
+table: the greedy policy of its value. Its steps, measured in the env under the env's own limit, bound from above what
+the best leader can do on those episodes; where it is faster than a learned leader, the learned one leaves steps on
+the table. The walls are not in the table: near them it can drive out of the world, unless ``walls`` shields it
+(:mod:`hhypidrl.wall_shield`: only moves after which a backup manoeuvre keeps it inside). Like the edge escape it
+reads only the normalised observation (with ``feasibility.observe``, whose first extra value is the steering angle),
+so it drives wherever a learned leader does: the leader env, the formation env, the Gym wrapper.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..config import LeaderConfig, WallShieldConfig, WorldConfig
 from ..min_time import MinTimeTable, load_table_for, target_after_move
 from ..observations import leader_obs_scale
-from ..wall_shield import backup_clearance, backup_support
+from ..wall_shield import backup_clearance, backup_support, hold_reaches_target
 
 
 def _midpoints(values: torch.Tensor) -> torch.Tensor:
@@ -65,6 +65,7 @@ class MinTimeLeader(TensorDictModuleBase):
         self.backups = None if walls is None else backup_support(
             g, max_speed=r.max_speed, max_accel=r.max_accel, max_steer_rate=r.max_steer_rate, dt=self.world.dt,
             circle_speed=walls.circle_speed, circles=walls.circles, horizon=walls.horizon, directions=walls.directions)
+        self.holds = ((g.successor == torch.arange(g.successor.shape[0])[:, None]) & g.feasible).any(1)   # [S]
         self.in_keys, self.out_keys = [in_key], [out_key]
 
     @classmethod
@@ -97,8 +98,8 @@ class MinTimeLeader(TensorDictModuleBase):
                 p1: torch.Tensor, d1: torch.Tensor, b1: torch.Tensor) -> torch.Tensor:
         """``steps [B, K]`` with ``inf`` for the moves after which no backup keeps ``margin`` inside the world, in the
         rows where one does; in the others only the move whose backup comes nearest to it is left. A move that reaches
-        the target, or after which a feasible move does, ends the episode first and counts as safe (the target lies
-        inside the world)."""
+        the target, after which a feasible move does, or which the limit lets it hold to the target inside the world
+        (within ``hold_steps``), ends the episode first and counts as safe (the target lies inside the world)."""
         dist, reached = raw[..., 6], d1 < self.table.target_radius
         w, dt = self.world, self.world.dt
         x, y, theta = raw[..., 0:1], raw[..., 1:2], raw[..., 2:3]
@@ -107,10 +108,18 @@ class MinTimeLeader(TensorDictModuleBase):
         clear = backup_clearance(self.backups, nxt, x1, y1, theta1, w.width, w.height).amax(-1)
         clear = torch.where(ok, clear, torch.full_like(clear, -math.inf))
         safe = (clear >= self.walls.margin) | (ok & reached)
-        near = (dist < self.table.target_radius + 2 * self.robot.max_speed * dt).nonzero().view(-1)
+        r = self.table.target_radius
+        near = (dist < r + 2 * self.robot.max_speed * dt).nonzero().view(-1)
         if near.numel():
             ok2, _, _, _, d2, _ = self._moves(nxt[near], d1[near], b1[near])
-            safe[near] |= ok[near] & (ok2 & (d2 < self.table.target_radius)).any(-1)
+            safe[near] |= ok[near] & (ok2 & (d2 < r)).any(-1)
+        reach = r + self.robot.max_speed * dt * (self.walls.hold_steps + 1)
+        hold = ok & ~safe & self.holds[nxt] & (dist < reach)[:, None]
+        if self.walls.hold_steps and bool(hold.any()):
+            i, k = hold.nonzero(as_tuple=True)
+            target = torch.stack((x[i, 0] + raw[i, 4], y[i, 0] + raw[i, 5]), -1)
+            safe[i, k] = hold_reaches_target(x1[i, k], y1[i, k], theta1[i, k], v1[i, k], (theta1 - theta)[i, k], target,
+                                             r, w.width, w.height, self.walls.margin, dt, self.walls.hold_steps)
         nearest = torch.zeros_like(safe).scatter_(-1, clear.argmax(-1, keepdim=True), True)
         keep = torch.where(safe.any(-1, keepdim=True), safe, nearest & torch.isfinite(clear))
         return torch.where(keep | ~keep.any(-1, keepdim=True), steps, torch.full_like(steps, math.inf))

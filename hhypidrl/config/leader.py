@@ -93,6 +93,8 @@ class WallShieldConfig(Config):
     circles: int = param(4, lo=1, hi=32, doc="circle speeds, evenly from circle_speed to the leader's top speed")
     horizon: int = param(120, lo=1, hi=1000, doc="steps a backup is rolled to settle into its circle")
     directions: int = param(720, lo=8, hi=4096, doc="directions the backups' support function is kept on")
+    hold_steps: int = param(40, lo=0, hi=1000, doc="a move the limit lets the leader hold counts as safe where holding "
+                                                    "it reaches the target inside the world within these steps")
 
 
 @dataclass(frozen=True)
