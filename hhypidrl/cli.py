@@ -258,9 +258,9 @@ def add_wall_shield_flags(p: argparse.ArgumentParser) -> None:
     from .config import WallShieldConfig
     d = WallShieldConfig()
     p.add_argument("--walls", type=float_in(0.0, 2.0), nargs="?", const=d.margin, default=None, metavar="MARGIN",
-                   help="the min-time leader takes only moves after which a backup (brake, full lock, circle at "
-                        f"{d.circle_speed} m/s) keeps it MARGIN m inside the world (default {d.margin}; off unless "
-                        "given; hhypidrl.wall_shield)")
+                   help="the min-time leader takes only moves after which a backup (settle into a circle its "
+                        f"followers' limit lets it hold) keeps it MARGIN m inside the world (default {d.margin}; off "
+                        "unless given; hhypidrl.wall_shield)")
 
 
 def wall_shield(args, table_flag: str | None = None):

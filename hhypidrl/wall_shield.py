@@ -2,11 +2,11 @@
 
 The min-time table (:mod:`hhypidrl.min_time`) knows no walls, so near an edge its fastest turn can cross one. A move
 is *safe* here when, after it, some fixed backup manoeuvre keeps the leader inside the world forever: from a
-:class:`~hhypidrl.leader_relaxation.MoveGrid` state, each step take the feasible move nearest (in steps of the
-leader's reach) to circling at full lock on one side at the speed ``circle_speed``, until the leader does so and
-holds it. Every move of a backup is feasible under the slot limit the grid was built for, and the backup from the
-state a backup move leads to is the rest of the same backup, so a leader that takes only safe moves always has one
-left (up to the snap to the grid): the set of states whose backup fits is invariant.
+:class:`~hhypidrl.leader_relaxation.MoveGrid` state, settle in the fewest feasible moves into a steady circle (the
+sharpest turn the slot limit lets the leader hold, at one of a few speeds, on one side), then hold it. Every move of a
+backup is feasible under the slot limit the grid was built for, and the backup from the state a backup move leads to
+is the rest of the same backup, so a leader that takes only safe moves always has one left (up to the snap to the
+grid): the set of states whose backup fits is invariant.
 
 The backup's path depends on its start state alone, in the leader's frame: positions ``p_k`` for the transient, then
 the discrete steady circle (centre ``c``, radius ``rho``). The world is convex, so the path stays inside exactly when
@@ -84,10 +84,10 @@ def steady_circles(grid: MoveGrid, speeds: torch.Tensor) -> list[int]:
         for side in SIDES:
             order = torch.argsort(-side * grid.angles)                        # sharpest toward the side first
             for ip in order.tolist():
-                s = iv * n_phi + ip
-                hold = (grid.successor[s] == s) & grid.feasible[s]
                 if side * float(grid.angles[ip]) <= 0:
                     break
+                s = iv * n_phi + ip
+                hold = (grid.successor[s] == s) & grid.feasible[s]
                 if bool(hold.any()) and float(grid.turn[s, int(hold.nonzero()[0])]) != 0.0:
                     out.append(s)
                     break

@@ -103,6 +103,8 @@ def leader_files(args, run_dir: Path) -> dict:
     saved = json.loads(record.read_text()) if record.exists() else {}
     kept = {key: None if saved.get(key) is None else Path(saved[key]) for key in LEADER_FLAGS}
     walls = saved.get("walls")
+    if walls is not None and (isinstance(walls, bool) or not isinstance(walls, (int, float))):
+        raise ConfigError(f"{record}: its walls must be a margin in metres, got {walls!r}")
     if args.walls is not None and args.walls != walls:
         raise ConfigError(f"--walls {args.walls:g}: {run_dir} was trained behind "
                           f"{'an unshielded leader' if walls is None else f'--walls {walls:g}'}; a resumed run keeps "

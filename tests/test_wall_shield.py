@@ -245,3 +245,17 @@ def test_a_bad_margin_is_one_line(small_line_table, capsys):
     line = one_error_line(load_recipe("min_time_leader"), SMALL + ["--table", str(small_line_table), "--walls", "-1"],
                           capsys)
     assert "--walls" in line
+
+
+def test_a_residual_trains_behind_the_shielded_leader_and_keeps_its_shield_on_resume(small_line_table, tmp_path,
+                                                                                      capsys):
+    import json
+    from _recipes import TINY_TRAINING, load_recipe, one_error_line
+    run, mod = tmp_path / "r", load_recipe("sac_followers_per")
+    mod.main(["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress",
+              "--leader-table", str(small_line_table), "--walls", "0.2", "--run-dir", str(run), "--test-episodes", "2",
+              *TINY_TRAINING, "keep_buffer=true"])
+    assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table), "walls": 0.2}
+    resume = ["--run-dir", str(run), "--resume", "--no-progress", "--test-episodes", "2", "--set", "max_frames=96"]
+    assert "--walls 0.3" in one_error_line(mod, resume + ["--walls", "0.3"], capsys)
+    assert mod.main(resume + ["--walls", "0.2"])["frames"] == 96

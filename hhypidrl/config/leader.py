@@ -84,7 +84,8 @@ class EdgeEscapeConfig(Config):
 class WallShieldConfig(Config):
     """A min-time leader's wall shield (:mod:`hhypidrl.wall_shield`): it takes only moves after which a backup
     (settle into a steady circle, the sharpest the limit lets it hold at one of ``circles`` speeds from
-    ``circle_speed`` up) keeps it ``margin`` inside the world; where none does, the move whose backup comes nearest."""
+    ``circle_speed`` up) keeps it ``margin`` inside the world, or which it can hold to the target (``hold_steps``);
+    where none does, the move whose backup comes nearest."""
 
     margin: float = param(0.1, lo=0.0, hi=2.0, doc="the backup's path keeps this far [m] inside every edge (covers "
                                                   "the snap to the grid and the support's direction step)")
