@@ -63,8 +63,10 @@ def parse_args(argv=None):
     if args.episodes < 2:
         p.error("--episodes must be >= 2 here: every checkpoint is paired with FF + PD (the 95 % interval of a "
                 "paired difference over one episode is undefined)")
-    if args.walls is not None and args.leader_table is None:
-        p.error("--walls shields the min-time leader: give --leader-table")
+    try:
+        cli.wall_shield(args, "--leader-table")
+    except ConfigError as e:
+        p.error(str(e))
     seen: dict[Path, Path] = {}
     for path in args.followers:
         real = path.resolve()

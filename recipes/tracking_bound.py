@@ -298,8 +298,10 @@ def main(argv=None) -> list[dict]:
     if args.leader_table is not None and (len(args.formations) != 1 or args.follower_accel is None):
         raise SystemExit("error: --leader-table replaces the leader's policy for one formation under a follower "
                          "acceleration limit: give one --formations and --follower-accel")
-    if args.walls is not None and args.leader_table is None:
-        raise SystemExit("error: --walls shields the min-time leader: give --leader-table")
+    try:
+        cli.wall_shield(args, "--leader-table")
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}")
     if args.extrapolate and not args.horizons:
         raise SystemExit("error: --extrapolate carries the --horizons previews on: give --horizons")
     if args.horizons and args.follower_accel is None:
