@@ -90,8 +90,8 @@ def main(argv=None) -> dict:
     if args.leader_table is not None:
         try:
             leader = MinTimeLeader.from_file(args.leader_table, config.feasibility, config.robot, config.world)
-            shielded = None if walls is None else MinTimeLeader.from_file(
-                args.leader_table, config.feasibility, config.robot, config.world, walls=walls)
+            shielded = None if walls is None else MinTimeLeader(leader.table, robot=config.robot,
+                                                                world=config.world, walls=walls)
         except ValueError as e:
             p.error(f"--leader-table {e}")
     else:
