@@ -276,6 +276,28 @@ def wall_shield(args, table_flag: str | None = None):
     return WallShieldConfig(margin=args.walls)
 
 
+def add_beam_plan_flags(p: argparse.ArgumentParser) -> None:
+    """``--beam [WIDTH]``: the min-time leader's whole-episode plan (:class:`~hhypidrl.config.BeamPlanConfig`),
+    off unless given; :func:`beam_plan` builds it."""
+    from .config import BeamPlanConfig
+    d = BeamPlanConfig()
+    p.add_argument("--beam", type=int_in(1, 100_000), nargs="?", const=d.width, default=None, metavar="WIDTH",
+                   help="the min-time leader plans each episode by a beam search of WIDTH nodes a step over its "
+                        f"move grid (default {d.width}; off unless given) and drives the plan where it is shorter "
+                        "than its own policy (hhypidrl.min_time_plan)")
+
+
+def beam_plan(args, table_flag: str | None = None):
+    """The :class:`~hhypidrl.config.BeamPlanConfig` of :func:`add_beam_plan_flags`, or ``None``; with
+    ``table_flag`` a :class:`~hhypidrl.config.ConfigError` where ``--beam`` is given without it."""
+    from .config import BeamPlanConfig, ConfigError
+    if args.beam is None:
+        return None
+    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
+        raise ConfigError(f"--beam plans for the min-time leader: give {table_flag}")
+    return BeamPlanConfig(width=args.beam)
+
+
 def add_episode_flags(p: argparse.ArgumentParser) -> None:
     """``--episodes`` (200), ``--seed`` (0), ``--threads`` (1), ``--device`` (cpu): the test episodes of an
     evaluation recipe and where it runs."""

@@ -79,10 +79,14 @@ def main(argv=None) -> dict:
                    help="moves the min-time leader looks ahead of the table: 1 (greedy in it) or 2 (the best second "
                         "move after each first one; K times the lookups)")
     cli.add_wall_shield_flags(p)
+    cli.add_beam_plan_flags(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar for the value iteration")
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
     args = p.parse_args(argv)
+    if args.beam is not None and args.escape:
+        p.error("--beam drives whole-episode plans, which the edge escape would override: give one of --beam, "
+                "--escape")
     try:
         FormationConfig(name=args.formation)
     except ConfigError as e:
@@ -126,14 +130,16 @@ def main(argv=None) -> dict:
               "steps: the table has not converged")
     print(f"table: {table.value.shape[0]} reachable states x {args.bearing_bins} bearings x {args.dist_bins} "
           f"distances, {table.iterations} iterations ({table_wall:.0f} s)")
-    walls = cli.wall_shield(args)
-    planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead, walls=walls)
+    walls, beam = cli.wall_shield(args), cli.beam_plan(args)
+    planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead, walls=walls,
+                            beam=beam)
     if args.escape:
         escape = EdgeEscapeConfig(trigger=args.escape)
         planner, feasibility = with_edge_escape(planner, config.world, config.robot, limit, escape)
         learned, _ = with_edge_escape(learned, config.world, config.robot, limit, escape)
         config = config.replace(feasibility=feasibility)
     mt_summary, mt, mt_wall = _episodes(planner, args, config)
+    plans = None if beam is None else {"made": planner.plans_made, "driven": planner.plans_used}   # no escape on it
     le_summary, le, le_wall = _episodes(learned, args, config)
     rest = table.row_of[table.grid.rest]
     estimate = table.lookup(rest, le["dist0"].float(), le["bearing0"].float())
@@ -143,6 +149,7 @@ def main(argv=None) -> dict:
     summary = {"checkpoint": str(path), "formation": args.formation, "follower_accel": args.follower_accel,
                "episodes": args.episodes, "seed": args.seed, "resolution": resolution, "lookahead": args.lookahead,
                "escape": args.escape, "walls": None if walls is None else walls.to_dict(),
+               "beam": None if beam is None else {**beam.to_dict(), "plans": plans},
                "kappa_accel": limit.kappa_accel, "hold_share": limit.accel_hold_share,
                "table": {"iterations": table.iterations, "last_change": table.residual, "wall_s": table_wall,
                          "reachable_states": int(table.value.shape[0]), "file": None if args.table is None

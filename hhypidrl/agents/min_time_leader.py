@@ -18,15 +18,20 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..config import LeaderConfig, WallShieldConfig, WorldConfig
+from ..config import BeamPlanConfig, LeaderConfig, WallShieldConfig, WorldConfig
+from ..geometry import outside_world, wrap_angle
 from ..min_time import MinTimeTable, load_table_for, target_after_move
-from ..observations import leader_obs_scale
+from ..min_time_plan import beam_plan
+from ..observations import leader_obs_scale, leader_raw_observation
 from ..wall_shield import backup_clearance, backup_support, hold_reaches_target
 
 
 def _midpoints(values: torch.Tensor) -> torch.Tensor:
     """The cuts between sorted grid ``values`` (float32): ``bucketize`` on them gives the nearest value's index."""
     return ((values[1:] + values[:-1]) / 2).float()
+
+
+PLAN_TOLERANCE = 1e-3   # [m, rad]: a pose this near its plan's is on it (the env steps in float32, the plan float64)
 
 
 class MinTimeLeader(TensorDictModuleBase):
@@ -42,16 +47,27 @@ class MinTimeLeader(TensorDictModuleBase):
 
     ``walls`` (a :class:`~hhypidrl.config.WallShieldConfig`) keeps the choice to the moves after which some backup
     of :mod:`hhypidrl.wall_shield` stays inside the world, where any does; ``None`` (the default) drives as without
-    walls."""
+    walls.
+
+    ``beam`` (a :class:`~hhypidrl.config.BeamPlanConfig`) plans each episode at its first step
+    (:func:`hhypidrl.min_time_plan.beam_plan`, within the shield's margin and pruned by its backups where ``walls``
+    is given) and drives the plan where it is shorter than this policy's own steps on the same grid (rolled out from
+    the same start); it plans again only for a new target. A row whose pose leaves its plan's by more than
+    :data:`PLAN_TOLERANCE` drives by the policy from there. The plans are state: one leader drives one batch of
+    episodes at a time."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
-                 lookahead: int = 1, walls: WallShieldConfig | None = None, in_key="observation", out_key="action"):
+                 lookahead: int = 1, walls: WallShieldConfig | None = None, beam: BeamPlanConfig | None = None,
+                 in_key="observation", out_key="action"):
         super().__init__()
         if lookahead not in (1, 2):
             raise ValueError(f"lookahead must be 1 or 2 moves, got {lookahead!r}")
         if walls is not None and not isinstance(walls, WallShieldConfig):
             raise TypeError(f"walls must be a WallShieldConfig or None, got {type(walls).__name__}")
-        self.lookahead, self.walls = lookahead, walls
+        if beam is not None and not isinstance(beam, BeamPlanConfig):
+            raise TypeError(f"beam must be a BeamPlanConfig or None, got {type(beam).__name__}")
+        self.lookahead, self.walls, self.beam = lookahead, walls, beam
+        self._plans, self.plans_made, self.plans_used = None, 0, 0
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
         self.n_phi = g.angles.numel()
@@ -70,15 +86,15 @@ class MinTimeLeader(TensorDictModuleBase):
 
     @classmethod
     def from_file(cls, path, feasibility, robot: LeaderConfig, world: WorldConfig,
-                  walls: WallShieldConfig | None = None) -> "MinTimeLeader":
+                  walls: WallShieldConfig | None = None, beam: BeamPlanConfig | None = None) -> "MinTimeLeader":
         """The leader of the table saved at ``path`` (:func:`hhypidrl.min_time.save_table`), which must have been
         solved for the limit of ``feasibility`` (a :class:`~hhypidrl.config.FeasibilityConfig` with an acceleration
         limit that the leader observes), ``robot`` and ``world``; ``ValueError`` otherwise. ``walls``: the shield,
-        if any."""
+        ``beam``: the plan, if any."""
         if not (feasibility.accel_enabled and feasibility.observe):
             raise ValueError("a min-time leader drives under a follower acceleration limit it observes "
                              "(FeasibilityConfig.follower_max_accel > 0, observe)")
-        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world, walls=walls)
+        return cls(load_table_for(path, feasibility, robot, world), robot=robot, world=world, walls=walls, beam=beam)
 
     def _moves(self, s: torch.Tensor, dist: torch.Tensor, bearing: torch.Tensor):
         """From grid states ``s [...]`` with the target at ``dist, bearing [...]``: each move's feasibility, grid
@@ -124,16 +140,13 @@ class MinTimeLeader(TensorDictModuleBase):
         keep = torch.where(safe.any(-1, keepdim=True), safe, nearest & torch.isfinite(clear))
         return torch.where(keep | ~keep.any(-1, keepdim=True), steps, torch.full_like(steps, math.inf))
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _decide(self, obs: torch.Tensor):
+        """The greedy (or shielded) choice from normalised observations ``obs [B, >= 9]`` (CPU): the raw values,
+        the steering angle, the snapped grid state, whether any move is feasible and the chosen move ``[B]``."""
         t, robot = self.table, self.robot
-        obs = tensordict.get(self.in_keys[0])
-        if obs.shape[-1] < 9:
-            raise ValueError(f"MinTimeLeader reads the steering angle at observation index 8 (a leader env with "
-                             f"feasibility.observe); got {obs.shape[-1]} values")
-        dev = obs.device
-        raw = (obs[..., :8] * leader_obs_scale(self.world, robot).to(obs)).cpu()
-        v, phi = raw[..., 3].contiguous(), obs[..., 8].cpu().contiguous() * robot.max_steer
-        iv, ip = torch.bucketize(v, self.speed_cuts), torch.bucketize(phi, self.angle_cuts)
+        raw = obs[..., :8] * leader_obs_scale(self.world, robot).to(obs)
+        phi = obs[..., 8].contiguous() * robot.max_steer
+        iv, ip = torch.bucketize(raw[..., 3].contiguous(), self.speed_cuts), torch.bucketize(phi, self.angle_cuts)
         s = self.snap[iv * self.n_phi + ip]
         dist, bearing = raw[..., 6], raw[..., 7]                                 # psi = atan2(dy, dx) - theta
         ok, nxt, v1, p1, d1, b1 = self._moves(s, dist, bearing)                  # [B, K]
@@ -146,10 +159,125 @@ class MinTimeLeader(TensorDictModuleBase):
         steps = torch.where(ok, steps, torch.full_like(steps, math.inf))
         if self.backups is not None:
             steps = self._shield(ok, steps, nxt, raw, v1, p1, d1, b1)
-        best = steps.argmin(-1, keepdim=True)
-        accel = ((v1.gather(-1, best)[..., 0] - v) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
-        steer = (p1.gather(-1, best)[..., 0] / robot.max_steer).clamp(-1.0, 1.0)
+        return raw, phi, s, ok.any(-1), steps.argmin(-1)
+
+    def _action(self, raw: torch.Tensor, phi: torch.Tensor, s: torch.Tensor, move: torch.Tensor,
+                any_ok: torch.Tensor) -> torch.Tensor:
+        """The normalised action ``[B, 2]`` that makes ``move`` from grid states ``s``; where no move is feasible
+        (``~any_ok``) it holds speed and steering."""
+        g, robot = self.table.grid, self.robot
+        nxt = g.successor[s, move]
+        v1, p1 = g.speeds[nxt // self.n_phi].float(), g.angles[nxt % self.n_phi].float()
+        accel = ((v1 - raw[..., 3]) / (robot.max_accel * self.world.dt)).clamp(-1.0, 1.0)
+        steer = (p1 / robot.max_steer).clamp(-1.0, 1.0)
         hold = torch.stack((torch.zeros_like(accel), (phi / robot.max_steer).clamp(-1.0, 1.0)), -1)
-        action = torch.where(ok.any(-1, keepdim=True), torch.stack((accel, steer), -1), hold)
-        tensordict.set(self.out_keys[0], action.to(dev))
+        return torch.where(any_ok[:, None], torch.stack((accel, steer), -1), hold)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.in_keys[0])
+        if obs.shape[-1] < 9:
+            raise ValueError(f"MinTimeLeader reads the steering angle at observation index 8 (a leader env with "
+                             f"feasibility.observe); got {obs.shape[-1]} values")
+        dev = obs.device
+        raw, phi, s, any_ok, move = self._decide(obs.cpu())
+        if self.beam is not None:
+            move, any_ok = self._planned(raw, s, move, any_ok)
+        tensordict.set(self.out_keys[0], self._action(raw, phi, s, move, any_ok).to(dev))
         return tensordict
+
+    def _obs(self, s: torch.Tensor, x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor,
+             target: torch.Tensor) -> torch.Tensor:
+        """The normalised observation ``[B, 9]`` (float32) of a leader in grid states ``s`` at poses ``(x, y,
+        theta)`` with ``target [B, 2]``, as the env writes it."""
+        g = self.table.grid
+        v, phi = g.speeds[s // self.n_phi].float(), g.angles[s % self.n_phi].float()
+        raw = leader_raw_observation(x.float(), y.float(), wrap_angle(theta).float(), v, target.float())
+        return torch.cat((raw / leader_obs_scale(self.world, self.robot), (phi / self.robot.max_steer)[:, None]), -1)
+
+    def policy_steps(self, s: torch.Tensor, x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor,
+                     target: torch.Tensor, max_steps: int) -> torch.Tensor:
+        """This leader's own steps (``-1``: it leaves the world, finds no move or needs more than ``max_steps``)
+        from grid states ``s [B]`` at poses ``(x, y, theta)`` to ``target [B, 2]``, rolled on its grid (float64)."""
+        g, dt, r = self.table.grid, self.world.dt, self.table.target_radius
+        s, x, y, theta, target = s.clone(), x.double().clone(), y.double().clone(), theta.double().clone(), target.double()
+        steps = torch.full((s.numel(),), -1, dtype=torch.long)
+        live = torch.ones(s.numel(), dtype=torch.bool)
+        for t in range(1, max_steps + 1):
+            i = live.nonzero().view(-1)
+            if i.numel() == 0:
+                break
+            _, _, _, any_ok, move = self._decide(self._obs(s[i], x[i], y[i], theta[i], target[i]))
+            si, k = s[i], move
+            v1 = g.new_speed[si, k]
+            x[i], y[i] = x[i] + v1 * dt * torch.cos(theta[i]), y[i] + v1 * dt * torch.sin(theta[i])
+            theta[i], s[i] = theta[i] + g.turn[si, k], g.successor[si, k]
+            reached = torch.hypot(x[i] - target[i, 0], y[i] - target[i, 1]) < r
+            steps[i[reached & any_ok]] = t
+            live[i[reached | ~any_ok | outside_world(x[i], y[i], self.world.width, self.world.height)]] = False
+        return steps
+
+    def _plan_rows(self, rows: torch.Tensor, raw: torch.Tensor, s: torch.Tensor) -> None:
+        """Plan for ``rows`` from their current state; keep the plan where it beats :meth:`policy_steps`."""
+        b, w, g = self.beam, self.world, self.table.grid
+        p = self._plans
+        x, y, theta = raw[rows, 0].double(), raw[rows, 1].double(), raw[rows, 2].double()
+        target = torch.stack((raw[rows, 0] + raw[rows, 4], raw[rows, 1] + raw[rows, 5]), -1).double()
+        margin = 0.0 if self.walls is None else self.walls.margin
+        plan = beam_plan(self.table, s[rows], x, y, theta, target, width=b.width, max_steps=b.max_steps,
+                         world_width=w.width, world_height=w.height, margin=margin,
+                         backups=self.backups, position_cell=b.position_cell, heading_cell=b.heading_cell,
+                         top_speed=self.robot.max_speed, max_nodes=b.max_nodes)
+        own = self.policy_steps(s[rows], x, y, theta, target, b.max_steps)
+        use = (plan.steps > 0) & ((own < 0) | (plan.steps < own))
+        p["tried"][rows] = target
+        p["length"][rows] = torch.where(use, plan.steps, torch.zeros_like(plan.steps))
+        p["cursor"][rows] = 0
+        p["moves"][rows] = plan.moves
+        p["target"][rows] = target
+        px, py, pth, ps = x.clone(), y.clone(), theta.clone(), s[rows].clone()
+        for t in range(b.max_steps):
+            p["pose"][rows, t] = torch.stack((px, py, pth), -1)
+            p["state"][rows, t] = ps
+            k = plan.moves[:, t]
+            on = k >= 0
+            if not bool(on.any()):
+                break
+            kk = k.clamp_min(0)
+            v1 = g.new_speed[ps, kk]
+            px = torch.where(on, px + v1 * w.dt * torch.cos(pth), px)
+            py = torch.where(on, py + v1 * w.dt * torch.sin(pth), py)
+            pth = torch.where(on, pth + g.turn[ps, kk], pth)
+            ps = torch.where(on, g.successor[ps, kk], ps)
+        self.plans_used += int(use.sum())
+        self.plans_made += int(rows.numel())
+
+    def _planned(self, raw: torch.Tensor, s: torch.Tensor, move: torch.Tensor, any_ok: torch.Tensor):
+        """``move, any_ok`` with the plan's move in the rows on their plan; plans rows with a new target first."""
+        B, T = s.numel(), self.beam.max_steps
+        if self._plans is None or self._plans["cursor"].numel() != B:
+            self._plans = {"tried": torch.full((B, 2), math.nan, dtype=torch.float64),
+                           "target": torch.zeros(B, 2, dtype=torch.float64),
+                           "length": torch.zeros(B, dtype=torch.long), "cursor": torch.zeros(B, dtype=torch.long),
+                           "moves": torch.full((B, T), -1, dtype=torch.long),
+                           "pose": torch.zeros(B, T, 3, dtype=torch.float64),
+                           "state": torch.zeros(B, T, dtype=torch.long)}
+            self.plans_made = self.plans_used = 0
+        p = self._plans
+        target = torch.stack((raw[:, 0] + raw[:, 4], raw[:, 1] + raw[:, 5]), -1).double()
+        new = ~((target - p["tried"]).abs() <= PLAN_TOLERANCE).all(-1)
+        if bool(new.any()):
+            self._plan_rows(new.nonzero().view(-1), raw, s)
+        c = p["cursor"].clamp(max=T - 1)
+        rows = torch.arange(B)
+        pose = p["pose"][rows, c]
+        on = (p["cursor"] < p["length"]) & (p["state"][rows, c] == s) & \
+            ((raw[:, :2].double() - pose[:, :2]).abs() <= PLAN_TOLERANCE).all(-1) & \
+            (wrap_angle(raw[:, 2].double() - pose[:, 2]).abs() <= PLAN_TOLERANCE) & \
+            ((target - p["target"]).abs() <= PLAN_TOLERANCE).all(-1)
+        p["length"] = torch.where(on, p["length"], torch.zeros_like(p["length"]))
+        p["cursor"] = p["cursor"] + on.long()
+        return torch.where(on, p["moves"][rows, c], move), any_ok | on
+
+    def reset_plans(self) -> None:
+        """Forget every plan (a new batch of episodes plans afresh anyway: its targets are new)."""
+        self._plans = None

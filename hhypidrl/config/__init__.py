@@ -1,11 +1,11 @@
 """Typed, validated configs with the paper's (SPEC.md) values as defaults."""
 from .base import Config, ConfigError, describe, param
-from .leader import (ESCAPE_TRIGGERS, LEADER_PRESETS, EdgeEscapeConfig, LeaderConfig, LeaderEnvConfig,
+from .leader import (ESCAPE_TRIGGERS, LEADER_PRESETS, BeamPlanConfig, EdgeEscapeConfig, LeaderConfig, LeaderEnvConfig,
                      LeaderRewardConfig, LeaderSACConfig, WallShieldConfig, WorldConfig)
 
 __all__ = ["Config", "ConfigError", "describe", "param", "ESCAPE_TRIGGERS", "EdgeEscapeConfig", "WorldConfig",
            "LeaderConfig", "LeaderRewardConfig", "LeaderEnvConfig", "LeaderSACConfig", "LEADER_PRESETS",
-           "WallShieldConfig"]
+           "WallShieldConfig", "BeamPlanConfig"]
 from .formation import FeasibilityConfig, FormationConfig, RandomFormationConfig
 from .follower import ControlConfig, FollowerConfig, FollowerRewardConfig, FormationEnvConfig
 

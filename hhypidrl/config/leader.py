@@ -99,6 +99,20 @@ class WallShieldConfig(Config):
 
 
 @dataclass(frozen=True)
+class BeamPlanConfig(Config):
+    """A min-time leader's whole-episode plan (:mod:`hhypidrl.min_time_plan`): a beam search over its move grid,
+    ranked by the table, driven where it is shorter than the leader's own policy on the same grid."""
+
+    width: int = param(1000, lo=1, hi=100_000, doc="nodes kept per level and episode")
+    max_steps: int = param(300, lo=1, hi=10_000, doc="the longest plan searched [steps]")
+    position_cell: float = param(0.2, lo=0.01, hi=5.0, doc="nodes in the same grid state within one such cell of "
+                                                          "(x, y) [m] and of heading are merged")
+    heading_cell: float = param(0.05, lo=0.001, hi=1.0, doc="the merge cell's heading size [rad]")
+    max_nodes: int = param(32768, lo=1, hi=10_000_000, doc="nodes searched at once (episodes are searched "
+                                                          "max_nodes // width at a time)")
+
+
+@dataclass(frozen=True)
 class LeaderRewardConfig(Config):
     """Leader reward (paper eq. 5-9, SPEC §2).
 
