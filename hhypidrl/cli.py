@@ -288,11 +288,16 @@ def add_beam_plan_flags(p: argparse.ArgumentParser) -> None:
 
 
 def beam_plan(args, table_flag: str | None = None):
-    """The :class:`~hhypidrl.config.BeamPlanConfig` of :func:`add_beam_plan_flags`, or ``None``; with
-    ``table_flag`` a :class:`~hhypidrl.config.ConfigError` where ``--beam`` is given without it."""
+    """The :class:`~hhypidrl.config.BeamPlanConfig` of :func:`add_beam_plan_flags`, or ``None``; a
+    :class:`~hhypidrl.config.ConfigError` where ``--beam`` is given with the recipe's edge escape (``--escape`` or
+    ``--leader-escape``, which would override the plans) or, with ``table_flag``, without that table option."""
     from .config import BeamPlanConfig, ConfigError
     if args.beam is None:
         return None
+    for flag in ("--escape", "--leader-escape"):
+        if getattr(args, flag[2:].replace("-", "_"), None):
+            raise ConfigError(f"--beam drives whole-episode plans, which the edge escape would override: give one "
+                              f"of --beam, {flag}")
     if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
         raise ConfigError(f"--beam plans for the min-time leader: give {table_flag}")
     return BeamPlanConfig(width=args.beam)

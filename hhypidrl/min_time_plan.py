@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .geometry import wrap_angle
 from .min_time import MinTimeTable
 from .wall_shield import BackupSupport, backup_clearance
 
@@ -32,14 +33,11 @@ class BeamPlan:
     steps: torch.Tensor
 
 
-def _wrap(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
 def _steps_left(table: MinTimeTable, s, x, y, theta, tx, ty) -> torch.Tensor:
+    """The table's steps left at grid states ``s`` and poses ``(x, y, theta)`` toward targets ``(tx, ty)``."""
     dx, dy = tx - x, ty - y
     return table.lookup(table.row_of[s].clamp_min(0), torch.hypot(dx, dy).float(),
-                        _wrap(torch.atan2(dy, dx) - theta).float())
+                        wrap_angle(torch.atan2(dy, dx) - theta).float())
 
 
 def _safe(backups: BackupSupport, s, x, y, theta, width: float, height: float, margin: float) -> torch.Tensor:
@@ -103,6 +101,7 @@ def _first_per(group: torch.Tensor, mask: torch.Tensor, n: int) -> tuple[torch.T
 
 def _search(table, s, x, y, theta, target, width, max_steps, W, H, margin, backups, position_cell, heading_cell,
             top_speed):
+    """:func:`beam_plan` for one batch of episodes: ``(moves [B, max_steps], steps [B])``."""
     g, r, dt = table.grid, table.target_radius, table.dt
     B, S, K = s.numel(), g.successor.shape[0], g.successor.shape[1]
     tx, ty = target[:, 0], target[:, 1]
@@ -118,7 +117,7 @@ def _search(table, s, x, y, theta, target, width, max_steps, W, H, margin, backu
         v1, turn = g.new_speed[s], g.turn[s]
         x1 = x[:, None] + v1 * dt * torch.cos(theta)[:, None]
         y1 = y[:, None] + v1 * dt * torch.sin(theta)[:, None]
-        th1 = _wrap(theta[:, None] + turn)
+        th1 = wrap_angle(theta[:, None] + turn)
         ok = g.feasible[s] & (x1 >= margin) & (x1 <= W - margin) & (y1 >= margin) & (y1 <= H - margin)
         n_i, k_i = ok.nonzero(as_tuple=True)
         c_ep, c_s, c_x, c_y, c_th = ep[n_i], g.successor[s[n_i], k_i], x1[n_i, k_i], y1[n_i, k_i], th1[n_i, k_i]

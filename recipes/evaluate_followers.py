@@ -133,6 +133,7 @@ def main(argv=None) -> dict:
                         "recipes/min_time_leader.py --table) instead of its policy, under the same limit: "
                         "--leader formation-aware --follower-accel A")
     cli.add_wall_shield_flags(p)
+    cli.add_beam_plan_flags(p)
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
                    help=cli.FOLLOWER_ACCEL_HELP)
     p.add_argument("--feedback", choices=("pd", "sqrt"), default=None,
@@ -224,7 +225,7 @@ def main(argv=None) -> dict:
     if policy is not None and (why := policy.mismatch(config)):
         raise SystemExit(f"error: {why}")
     try:
-        walls = cli.wall_shield(args, "--leader-table")
+        walls, beam = cli.wall_shield(args, "--leader-table"), cli.beam_plan(args, "--leader-table")
     except ConfigError as e:
         p.error(str(e))
     if args.leader_table is not None:
@@ -233,7 +234,7 @@ def main(argv=None) -> dict:
                     "--follower-accel A")
         try:
             leader = MinTimeLeader.from_file(args.leader_table, config.feasibility, config.leader, config.world,
-                                             walls=walls)
+                                             walls=walls, beam=beam)
         except ValueError as e:
             p.error(f"--leader-table {e}")
     if args.leader_escape:
@@ -259,7 +260,8 @@ def main(argv=None) -> dict:
                    follower_accel=args.follower_accel, leader_accel=args.leader_accel,
                    leader_escape=args.leader_escape,
                    leader_table=None if args.leader_table is None else str(args.leader_table),
-                   leader_walls=None if walls is None else walls.to_dict())
+                   leader_walls=None if walls is None else walls.to_dict(),
+                   leader_beam=None if beam is None else beam.to_dict())
     law = f"preview H = {control.preview_horizon}" if control.preview_horizon else f"{control.feedback} feedback"
     limit = f" / a_f = {args.follower_accel:g} m/s^2, {law}" if args.follower_accel else ""
     print(f"{args.controller} / {label} / leader={args.leader} / {args.disturbance}{limit}: "

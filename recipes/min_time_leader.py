@@ -84,9 +84,10 @@ def main(argv=None) -> dict:
     p.add_argument("--json", type=cli.json_file, default=None, help="write the summary here")
     p.add_argument("--figure", type=cli.figure_file, default=None, help="write the per-episode figure here (PNG)")
     args = p.parse_args(argv)
-    if args.beam is not None and args.escape:
-        p.error("--beam drives whole-episode plans, which the edge escape would override: give one of --beam, "
-                "--escape")
+    try:
+        beam = cli.beam_plan(args)
+    except ConfigError as e:
+        p.error(str(e))
     try:
         FormationConfig(name=args.formation)
     except ConfigError as e:
@@ -130,7 +131,7 @@ def main(argv=None) -> dict:
               "steps: the table has not converged")
     print(f"table: {table.value.shape[0]} reachable states x {args.bearing_bins} bearings x {args.dist_bins} "
           f"distances, {table.iterations} iterations ({table_wall:.0f} s)")
-    walls, beam = cli.wall_shield(args), cli.beam_plan(args)
+    walls = cli.wall_shield(args)
     planner = MinTimeLeader(table, robot=config.robot, world=config.world, lookahead=args.lookahead, walls=walls,
                             beam=beam)
     if args.escape:

@@ -49,6 +49,7 @@ def parse_args(argv=None):
                    help="the leader drives by this min-time table (recipes/min_time_leader.py --table) instead of its "
                         "policy, under --follower-accel's limit")
     cli.add_wall_shield_flags(p)
+    cli.add_beam_plan_flags(p)
     cli.add_accel_margin_flags(p)
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default="nominal")
     p.add_argument("--follower-accel", type=cli.follower_accel_type, default=None, metavar="A_F",
@@ -65,6 +66,7 @@ def parse_args(argv=None):
                 "paired difference over one episode is undefined)")
     try:
         cli.wall_shield(args, "--leader-table")
+        cli.beam_plan(args, "--leader-table")
     except ConfigError as e:
         p.error(str(e))
     seen: dict[Path, Path] = {}
@@ -106,10 +108,11 @@ def main(argv=None) -> dict:
     base = FormationEnvConfig(formation=FormationConfig(name=args.formation),
                               follower=FollowerConfig(max_accel=accel or 0.0), feasibility=limit,
                               disturbance=disturbance_preset(args.disturbance))
-    walls = cli.wall_shield(args)
+    walls, beam = cli.wall_shield(args), cli.beam_plan(args)
     if args.leader_table is not None:
         try:
-            leader = MinTimeLeader.from_file(args.leader_table, limit, base.leader, base.world, walls=walls)
+            leader = MinTimeLeader.from_file(args.leader_table, limit, base.leader, base.world, walls=walls,
+                                             beam=beam)
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
     link = cli.link_fields(args, base.disturbance)
@@ -140,6 +143,7 @@ def main(argv=None) -> dict:
                "leader_checkpoint": None if args.leader_checkpoint is None else str(args.leader_checkpoint),
                "leader_table": None if args.leader_table is None else str(args.leader_table),
                "leader_walls": None if walls is None else walls.to_dict(),
+               "leader_beam": None if beam is None else beam.to_dict(),
                "kappa_accel": limit.kappa_accel, "accel_hold_share": limit.accel_hold_share,
                "follower_accel": accel, "episodes": args.episodes, "seed": args.seed,
                "rows": rows, "over_seeds": over_seeds(rows) if len(rows) > 1 else None,

@@ -120,7 +120,7 @@ def test_leader(formation: str, args):
     if args.leader_table is not None:
         try:
             leader = MinTimeLeader.from_file(args.leader_table, feasibility, cfg.leader, cfg.world,
-                                             walls=cli.wall_shield(args))
+                                             walls=cli.wall_shield(args), beam=cli.beam_plan(args))
         except ValueError as e:
             raise SystemExit(f"error: --leader-table {e}")
     if args.leader_escape:
@@ -142,6 +142,7 @@ def bound(formation: str, args) -> dict:
            "leader_escape": args.leader_escape,
            "leader_table": None if args.leader_table is None else str(args.leader_table),
            "leader_walls": None if args.walls is None else cli.wall_shield(args).to_dict(),
+           "leader_beam": None if args.beam is None else cli.beam_plan(args).to_dict(),
            "ff_source": args.ff_source, "episodes": args.episodes, "seed": args.seed, "iters": args.iters,
            "solve_wall_s": wall, "step_limit_m": ep["step"], "paper_avg_pos_err": PAPER.get(formation)}
     for k, v in per_episode.items():
@@ -285,6 +286,7 @@ def main(argv=None) -> list[dict]:
                         "recipes/min_time_leader.py --table for one formation) instead of its policy, under the same "
                         "limit")
     cli.add_wall_shield_flags(p)
+    cli.add_beam_plan_flags(p)
     p.add_argument("--threads", type=cli.threads_type, default=1)
     p.add_argument("--out", type=cli.output_dir, default=None)
     args = p.parse_args(argv)
@@ -300,6 +302,7 @@ def main(argv=None) -> list[dict]:
                          "acceleration limit: give one --formations and --follower-accel")
     try:
         cli.wall_shield(args, "--leader-table")
+        cli.beam_plan(args, "--leader-table")
     except ConfigError as e:
         raise SystemExit(f"error: {e}")
     if args.extrapolate and not args.horizons:

@@ -132,6 +132,8 @@ def test_the_planned_leader_is_never_slower_and_drives_its_plans_in_the_env(tabl
     driven = (planned < greedy)
     assert planned_leader.plans_used >= int(driven.sum())
     assert torch.equal(planned[driven], kept["cursor"][driven])
+    again = _episode_steps(planned_leader, pose, target)          # the same episodes again: the plans start over
+    assert torch.equal(again, planned) and planned_leader.plans_made == B
 
 
 def test_policy_steps_are_the_steps_the_env_takes(table):
@@ -168,3 +170,30 @@ def test_the_beam_with_the_escape_is_one_line(small_line_table, capsys):
     line = one_error_line(load_recipe("min_time_leader"), SMALL + ["--table", str(small_line_table), "--beam",
                                                                    "--escape"], capsys)
     assert "--beam" in line and "--escape" in line
+
+
+def test_the_follower_recipes_drive_the_planned_leader_and_record_it(small_line_table, tmp_path):
+    from _recipes import load_recipe
+    base = ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--episodes", "2",
+            "--leader-table", str(small_line_table), "--walls", "--beam", "8"]
+    ev = load_recipe("evaluate_followers").main(base + ["--controller", "ff+pd", "--no-figures"])
+    assert ev["leader_beam"]["width"] == 8 and ev["episodes"] == 2
+    rows = load_recipe("tracking_bound").main(["--leader", "formation-aware", "--formations", "line",
+                                               "--follower-accel", "2", "--accel-leader", "--episodes", "2",
+                                               "--leader-table", str(small_line_table), "--beam", "8",
+                                               "--plan-iters", "0", "--iters", "20", "--out", str(tmp_path / "b")])
+    assert rows[0]["leader_beam"]["width"] == 8
+
+
+@pytest.mark.parametrize("recipe, argv", [
+    ("evaluate_followers", ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2",
+                            "--controller", "ff+pd", "--beam"]),
+    ("tracking_bound", ["--leader", "formation-aware", "--formations", "line", "--follower-accel", "2",
+                        "--accel-leader", "--beam"]),
+    ("seed_study", ["--formation", "line", "--follower-accel", "2", "--followers",
+                    "hhypidrl/assets/followers_line_fa_a2.pt", "--out", "o", "--beam"]),
+])
+def test_the_beam_without_a_table_is_one_line(recipe, argv, capsys):
+    from _recipes import load_recipe, one_error_line
+    line = one_error_line(load_recipe(recipe), argv, capsys)
+    assert "--beam" in line and "--leader-table" in line

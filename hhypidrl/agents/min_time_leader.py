@@ -231,9 +231,8 @@ class MinTimeLeader(TensorDictModuleBase):
         use = (plan.steps > 0) & ((own < 0) | (plan.steps < own))
         p["tried"][rows] = target
         p["length"][rows] = torch.where(use, plan.steps, torch.zeros_like(plan.steps))
-        p["cursor"][rows] = 0
+        p["cursor"][rows], p["off"][rows] = 0, False
         p["moves"][rows] = plan.moves
-        p["target"][rows] = target
         px, py, pth, ps = x.clone(), y.clone(), theta.clone(), s[rows].clone()
         for t in range(b.max_steps):
             p["pose"][rows, t] = torch.stack((px, py, pth), -1)
@@ -252,29 +251,35 @@ class MinTimeLeader(TensorDictModuleBase):
         self.plans_made += int(rows.numel())
 
     def _planned(self, raw: torch.Tensor, s: torch.Tensor, move: torch.Tensor, any_ok: torch.Tensor):
-        """``move, any_ok`` with the plan's move in the rows on their plan; plans rows with a new target first."""
+        """``move, any_ok`` with the plan's move in the rows on their plan. Rows with a new target are planned first;
+        a row back at its plan's start (the same episode driven again, e.g. by a paired evaluation) starts it
+        over."""
         B, T = s.numel(), self.beam.max_steps
         if self._plans is None or self._plans["cursor"].numel() != B:
             self._plans = {"tried": torch.full((B, 2), math.nan, dtype=torch.float64),
-                           "target": torch.zeros(B, 2, dtype=torch.float64),
                            "length": torch.zeros(B, dtype=torch.long), "cursor": torch.zeros(B, dtype=torch.long),
+                           "off": torch.zeros(B, dtype=torch.bool),
                            "moves": torch.full((B, T), -1, dtype=torch.long),
                            "pose": torch.zeros(B, T, 3, dtype=torch.float64),
                            "state": torch.zeros(B, T, dtype=torch.long)}
-            self.plans_made = self.plans_used = 0
         p = self._plans
         target = torch.stack((raw[:, 0] + raw[:, 4], raw[:, 1] + raw[:, 5]), -1).double()
-        new = ~((target - p["tried"]).abs() <= PLAN_TOLERANCE).all(-1)
-        if bool(new.any()):
-            self._plan_rows(new.nonzero().view(-1), raw, s)
-        c = p["cursor"].clamp(max=T - 1)
+        same = ((target - p["tried"]).abs() <= PLAN_TOLERANCE).all(-1)
+        if not bool(same.all()):
+            self._plan_rows((~same).nonzero().view(-1), raw, s)
         rows = torch.arange(B)
-        pose = p["pose"][rows, c]
-        on = (p["cursor"] < p["length"]) & (p["state"][rows, c] == s) & \
-            ((raw[:, :2].double() - pose[:, :2]).abs() <= PLAN_TOLERANCE).all(-1) & \
-            (wrap_angle(raw[:, 2].double() - pose[:, 2]).abs() <= PLAN_TOLERANCE) & \
-            ((target - p["target"]).abs() <= PLAN_TOLERANCE).all(-1)
-        p["length"] = torch.where(on, p["length"], torch.zeros_like(p["length"]))
+
+        def at(c):
+            pose = p["pose"][rows, c]
+            return (p["state"][rows, c] == s) & ((raw[:, :2].double() - pose[:, :2]).abs() <= PLAN_TOLERANCE).all(-1) \
+                & (wrap_angle(raw[:, 2].double() - pose[:, 2]).abs() <= PLAN_TOLERANCE)
+
+        again = (p["cursor"] > 0) & (p["length"] > 0) & at(torch.zeros_like(p["cursor"]))
+        p["cursor"] = torch.where(again, torch.zeros_like(p["cursor"]), p["cursor"])
+        p["off"] &= ~again
+        c = p["cursor"].clamp(max=T - 1)
+        on = ~p["off"] & (p["cursor"] < p["length"]) & at(c)
+        p["off"] |= ~on & (p["cursor"] < p["length"])
         p["cursor"] = p["cursor"] + on.long()
         return torch.where(on, p["moves"][rows, c], move), any_ok | on
 
