@@ -140,7 +140,24 @@ def main(argv=None) -> dict:
         learned, _ = with_edge_escape(learned, config.world, config.robot, limit, escape)
         config = config.replace(feasibility=feasibility)
     mt_summary, mt, mt_wall = _episodes(planner, args, config)
-    plans = None if beam is None else {"made": planner.plans_made, "driven": planner.plans_used}   # no escape on it
+    plans = None
+    if beam is not None:                     # paired against the same leader without plans (no escape with --beam)
+        own_summary, own, own_wall = _episodes(MinTimeLeader(table, robot=config.robot, world=config.world,
+                                                             lookahead=args.lookahead, walls=walls), args, config)
+        pair = mt["success"] & own["success"]
+        diff = (mt["steps"] - own["steps"])[pair]
+        d, d_ci = mean_ci(diff) if pair.any() else (math.nan, math.nan)
+        plans = {"made": planner.plans_made, "driven": planner.plans_used,
+                 "without_plans": {"success_rate": own_summary["success_rate"], "avg_steps": own_summary["avg_steps"],
+                                   "wall_s": own_wall},
+                 "paired_on_both_successes": {"episodes": int(pair.sum()), "planned_minus_own": [d, d_ci],
+                                              "faster": int((diff < 0).sum()), "slower": int((diff > 0).sum()),
+                                              "success_only_planned": int((mt["success"] & ~own["success"]).sum()),
+                                              "success_only_own": int((own["success"] & ~mt["success"]).sum())}}
+        print(f"  planned: {planner.plans_used} of {planner.plans_made} plans driven; without plans "
+              f"{100 * own_summary['success_rate']:.1f} % / {own_summary['avg_steps']:.2f} steps; planned - own "
+              f"{d:+.2f} ± {d_ci:.2f} steps on {int(pair.sum())} episodes ({int((diff < 0).sum())} faster, "
+              f"{int((diff > 0).sum())} slower)")
     le_summary, le, le_wall = _episodes(learned, args, config)
     rest = table.row_of[table.grid.rest]
     estimate = table.lookup(rest, le["dist0"].float(), le["bearing0"].float())

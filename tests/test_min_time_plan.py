@@ -161,7 +161,8 @@ def test_the_leader_takes_only_a_beam_config(table):
 def test_the_recipe_drives_the_planned_leader_and_records_it(small_line_table):
     from _recipes import load_recipe
     out = load_recipe("min_time_leader").main(SMALL + ["--table", str(small_line_table), "--walls", "--beam", "8"])
-    assert out["beam"]["width"] == 8 and out["beam"]["plans"]["made"] >= 4
+    plans = out["beam"]["plans"]
+    assert out["beam"]["width"] == 8 and plans["made"] >= 4 and plans["paired_on_both_successes"]["slower"] == 0
     assert out["min_time_leader"]["episodes"] == 4
 
 
