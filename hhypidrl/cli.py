@@ -268,12 +268,19 @@ def wall_shield(args, table_flag: str | None = None):
     ``table_flag`` (the recipe's table option, e.g. ``"--leader-table"``) a
     :class:`~hhypidrl.config.ConfigError` where ``--walls`` is given without it: only a min-time leader is
     shielded."""
-    from .config import ConfigError, WallShieldConfig
+    from .config import WallShieldConfig
     if args.walls is None:
         return None
-    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
-        raise ConfigError(f"--walls shields the min-time leader: give {table_flag}")
+    _needs_table(args, table_flag, "--walls shields")
     return WallShieldConfig(margin=args.walls)
+
+
+def _needs_table(args, table_flag: str | None, what: str) -> None:
+    """A :class:`~hhypidrl.config.ConfigError` where a min-time leader's option (``what`` it does, e.g. ``"--walls
+    shields"``) is given without the recipe's table option ``table_flag`` (``None``: the recipe always has one)."""
+    from .config import ConfigError
+    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
+        raise ConfigError(f"{what} the min-time leader: give {table_flag}")
 
 
 def add_beam_plan_flags(p: argparse.ArgumentParser) -> None:
@@ -298,8 +305,7 @@ def beam_plan(args, table_flag: str | None = None):
         if getattr(args, flag[2:].replace("-", "_"), None):
             raise ConfigError(f"--beam drives whole-episode plans, which the edge escape would override: give one "
                               f"of --beam, {flag}")
-    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
-        raise ConfigError(f"--beam plans for the min-time leader: give {table_flag}")
+    _needs_table(args, table_flag, "--beam plans for")
     return BeamPlanConfig(width=args.beam)
 
 

@@ -184,17 +184,3 @@ def test_the_follower_recipes_drive_the_planned_leader_and_record_it(small_line_
                                                "--leader-table", str(small_line_table), "--beam", "8",
                                                "--plan-iters", "0", "--iters", "20", "--out", str(tmp_path / "b")])
     assert rows[0]["leader_beam"]["width"] == 8
-
-
-@pytest.mark.parametrize("recipe, argv", [
-    ("evaluate_followers", ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2",
-                            "--controller", "ff+pd", "--beam"]),
-    ("tracking_bound", ["--leader", "formation-aware", "--formations", "line", "--follower-accel", "2",
-                        "--accel-leader", "--beam"]),
-    ("seed_study", ["--formation", "line", "--follower-accel", "2", "--followers",
-                    "hhypidrl/assets/followers_line_fa_a2.pt", "--out", "o", "--beam"]),
-])
-def test_the_beam_without_a_table_is_one_line(recipe, argv, capsys):
-    from _recipes import load_recipe, one_error_line
-    line = one_error_line(load_recipe(recipe), argv, capsys)
-    assert "--beam" in line and "--leader-table" in line

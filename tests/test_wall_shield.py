@@ -222,21 +222,27 @@ def test_the_recipes_drive_the_shielded_leader_and_record_it(small_line_table, t
     assert rows[0]["leader_walls"]["margin"] == WallShieldConfig().margin
 
 
-@pytest.mark.parametrize("recipe, argv", [
-    ("evaluate_followers", ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2",
-                            "--controller", "ff+pd", "--walls"]),
-    ("tracking_bound", ["--leader", "formation-aware", "--formations", "line", "--follower-accel", "2",
-                        "--accel-leader", "--walls"]),
-    ("seed_study", ["--formation", "line", "--follower-accel", "2", "--followers",
-                    "hhypidrl/assets/followers_line_fa_a2.pt", "--out", "o", "--walls"]),
-    ("sac_followers_per", ["--formation", "line", "--leader", "formation-aware", "--follower-accel", "2", "--walls"]),
-])
-def test_the_shield_without_a_table_is_one_line(recipe, argv, capsys, tmp_path):
+WITHOUT_TABLE = {
+    "evaluate_followers": ["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2",
+                           "--controller", "ff+pd"],
+    "tracking_bound": ["--leader", "formation-aware", "--formations", "line", "--follower-accel", "2",
+                       "--accel-leader"],
+    "seed_study": ["--formation", "line", "--follower-accel", "2", "--followers",
+                   "hhypidrl/assets/followers_line_fa_a2.pt", "--out", "o"],
+    "sac_followers_per": ["--formation", "line", "--leader", "formation-aware", "--follower-accel", "2"],
+}
+
+
+@pytest.mark.parametrize("recipe, flag", [(r, f) for r in WITHOUT_TABLE for f in ("--walls", "--beam")
+                                          if (r, f) != ("sac_followers_per", "--beam")])   # it trains unplanned
+def test_the_shield_or_the_beam_without_a_table_is_one_line(recipe, flag, capsys, tmp_path):
+    """Only a min-time leader is shielded (``--walls``) or planned (``--beam``, :mod:`hhypidrl.min_time_plan`)."""
     from _recipes import load_recipe, one_error_line
+    argv = WITHOUT_TABLE[recipe]
     if recipe == "sac_followers_per":
         argv = argv + ["--run-dir", str(tmp_path / "run")]
-    line = one_error_line(load_recipe(recipe), argv, capsys)
-    assert "--walls" in line and "--leader-table" in line
+    line = one_error_line(load_recipe(recipe), argv + [flag], capsys)
+    assert flag in line and "--leader-table" in line
     assert not (tmp_path / "run").exists()
 
 
