@@ -294,10 +294,11 @@ def add_beam_plan_flags(p: argparse.ArgumentParser) -> None:
                         "than its own policy (hhypidrl.min_time_plan)")
 
 
-def beam_plan(args, table_flag: str | None = None):
+def beam_plan(args, table_flag: str | None = None, replan: bool = False):
     """The :class:`~hhypidrl.config.BeamPlanConfig` of :func:`add_beam_plan_flags`, or ``None``; a
     :class:`~hhypidrl.config.ConfigError` where ``--beam`` is given with the recipe's edge escape (``--escape`` or
-    ``--leader-escape``, which would override the plans) or, with ``table_flag``, without that table option."""
+    ``--leader-escape``, which would override the plans) or, with ``table_flag``, without that table option. The
+    recipes count each row's first episode only, so by default they plan only those (``replan``)."""
     from .config import BeamPlanConfig, ConfigError
     if args.beam is None:
         return None
@@ -306,7 +307,7 @@ def beam_plan(args, table_flag: str | None = None):
             raise ConfigError(f"--beam drives whole-episode plans, which the edge escape would override: give one "
                               f"of --beam, {flag}")
     _needs_table(args, table_flag, "--beam plans for")
-    return BeamPlanConfig(width=args.beam)
+    return BeamPlanConfig(width=args.beam, replan=replan)
 
 
 def add_episode_flags(p: argparse.ArgumentParser) -> None:

@@ -136,6 +136,17 @@ def test_the_planned_leader_is_never_slower_and_drives_its_plans_in_the_env(tabl
     assert torch.equal(again, planned) and planned_leader.plans_made == B
 
 
+@pytest.mark.parametrize("replan", [True, False])
+def test_without_replan_only_each_rows_first_episode_is_planned(table, replan):
+    """The evaluators roll every row on until all have finished once; the rows done first meet new targets."""
+    from hhypidrl.agents.leader import accel_leader_env
+    from hhypidrl.leader_eval import evaluate_leader
+    leader = MinTimeLeader(table, walls=SHIELD, beam=BeamPlanConfig(width=10, replan=replan))
+    _, config, _ = accel_leader_env("line", 2.0, None, "cpu")
+    evaluate_leader(leader, episodes=6, seed=0, config=config)
+    assert (leader.plans_made > 6) if replan else (leader.plans_made == 6)
+
+
 def test_policy_steps_are_the_steps_the_env_takes(table):
     g = torch.Generator().manual_seed(5)
     B = 8

@@ -52,8 +52,8 @@ class MinTimeLeader(TensorDictModuleBase):
     ``beam`` (a :class:`~hhypidrl.config.BeamPlanConfig`) plans each episode at its first step
     (:func:`hhypidrl.min_time_plan.beam_plan`, within the shield's margin and pruned by its backups where ``walls``
     is given) and drives the plan where it is shorter than this policy's own steps on the same grid (rolled out from
-    the same start); it plans again only for a new target. A row whose pose leaves its plan's by more than
-    :data:`PLAN_TOLERANCE` drives by the policy from there. The plans are state: one leader drives one batch of
+    the same start); it plans again for each new target (only the first with ``beam.replan = False``). A row whose
+    pose leaves its plan's by more than :data:`PLAN_TOLERANCE` drives by the policy from there. The plans are state: one leader drives one batch of
     episodes at a time."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
@@ -265,8 +265,10 @@ class MinTimeLeader(TensorDictModuleBase):
         p = self._plans
         target = torch.stack((raw[:, 0] + raw[:, 4], raw[:, 1] + raw[:, 5]), -1).double()
         same = ((target - p["tried"]).abs() <= PLAN_TOLERANCE).all(-1)
-        if not bool(same.all()):
-            self._plan_rows((~same).nonzero().view(-1), raw, s)
+        new = ~same if self.beam.replan else p["tried"].isnan().any(-1)
+        if bool(new.any()):
+            self._plan_rows(new.nonzero().view(-1), raw, s)
+            same |= new
         rows = torch.arange(B)
 
         def at(c):
@@ -274,11 +276,11 @@ class MinTimeLeader(TensorDictModuleBase):
             return (p["state"][rows, c] == s) & ((raw[:, :2].double() - pose[:, :2]).abs() <= PLAN_TOLERANCE).all(-1) \
                 & (wrap_angle(raw[:, 2].double() - pose[:, 2]).abs() <= PLAN_TOLERANCE)
 
-        again = (p["cursor"] > 0) & (p["length"] > 0) & at(torch.zeros_like(p["cursor"]))
+        again = same & (p["cursor"] > 0) & (p["length"] > 0) & at(torch.zeros_like(p["cursor"]))
         p["cursor"] = torch.where(again, torch.zeros_like(p["cursor"]), p["cursor"])
         p["off"] &= ~again
         c = p["cursor"].clamp(max=T - 1)
-        on = ~p["off"] & (p["cursor"] < p["length"]) & at(c)
+        on = same & ~p["off"] & (p["cursor"] < p["length"]) & at(c)
         p["off"] |= ~on & (p["cursor"] < p["length"])
         p["cursor"] = p["cursor"] + on.long()
         return torch.where(on, p["moves"][rows, c], move), any_ok | on
