@@ -195,3 +195,26 @@ def test_the_follower_recipes_drive_the_planned_leader_and_record_it(small_line_
                                                "--leader-table", str(small_line_table), "--beam", "8",
                                                "--plan-iters", "0", "--iters", "20", "--out", str(tmp_path / "b")])
     assert rows[0]["leader_beam"]["width"] == 8
+
+
+def test_the_free_space_benchmark_rolls_the_env_s_steps_on_the_grid(tmp_path):
+    """``benchmarks/grid_free_space.py``: the grid rollout of the table's leader takes the env's steps on every
+    episode the env leader finishes (a table that finishes some, solved in seconds)."""
+    import importlib.util
+    from pathlib import Path
+
+    from _recipes import load_recipe
+    table_file = tmp_path / "t.pt"
+    load_recipe("min_time_leader").main(["--formation", "line", "--follower-accel", "2", "--episodes", "2",
+                                         "--speed-steps", "2", "--steer-steps", "2", "--bearing-bins", "36",
+                                         "--dist-bins", "24", "--max-iters", "150", "--no-progress", "--device", "cpu",
+                                         "--table", str(table_file)])
+    spec = importlib.util.spec_from_file_location(
+        "grid_free_space", Path(__file__).resolve().parents[1] / "benchmarks" / "grid_free_space.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = bench.main(["--formation", "line", "--follower-accel", "2", "--leader-table", str(table_file),
+                      "--episodes", "6", "--json", str(tmp_path / "g.json")])
+    finished = round(out["env"]["success_rate"] * 6)
+    assert finished >= 1 and out["grid_equals_env_on_successes"] == finished
+    assert out["lost"]["episodes"] == 6 - finished and (tmp_path / "g.json").exists()
