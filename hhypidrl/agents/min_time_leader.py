@@ -52,9 +52,10 @@ class MinTimeLeader(TensorDictModuleBase):
     ``beam`` (a :class:`~hhypidrl.config.BeamPlanConfig`) plans each episode at its first step
     (:func:`hhypidrl.min_time_plan.beam_plan`, within the shield's margin and pruned by its backups where ``walls``
     is given) and drives the plan where it is shorter than this policy's own steps on the same grid (rolled out from
-    the same start); it plans again for each new target (only the first with ``beam.replan = False``). A row whose
-    pose leaves its plan's by more than :data:`PLAN_TOLERANCE` drives by the policy from there. The plans are state: one leader drives one batch of
-    episodes at a time."""
+    the same start); it plans again for each new target. With ``beam.replan = False`` it plans only each row's first
+    target: the same episodes may be driven again (the plans start over), but new ones need :meth:`reset_plans` or
+    a new leader. A row whose pose leaves its plan's by more than :data:`PLAN_TOLERANCE` drives by the policy from
+    there. The plans are state: one leader drives one batch of episodes at a time."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
                  lookahead: int = 1, walls: WallShieldConfig | None = None, beam: BeamPlanConfig | None = None,
@@ -286,5 +287,5 @@ class MinTimeLeader(TensorDictModuleBase):
         return torch.where(on, p["moves"][rows, c], move), any_ok | on
 
     def reset_plans(self) -> None:
-        """Forget every plan (a new batch of episodes plans afresh anyway: its targets are new)."""
+        """Forget every plan: the next batch is planned afresh (needed for new episodes with ``beam.replan = False``)."""
         self._plans = None

@@ -111,7 +111,8 @@ class BeamPlanConfig(Config):
     max_nodes: int = param(32768, lo=1, hi=10_000_000, doc="nodes searched at once (episodes are searched "
                                                           "max_nodes // width at a time)")
     replan: bool = param(True, doc="plan every new target a row of the batch meets; False: only each row's first "
-                                   "episode (all that the evaluators count), the later ones drive by the policy")
+                                   "(all that the evaluators count; the later ones drive by the policy, and new "
+                                   "episodes need MinTimeLeader.reset_plans)")
 
 
 @dataclass(frozen=True)
