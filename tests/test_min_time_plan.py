@@ -128,12 +128,41 @@ def test_the_planned_leader_is_never_slower_and_drives_its_plans_in_the_env(tabl
     assert (greedy > 0).all() and (planned > 0).all()
     assert (planned <= greedy).all()
     assert planned_leader.plans_made == B
-    kept = planned_leader._plans
     driven = (planned < greedy)
     assert planned_leader.plans_used >= int(driven.sum())
-    assert torch.equal(planned[driven], kept["cursor"][driven])
-    again = _episode_steps(planned_leader, pose, target)          # the same episodes again: the plans start over
+    kept = planned_leader._plans["length"][planned_leader._plan_of(target.double())]
+    assert torch.equal(planned[driven], kept[driven])
+    again = _episode_steps(planned_leader, pose, target)          # the same episodes again: the same plans
     assert torch.equal(again, planned) and planned_leader.plans_made == B
+
+
+def test_the_planned_leader_is_a_function_of_its_observation(table):
+    """Mid-episode, the same observations in another order, or a few of them, get the same actions: the follower
+    env's preview asks the leader for its next steps from predicted states, in batches of its own."""
+    from hhypidrl.envs.leader import AckermannNavEnv
+    g = torch.Generator().manual_seed(4)
+    B = 8
+    pose = torch.cat((4 + 12 * torch.rand(B, 2, generator=g), math.pi * (2 * torch.rand(B, 1, generator=g) - 1)), 1)
+    target = 4 + 12 * torch.rand(B, 2, generator=g)
+    leader = MinTimeLeader(table, walls=SHIELD, beam=BeamPlanConfig(width=40, replan=False))
+    env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(B,), seed=0)
+    td = env.reset()
+    td.set("pose", pose)
+    td.set("target", target)
+    td.set("speed", torch.zeros(B, 1))
+    td.set("steer", torch.zeros(B, 1))
+    for _ in range(12):
+        raw = leader_raw_observation(td["pose"][:, 0], td["pose"][:, 1], td["pose"][:, 2], td["speed"][:, 0],
+                                     td["target"])
+        obs = torch.cat((normalize_leader_observation(raw, WORLD, ROBOT), td["steer"] / ROBOT.max_steer), -1)
+        action = leader(TensorDict({"observation": obs}, [B]))["action"]
+        td.set("action", action)
+        td = env.step(td)["next"]
+    assert leader.plans_used >= 1
+    perm = torch.randperm(B, generator=g)
+    assert torch.equal(leader(TensorDict({"observation": obs[perm]}, [B]))["action"], action[perm])
+    assert torch.equal(leader(TensorDict({"observation": obs[2:5]}, [3]))["action"], action[2:5])
+    assert leader.plans_made == B
 
 
 @pytest.mark.parametrize("replan", [True, False])

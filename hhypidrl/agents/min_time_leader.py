@@ -32,6 +32,7 @@ def _midpoints(values: torch.Tensor) -> torch.Tensor:
 
 
 PLAN_TOLERANCE = 1e-3   # [m, rad]: a pose this near its plan's is on it (the env steps in float32, the plan float64)
+MAX_PLANS = 8192        # plans kept (the latest): each holds its poses, states and moves over max_steps
 
 
 class MinTimeLeader(TensorDictModuleBase):
@@ -52,10 +53,10 @@ class MinTimeLeader(TensorDictModuleBase):
     ``beam`` (a :class:`~hhypidrl.config.BeamPlanConfig`) plans each episode at its first step
     (:func:`hhypidrl.min_time_plan.beam_plan`, within the shield's margin and pruned by its backups where ``walls``
     is given) and drives the plan where it is shorter than this policy's own steps on the same grid (rolled out from
-    the same start); it plans again for each new target. With ``beam.replan = False`` it plans only each row's first
-    target: the same episodes may be driven again (the plans start over), but new ones need :meth:`reset_plans` or
-    a new leader. A row whose pose leaves its plan's by more than :data:`PLAN_TOLERANCE` drives by the policy from
-    there. The plans are state: one leader drives one batch of episodes at a time."""
+    the same start). A plan is kept per target, and a row drives it wherever its state lies on it (within
+    :data:`PLAN_TOLERANCE`), so the leader stays a function of its observation: any batch, any order, the same
+    episodes again. Every new target is planned; with ``beam.replan = False`` only those of the first call (the
+    evaluators' first episodes), and new episodes then need :meth:`reset_plans` or a new leader."""
 
     def __init__(self, table: MinTimeTable, *, robot: LeaderConfig | None = None, world: WorldConfig | None = None,
                  lookahead: int = 1, walls: WallShieldConfig | None = None, beam: BeamPlanConfig | None = None,
@@ -68,7 +69,7 @@ class MinTimeLeader(TensorDictModuleBase):
         if beam is not None and not isinstance(beam, BeamPlanConfig):
             raise TypeError(f"beam must be a BeamPlanConfig or None, got {type(beam).__name__}")
         self.lookahead, self.walls, self.beam = lookahead, walls, beam
-        self._plans, self.plans_made, self.plans_used = None, 0, 0
+        self._plans, self._planned_once, self.plans_made, self.plans_used = None, False, 0, 0
         self.table, self.robot, self.world = table, robot or LeaderConfig(), world or WorldConfig()
         g = table.grid
         self.n_phi = g.angles.numel()
@@ -218,9 +219,9 @@ class MinTimeLeader(TensorDictModuleBase):
         return steps
 
     def _plan_rows(self, rows: torch.Tensor, raw: torch.Tensor, s: torch.Tensor) -> None:
-        """Plan for ``rows`` from their current state; keep the plan where it beats :meth:`policy_steps`."""
+        """Plan for ``rows`` (one per target) from their current state and keep each plan, with length 0 where it
+        does not beat :meth:`policy_steps` (the target then counts as tried)."""
         b, w, g = self.beam, self.world, self.table.grid
-        p = self._plans
         x, y, theta = raw[rows, 0].double(), raw[rows, 1].double(), raw[rows, 2].double()
         target = torch.stack((raw[rows, 0] + raw[rows, 4], raw[rows, 1] + raw[rows, 5]), -1).double()
         margin = 0.0 if self.walls is None else self.walls.margin
@@ -230,14 +231,11 @@ class MinTimeLeader(TensorDictModuleBase):
                          top_speed=self.robot.max_speed, max_nodes=b.max_nodes)
         own = self.policy_steps(s[rows], x, y, theta, target, b.max_steps)
         use = (plan.steps > 0) & ((own < 0) | (plan.steps < own))
-        p["tried"][rows] = target
-        p["length"][rows] = torch.where(use, plan.steps, torch.zeros_like(plan.steps))
-        p["cursor"][rows], p["off"][rows] = 0, False
-        p["moves"][rows] = plan.moves
+        n, T = rows.numel(), b.max_steps
+        pose, state = torch.zeros(n, T, 3, dtype=torch.float64), torch.zeros(n, T, dtype=torch.long)
         px, py, pth, ps = x.clone(), y.clone(), theta.clone(), s[rows].clone()
-        for t in range(b.max_steps):
-            p["pose"][rows, t] = torch.stack((px, py, pth), -1)
-            p["state"][rows, t] = ps
+        for t in range(T):
+            pose[:, t], state[:, t] = torch.stack((px, py, pth), -1), ps
             k = plan.moves[:, t]
             on = k >= 0
             if not bool(on.any()):
@@ -248,44 +246,54 @@ class MinTimeLeader(TensorDictModuleBase):
             py = torch.where(on, py + v1 * w.dt * torch.sin(pth), py)
             pth = torch.where(on, pth + g.turn[ps, kk], pth)
             ps = torch.where(on, g.successor[ps, kk], ps)
+        new = {"target": target, "length": torch.where(use, plan.steps, torch.zeros_like(plan.steps)),
+               "moves": plan.moves, "pose": pose, "state": state}
+        old = self._plans
+        self._plans = new if old is None else {k: torch.cat((old[k], v))[-MAX_PLANS:] for k, v in new.items()}
         self.plans_used += int(use.sum())
-        self.plans_made += int(rows.numel())
+        self.plans_made += n
+
+    def _plan_of(self, target: torch.Tensor) -> torch.Tensor:
+        """Each row's kept plan for ``target [B, 2]`` (index into the plans; ``-1``: none)."""
+        if self._plans is None:
+            return torch.full((target.shape[0],), -1, dtype=torch.long)
+        near = ((target[:, None] - self._plans["target"][None]).abs() <= PLAN_TOLERANCE).all(-1)     # [B, P]
+        return torch.where(near.any(-1), near.int().argmax(-1), torch.full_like(near[:, 0], -1, dtype=torch.long))
 
     def _planned(self, raw: torch.Tensor, s: torch.Tensor, move: torch.Tensor, any_ok: torch.Tensor):
-        """``move, any_ok`` with the plan's move in the rows on their plan. Rows with a new target are planned first;
-        a row back at its plan's start (the same episode driven again, e.g. by a paired evaluation) starts it
-        over."""
-        B, T = s.numel(), self.beam.max_steps
-        if self._plans is None or self._plans["cursor"].numel() != B:
-            self._plans = {"tried": torch.full((B, 2), math.nan, dtype=torch.float64),
-                           "length": torch.zeros(B, dtype=torch.long), "cursor": torch.zeros(B, dtype=torch.long),
-                           "off": torch.zeros(B, dtype=torch.bool),
-                           "moves": torch.full((B, T), -1, dtype=torch.long),
-                           "pose": torch.zeros(B, T, 3, dtype=torch.float64),
-                           "state": torch.zeros(B, T, dtype=torch.long)}
-        p = self._plans
+        """``move, any_ok`` with the plan's move in the rows whose state lies on the plan kept for their target. A
+        function of the observation (any batch, any order: the follower env's preview asks for the leader's next
+        steps from predicted states); targets with no plan kept are planned first, all of them with ``beam.replan``,
+        else only in the first call."""
         target = torch.stack((raw[:, 0] + raw[:, 4], raw[:, 1] + raw[:, 5]), -1).double()
-        same = ((target - p["tried"]).abs() <= PLAN_TOLERANCE).all(-1)
-        new = ~same if self.beam.replan else p["tried"].isnan().any(-1)
+        j = self._plan_of(target)
+        new = (j < 0) if (self.beam.replan or not self._planned_once) else torch.zeros_like(j, dtype=torch.bool)
+        self._planned_once = True
         if bool(new.any()):
-            self._plan_rows(new.nonzero().view(-1), raw, s)
-            same |= new
-        rows = torch.arange(B)
-
-        def at(c):
-            pose = p["pose"][rows, c]
-            return (p["state"][rows, c] == s) & ((raw[:, :2].double() - pose[:, :2]).abs() <= PLAN_TOLERANCE).all(-1) \
-                & (wrap_angle(raw[:, 2].double() - pose[:, 2]).abs() <= PLAN_TOLERANCE)
-
-        again = same & (p["cursor"] > 0) & (p["length"] > 0) & at(torch.zeros_like(p["cursor"]))
-        p["cursor"] = torch.where(again, torch.zeros_like(p["cursor"]), p["cursor"])
-        p["off"] &= ~again
-        c = p["cursor"].clamp(max=T - 1)
-        on = same & ~p["off"] & (p["cursor"] < p["length"]) & at(c)
-        p["off"] |= ~on & (p["cursor"] < p["length"])
-        p["cursor"] = p["cursor"] + on.long()
-        return torch.where(on, p["moves"][rows, c], move), any_ok | on
+            rows = new.nonzero().view(-1)
+            _, group = torch.unique(torch.round(target[rows] / PLAN_TOLERANCE).long(), dim=0, return_inverse=True)
+            lead = torch.zeros(rows.numel(), dtype=torch.bool)
+            lead[torch.full((int(group.max()) + 1,), rows.numel(), dtype=torch.long).scatter_reduce_(
+                0, group, torch.arange(rows.numel()), "amin")] = True      # one row per distinct target
+            self._plan_rows(rows[lead], raw, s)
+            j = self._plan_of(target)
+        has = j >= 0
+        if not bool(has.any()):
+            return move, any_ok
+        p, i = self._plans, has.nonzero().view(-1)
+        jj = j[i]
+        steps = torch.arange(p["moves"].shape[1])
+        pose = p["pose"][jj]                                                             # [n, T, 3]
+        match = (steps[None] < p["length"][jj, None]) & (p["state"][jj] == s[i, None]) & \
+            ((raw[i, None, :2].double() - pose[..., :2]).abs() <= PLAN_TOLERANCE).all(-1) & \
+            (wrap_angle(raw[i, None, 2].double() - pose[..., 2]).abs() <= PLAN_TOLERANCE)
+        on = match.any(-1)
+        t = match.int().argmax(-1)
+        move, any_ok = move.clone(), any_ok.clone()
+        move[i[on]] = p["moves"][jj[on], t[on]]
+        any_ok[i[on]] = True
+        return move, any_ok
 
     def reset_plans(self) -> None:
-        """Forget every plan: the next batch is planned afresh (needed for new episodes with ``beam.replan = False``)."""
-        self._plans = None
+        """Forget every plan: the next call plans afresh (needed for new episodes with ``beam.replan = False``)."""
+        self._plans, self._planned_once = None, False
