@@ -87,9 +87,8 @@ def test_no_plan_within_max_steps_is_minus_one(table):
     assert int(plan.steps[0]) == -1 and (plan.moves == -1).all()
 
 
-def _episode_steps(leader, pose, target, steps=300):
-    """Steps each row of the leader env takes from rest at ``pose [B, 3]`` to ``target [B, 2]`` (``-1``: it left
-    the world or ran out of steps), driven by ``leader`` through the normalised observation."""
+def _env_at(pose, target):
+    """The leader env and its state with every row at rest at ``pose [B, 3]``, heading for ``target [B, 2]``."""
     from hhypidrl.envs.leader import AckermannNavEnv
     B = pose.shape[0]
     env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(B,), seed=0)
@@ -98,6 +97,14 @@ def _episode_steps(leader, pose, target, steps=300):
     td.set("target", target)
     td.set("speed", torch.zeros(B, 1))
     td.set("steer", torch.zeros(B, 1))
+    return env, td
+
+
+def _episode_steps(leader, pose, target, steps=300):
+    """Steps each row of the leader env takes from rest at ``pose [B, 3]`` to ``target [B, 2]`` (``-1``: it left
+    the world or ran out of steps), driven by ``leader`` through the normalised observation."""
+    B = pose.shape[0]
+    env, td = _env_at(pose, target)
     out = torch.full((B,), -1)
     over = torch.zeros(B, dtype=torch.bool)
     for t in range(1, steps + 1):
@@ -139,18 +146,12 @@ def test_the_planned_leader_is_never_slower_and_drives_its_plans_in_the_env(tabl
 def test_the_planned_leader_is_a_function_of_its_observation(table):
     """Mid-episode, the same observations in another order, or a few of them, get the same actions: the follower
     env's preview asks the leader for its next steps from predicted states, in batches of its own."""
-    from hhypidrl.envs.leader import AckermannNavEnv
     g = torch.Generator().manual_seed(4)
     B = 8
     pose = torch.cat((4 + 12 * torch.rand(B, 2, generator=g), math.pi * (2 * torch.rand(B, 1, generator=g) - 1)), 1)
     target = 4 + 12 * torch.rand(B, 2, generator=g)
     leader = MinTimeLeader(table, walls=SHIELD, beam=BeamPlanConfig(width=40, replan=False))
-    env = AckermannNavEnv(LeaderEnvConfig(), batch_size=(B,), seed=0)
-    td = env.reset()
-    td.set("pose", pose)
-    td.set("target", target)
-    td.set("speed", torch.zeros(B, 1))
-    td.set("steer", torch.zeros(B, 1))
+    env, td = _env_at(pose, target)
     for _ in range(12):
         raw = leader_raw_observation(td["pose"][:, 0], td["pose"][:, 1], td["pose"][:, 2], td["speed"][:, 0],
                                      td["target"])
