@@ -33,6 +33,14 @@ class BeamPlan:
     steps: torch.Tensor
 
 
+def grid_step(grid, s: torch.Tensor, k: torch.Tensor, x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor,
+              dt: float) -> tuple[torch.Tensor, ...]:
+    """Move ``k`` from grid states ``s`` at poses ``(x, y, theta)`` (all broadcast), as the env's Euler step: the
+    pose moves along the old heading at the new speed, then turns. Returns ``(s', x', y', theta')``, theta unwrapped."""
+    v1 = grid.new_speed[s, k]
+    return grid.successor[s, k], x + v1 * dt * torch.cos(theta), y + v1 * dt * torch.sin(theta), theta + grid.turn[s, k]
+
+
 def _steps_left(table: MinTimeTable, s, x, y, theta, tx, ty) -> torch.Tensor:
     """The table's steps left at grid states ``s`` and poses ``(x, y, theta)`` toward targets ``(tx, ty)``."""
     dx, dy = tx - x, ty - y
@@ -90,7 +98,7 @@ def _cell(s, x, y, theta, W, H, position_cell, heading_cell) -> torch.Tensor:
     return ((s * nx + ix) * ny + iy) * nth + ith
 
 
-def _first_per(group: torch.Tensor, mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+def first_per(group: torch.Tensor, mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The groups (of ``n``) with some ``mask``ed entry, and the first such entry's index in each."""
     i = mask.nonzero().view(-1)
     first = torch.full((n,), i.numel(), dtype=torch.long).scatter_reduce_(0, group[i], torch.arange(i.numel()),
@@ -113,16 +121,13 @@ def _search(table, s, x, y, theta, target, width, max_steps, W, H, margin, backu
     for depth in range(1, max_steps + 1):
         if ep.numel() == 0:
             break
-        N = s.numel()
-        v1, turn = g.new_speed[s], g.turn[s]
-        x1 = x[:, None] + v1 * dt * torch.cos(theta)[:, None]
-        y1 = y[:, None] + v1 * dt * torch.sin(theta)[:, None]
-        th1 = wrap_angle(theta[:, None] + turn)
+        s1, x1, y1, th1 = grid_step(g, s[:, None], torch.arange(K)[None], x[:, None], y[:, None], theta[:, None], dt)
+        th1 = wrap_angle(th1)
         ok = g.feasible[s] & (x1 >= margin) & (x1 <= W - margin) & (y1 >= margin) & (y1 <= H - margin)
         n_i, k_i = ok.nonzero(as_tuple=True)
-        c_ep, c_s, c_x, c_y, c_th = ep[n_i], g.successor[s[n_i], k_i], x1[n_i, k_i], y1[n_i, k_i], th1[n_i, k_i]
+        c_ep, c_s, c_x, c_y, c_th = ep[n_i], s1[n_i, k_i], x1[n_i, k_i], y1[n_i, k_i], th1[n_i, k_i]
         dist = torch.hypot(c_x - tx[c_ep], c_y - ty[c_ep])
-        eps, j = _first_per(c_ep, dist < r, B)
+        eps, j = first_per(c_ep, dist < r, B)
         fin_depth[eps], fin_parent[eps], fin_move[eps] = depth, n_i[j], k_i[j]
         live = fin_depth[c_ep] < 0
         if backups is not None:
@@ -134,7 +139,7 @@ def _search(table, s, x, y, theta, target, width, max_steps, W, H, margin, backu
         h = _steps_left(table, c_s, c_x, c_y, c_th, tx[c_ep], ty[c_ep])
         lineage = greedy[n_i]
         best = torch.full((B,), math.inf).scatter_reduce_(0, c_ep, torch.where(lineage, h, math.inf), "amin")
-        _, j = _first_per(c_ep, lineage & (h == best[c_ep]), B)
+        _, j = first_per(c_ep, lineage & (h == best[c_ep]), B)
         rank = h.clone()
         rank[j] = -math.inf                                      # the greedy lineage's child is always kept
         cell = c_ep * _cells(S, W, H, position_cell, heading_cell) + _cell(c_s, c_x, c_y, c_th, W, H, position_cell,

@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..config import BeamPlanConfig, LeaderConfig, WallShieldConfig, WorldConfig
 from ..geometry import outside_world, wrap_angle
 from ..min_time import MinTimeTable, load_table_for, target_after_move
-from ..min_time_plan import beam_plan
+from ..min_time_plan import beam_plan, first_per, grid_step
 from ..observations import leader_obs_scale, leader_raw_observation
 from ..wall_shield import backup_clearance, backup_support, hold_reaches_target
 
@@ -209,21 +209,17 @@ class MinTimeLeader(TensorDictModuleBase):
             if i.numel() == 0:
                 break
             _, _, _, any_ok, move = self._decide(self._obs(s[i], x[i], y[i], theta[i], target[i]))
-            si, k = s[i], move
-            v1 = g.new_speed[si, k]
-            x[i], y[i] = x[i] + v1 * dt * torch.cos(theta[i]), y[i] + v1 * dt * torch.sin(theta[i])
-            theta[i], s[i] = theta[i] + g.turn[si, k], g.successor[si, k]
+            s[i], x[i], y[i], theta[i] = grid_step(g, s[i], move, x[i], y[i], theta[i], dt)
             reached = torch.hypot(x[i] - target[i, 0], y[i] - target[i, 1]) < r
             steps[i[reached & any_ok]] = t
             live[i[reached | ~any_ok | outside_world(x[i], y[i], self.world.width, self.world.height)]] = False
         return steps
 
-    def _plan_rows(self, rows: torch.Tensor, raw: torch.Tensor, s: torch.Tensor) -> None:
-        """Plan for ``rows`` (one per target) from their current state and keep each plan, with length 0 where it
-        does not beat :meth:`policy_steps` (the target then counts as tried)."""
+    def _plan_rows(self, rows: torch.Tensor, raw: torch.Tensor, s: torch.Tensor, target: torch.Tensor) -> None:
+        """Plan for ``rows`` (one per target) from their current state toward ``target [len(rows), 2]`` and keep each
+        plan, with length 0 where it does not beat :meth:`policy_steps` (the target then counts as tried)."""
         b, w, g = self.beam, self.world, self.table.grid
         x, y, theta = raw[rows, 0].double(), raw[rows, 1].double(), raw[rows, 2].double()
-        target = torch.stack((raw[rows, 0] + raw[rows, 4], raw[rows, 1] + raw[rows, 5]), -1).double()
         margin = 0.0 if self.walls is None else self.walls.margin
         plan = beam_plan(self.table, s[rows], x, y, theta, target, width=b.width, max_steps=b.max_steps,
                          world_width=w.width, world_height=w.height, margin=margin,
@@ -240,12 +236,8 @@ class MinTimeLeader(TensorDictModuleBase):
             on = k >= 0
             if not bool(on.any()):
                 break
-            kk = k.clamp_min(0)
-            v1 = g.new_speed[ps, kk]
-            px = torch.where(on, px + v1 * w.dt * torch.cos(pth), px)
-            py = torch.where(on, py + v1 * w.dt * torch.sin(pth), py)
-            pth = torch.where(on, pth + g.turn[ps, kk], pth)
-            ps = torch.where(on, g.successor[ps, kk], ps)
+            ps, px, py, pth = (torch.where(on, a, b) for a, b in
+                               zip(grid_step(g, ps, k.clamp_min(0), px, py, pth, w.dt), (ps, px, py, pth)))
         new = {"target": target, "length": torch.where(use, plan.steps, torch.zeros_like(plan.steps)),
                "moves": plan.moves, "pose": pose, "state": state}
         old = self._plans
@@ -272,10 +264,8 @@ class MinTimeLeader(TensorDictModuleBase):
         if bool(new.any()):
             rows = new.nonzero().view(-1)
             _, group = torch.unique(torch.round(target[rows] / PLAN_TOLERANCE).long(), dim=0, return_inverse=True)
-            lead = torch.zeros(rows.numel(), dtype=torch.bool)
-            lead[torch.full((int(group.max()) + 1,), rows.numel(), dtype=torch.long).scatter_reduce_(
-                0, group, torch.arange(rows.numel()), "amin")] = True      # one row per distinct target
-            self._plan_rows(rows[lead], raw, s)
+            _, lead = first_per(group, torch.ones_like(group, dtype=torch.bool), int(group.max()) + 1)
+            self._plan_rows(rows[lead], raw, s, target[rows[lead]])      # one row per distinct target
             j = self._plan_of(target)
         has = j >= 0
         if not bool(has.any()):
