@@ -36,8 +36,8 @@ from hhypidrl import cli
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.leader import leader_and_limit
 from hhypidrl.agents.min_time_leader import MinTimeLeader
-from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
-                             FormationEnvConfig, WallShieldConfig, disturbance_preset)
+from hhypidrl.config import (DISTURBANCE_PRESETS, BeamPlanConfig, ConfigError, ControlConfig, FollowerConfig,
+                             FormationConfig, FormationEnvConfig, WallShieldConfig, disturbance_preset)
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
@@ -64,6 +64,7 @@ def parse_args(argv=None):
                         "leader's policy, under that leader's limit (--leader formation-aware --follower-accel A; "
                         "kept in leader.json for --resume)")
     cli.add_wall_shield_flags(p)
+    cli.add_beam_plan_flags(p)
     cli.add_accel_margin_flags(p)
     p.add_argument("--disturbance", choices=sorted(DISTURBANCE_PRESETS), default=None,
                    help="train and test under a disturbance preset (docs/disturbances.md; default: nominal)")
@@ -92,29 +93,35 @@ LEADER_FILE = "leader.json"
 LEADER_FLAGS = {"checkpoint": "--leader-checkpoint", "table": "--leader-table"}
 
 
+#: the min-time leader's options that leader.json keeps as numbers: the wall shield's margin [m], the beam's width
+LEADER_NUMBERS = {"walls": ("--walls", "an unshielded leader"), "beam": ("--beam", "a leader without plans")}
+
+
 def leader_files(args, run_dir: Path) -> dict:
-    """The leader's policy file, min-time table and the table leader's wall margin (``{"checkpoint", "table",
-    "walls"}``, ``None`` where not given): the flags', or on ``--resume`` the run's own (``leader.json``), which it
-    keeps: a flag naming another is refused."""
+    """The leader's policy file, min-time table, the table leader's wall margin and beam width (``{"checkpoint",
+    "table", "walls", "beam"}``, ``None`` where not given): the flags', or on ``--resume`` the run's own
+    (``leader.json``), which it keeps: a flag naming another is refused."""
     given = {key: getattr(args, flag[2:].replace("-", "_")) for key, flag in LEADER_FLAGS.items()}
+    numbers = {key: getattr(args, key) for key in LEADER_NUMBERS}
     record = run_dir / LEADER_FILE
     if not args.resume or not (record.exists() or (run_dir / "config.json").exists()):
-        return given | {"walls": args.walls}
+        return given | numbers
     saved = json.loads(record.read_text()) if record.exists() else {}
     kept = {key: None if saved.get(key) is None else Path(saved[key]) for key in LEADER_FLAGS}
-    walls = saved.get("walls")
-    if walls is not None and (isinstance(walls, bool) or not isinstance(walls, (int, float))):
-        raise ConfigError(f"{record}: its walls must be a margin in metres, got {walls!r}")
-    if args.walls is not None and args.walls != walls:
-        raise ConfigError(f"--walls {args.walls:g}: {run_dir} was trained behind "
-                          f"{'an unshielded leader' if walls is None else f'--walls {walls:g}'}; a resumed run keeps "
-                          "its leader")
+    for key, (flag, without) in LEADER_NUMBERS.items():
+        value = saved.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ConfigError(f"{record}: its {key} must be a number ({flag}), got {value!r}")
+        if numbers[key] is not None and numbers[key] != value:
+            raise ConfigError(f"{flag} {numbers[key]:g}: {run_dir} was trained behind "
+                              f"{without if value is None else f'{flag} {value:g}'}; a resumed run keeps its leader")
+        kept[key] = value
     for key, flag in LEADER_FLAGS.items():
         if given[key] is not None and (kept[key] is None or given[key].resolve() != kept[key].resolve()):
             behind = kept[key] or ("its --leader's shipped file" if key == "checkpoint" else "its leader's policy")
             raise ConfigError(f"{flag} {given[key]}: {run_dir} was trained behind {behind}; a resumed run keeps its "
                               "leader")
-    return kept | {"walls": walls}
+    return kept
 
 #: the ``FormationEnvConfig`` fields each flag sets: an ``--env-set`` that changes one of them contradicts the flag
 FLAG_FIELDS = {"--formation": ("formation.name", "formation.offsets"), "--feedback": ("control.feedback",),
@@ -201,13 +208,15 @@ def main(argv=None) -> dict:
     env_overrides = parse_overrides(args.env_set)
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
-    if files["walls"] is not None and files["table"] is None:
-        raise ConfigError("--walls shields the min-time leader: give --leader-table")
+    for key, what in (("walls", "--walls shields"), ("beam", "--beam plans for")):
+        if files[key] is not None and files["table"] is None:
+            raise ConfigError(f"{what} the min-time leader: give --leader-table")
     if files["table"] is not None:
         walls = None if files["walls"] is None else WallShieldConfig(margin=float(files["walls"]))
+        beam = None if files["beam"] is None else BeamPlanConfig(width=int(files["beam"]), replan=True)
         try:
             leader = MinTimeLeader.from_file(files["table"], env_cfg.feasibility, env_cfg.leader, env_cfg.world,
-                                             walls=walls)
+                                             walls=walls, beam=beam)
         except ValueError as e:
             raise ConfigError(f"--leader-table {e}") from None
     for key, off, what in (("control.use_rl", not env_cfg.control.use_rl,
@@ -232,7 +241,7 @@ def main(argv=None) -> dict:
     trainer = FollowerTrainer(run_dir, train_cfg, env_cfg, seed=seed, device=args.device, resume=args.resume,
                               progress=not args.no_progress, logger=args.logger, leader_policy=leader)
     if any(v is not None for v in files.values()) and not args.resume:
-        write_json({k: v if k == "walls" else str(v) for k, v in files.items() if v is not None},
+        write_json({k: v if k in LEADER_NUMBERS else str(v) for k, v in files.items() if v is not None},
                    run_dir / LEADER_FILE)
     if args.resume and overrides:
         trainer.extend_budget(**overrides)

@@ -233,8 +233,7 @@ WITHOUT_TABLE = {
 }
 
 
-@pytest.mark.parametrize("recipe, flag", [(r, f) for r in WITHOUT_TABLE for f in ("--walls", "--beam")
-                                          if (r, f) != ("sac_followers_per", "--beam")])   # it trains unplanned
+@pytest.mark.parametrize("recipe, flag", [(r, f) for r in WITHOUT_TABLE for f in ("--walls", "--beam")])
 def test_the_shield_or_the_beam_without_a_table_is_one_line(recipe, flag, capsys, tmp_path):
     """Only a min-time leader is shielded (``--walls``) or planned (``--beam``, :mod:`hhypidrl.min_time_plan`)."""
     from _recipes import load_recipe, one_error_line
@@ -253,15 +252,25 @@ def test_a_bad_margin_is_one_line(small_line_table, capsys):
     assert "--walls" in line
 
 
-def test_a_residual_trains_behind_the_shielded_leader_and_keeps_its_shield_on_resume(small_line_table, tmp_path,
-                                                                                      capsys):
+def test_a_residual_trains_behind_the_shielded_planned_leader_and_keeps_both_on_resume(small_line_table, tmp_path,
+                                                                                         monkeypatch, capsys):
     import json
     from _recipes import TINY_TRAINING, load_recipe, one_error_line
+    from hhypidrl.agents.min_time_leader import MinTimeLeader
+    built = []
+    real = MinTimeLeader.from_file.__func__
+    monkeypatch.setattr(MinTimeLeader, "from_file",
+                        classmethod(lambda cls, *a, **k: built.append(k) or real(cls, *a, **k)))
     run, mod = tmp_path / "r", load_recipe("sac_followers_per")
     mod.main(["--leader", "formation-aware", "--formation", "line", "--follower-accel", "2", "--no-progress",
-              "--leader-table", str(small_line_table), "--walls", "0.2", "--run-dir", str(run), "--test-episodes", "2",
-              *TINY_TRAINING, "keep_buffer=true"])
-    assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table), "walls": 0.2}
+              "--leader-table", str(small_line_table), "--walls", "0.2", "--beam", "20", "--run-dir", str(run),
+              "--test-episodes", "2", *TINY_TRAINING, "keep_buffer=true"])
+    assert json.loads((run / "leader.json").read_text()) == {"table": str(small_line_table), "walls": 0.2,
+                                                            "beam": 20}
+    assert built[-1]["walls"].margin == 0.2
+    assert (built[-1]["beam"].width, built[-1]["beam"].replan) == (20, True)   # training episodes go on: replan
     resume = ["--run-dir", str(run), "--resume", "--no-progress", "--test-episodes", "2", "--set", "max_frames=96"]
     assert "--walls 0.3" in one_error_line(mod, resume + ["--walls", "0.3"], capsys)
+    assert "--beam 30" in one_error_line(mod, resume + ["--beam", "30"], capsys)
     assert mod.main(resume + ["--walls", "0.2"])["frames"] == 96
+    assert (built[-1]["walls"].margin, built[-1]["beam"].width) == (0.2, 20)     # kept from leader.json
