@@ -53,6 +53,25 @@ def test_smoke_train_three_independent_learners(tmp_path):
     assert json.loads((run / "config.json").read_text())["train"]["batch_size"] == 16
 
 
+def test_evaluations_during_the_critic_warmup_can_be_skipped_and_would_repeat_the_first(tmp_path):
+    """Updates come 2 a batch of 32 frames and the actors first learn at update 7: with ``eval_during_warmup =
+    False`` the evaluations due at 64 and 96 frames (4 and 6 updates) are skipped, and the run that makes them
+    measures the first evaluation's residual again. Checkpoints keep the period."""
+    cfg = SMOKE.replace(max_frames=192, eval_every_frames=32, critic_warmup_updates=6)
+    runs = {}
+    for every in (True, False):
+        run = tmp_path / f"run_{every}"
+        FollowerTrainer(run, cfg.replace(eval_during_warmup=every), seed=0, progress=False,
+                        leader_policy=PursuitLeader()).run()
+        steps, values = read_scalar(run, "eval/avg_pos_err")
+        runs[every] = dict(zip(steps, values))
+        assert json.loads((run / "checkpoint.json").read_text())["generation"] == 6
+    assert sorted(runs[True]) == [32, 64, 96, 128, 160, 192]
+    assert sorted(runs[False]) == [32, 128, 160, 192]
+    assert runs[True][64] == runs[True][96] == runs[True][32]
+    assert runs[False] == {k: v for k, v in runs[True].items() if k in runs[False]}     # the same training
+
+
 def test_leader_caused_ends_are_not_terminal_for_the_followers():
     env = make_formation_env(num_envs=8, leader_policy=PursuitLeader(), seed=0)
     ro = env.rollout(120, break_when_any_done=False).reshape(-1)

@@ -56,6 +56,10 @@ class FollowerSACConfig(LoopConfig):
     per_beta_updates: int = param(20_000, lo=1, doc="updates over which beta is annealed")
     per_eps: float = param(1e-6, lo=0.0, lo_open=True, doc="priority offset eps in |delta| + eps")
     eval_every_frames: int = param(16_384, lo=1, hi=10**9, doc="deterministic evaluation period [env frames]")
+    eval_during_warmup: bool = param(True, doc="evaluate every eval_every_frames from the start; False skips those "
+                                               "due while only the critics train (critic_warmup_updates), which "
+                                               "measure the first evaluation's residual again, so a short period "
+                                               "can follow the residual once it learns (checkpoints keep the period)")
     eval_episodes: int = param(100, lo=1, hi=10**6, doc="episodes per periodic evaluation")
     eval_seed: int = param(12345, lo=0, hi=2**32 - 1, doc="seed of the periodic evaluation episodes")
     keep_buffer: bool = param(False, doc="keep the replay buffer when the run finishes (to extend it later with "

@@ -278,6 +278,11 @@ class OffPolicyTrainer(ABC):
         """``(summary, score, extra)``: larger ``score`` is better; ``extra`` is stored in evals.pt."""
         ...
 
+    def evaluation_repeats(self) -> bool:
+        """Whether an evaluation due now would measure the policy of the last one again (never, unless a subclass
+        says so): the loop then checkpoints without evaluating."""
+        return False
+
     def target_met(self, summary: dict) -> bool:
         """Whether an evaluation meets the early-stopping target (never, unless a subclass says so)."""
         return False
@@ -652,7 +657,8 @@ class OffPolicyTrainer(ABC):
                 budget_left = self._budget_left()
                 if self.frames - last_eval >= c.eval_every_frames or not budget_left:
                     last_eval = self.frames
-                    summary = self.evaluate()
+                    if not (budget_left and self.evaluation_repeats()):
+                        summary = self.evaluate()
                     for k, v in losses.items():
                         self.logger.log_scalar(f"train/{k}", float(v), step=self.frames)
                     for k, v in terms.items():
