@@ -13,10 +13,16 @@
         --leader-table runs/min_time/triangle_a2.pt                # behind the min-time leader
     python recipes/sac_followers_per.py --leader formation-aware --formation triangle --follower-accel 2 \\
         --kappa-accel 1 --hold-share 1 --leader-table T.pt         # its table solved for those margins
+    python recipes/sac_followers_per.py --leader formation-aware --formation line --follower-accel 2 \\
+        --leader-table T.pt --walls --beam 200                     # shielded, and each episode planned
 
 The followers' learners are updated in one batched step by default (``learner=team``,
 ``BatchedFollowerTeam``); ``learner=list`` steps them one after the other (``FollowerTeam``): the same
 update, and the same checkpoints, so a run folder of either resumes with the other.
+
+With ``--beam`` the min-time leader plans every training episode as it starts (hhypidrl.min_time_plan): on this
+2-core CPU about 0.7 s an episode at width 200 and 1.5 s at 1 000 on the line's 360-bearing table, so a 600-episode
+run spends 7-15 minutes planning.
 
 The leader is a frozen shipped policy: the paper's, or with ``--leader formation-aware`` the one trained
 under --formation's feasibility limit (docs/hierarchy.md). After training, ``best.pt`` is evaluated on 200 test
