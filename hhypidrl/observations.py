@@ -23,6 +23,12 @@ def leader_raw_observation(x: torch.Tensor, y: torch.Tensor, theta: torch.Tensor
     return torch.stack((x, y, theta, v, dx, dy, dist, psi), dim=-1)
 
 
+def leader_target(raw: torch.Tensor) -> torch.Tensor:
+    """The target ``[..., 2]`` of raw leader observations ``raw [..., 8]`` (:func:`leader_raw_observation`): the
+    position plus the offset ``(dx, dy)`` to it."""
+    return raw[..., 0:2] + raw[..., 4:6]
+
+
 def leader_obs_scale(world: WorldConfig, robot: LeaderConfig) -> torch.Tensor:
     """Per-feature divisors of the paper's normalisation (``2W - 1`` is the paper's choice) ``[8]``."""
     w, h = world.width, world.height

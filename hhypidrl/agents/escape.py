@@ -26,7 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..config import ConfigError, EdgeEscapeConfig, FeasibilityConfig, LeaderConfig, LeaderEnvConfig, WorldConfig
 from ..geometry import outside_world, wrap_angle
 from ..kinematics import ackermann_step
-from ..observations import leader_obs_scale, leader_raw_observation, normalize_leader_observation
+from ..observations import leader_obs_scale, leader_raw_observation, leader_target, normalize_leader_observation
 from ..spawn import EDGE_NORMALS, nearest_edge
 
 
@@ -75,7 +75,7 @@ def rollout_leaves_world(policy: nn.Module, obs: torch.Tensor, env_cfg: LeaderEn
     world, robot = env_cfg.world, env_cfg.robot
     raw = obs[:, :8] * leader_obs_scale(world, robot).to(obs)
     x, y, th, v = raw[:, 0], raw[:, 1], raw[:, 2], raw[:, 3]
-    target = torch.stack((x + raw[:, 4], y + raw[:, 5]), -1)
+    target = leader_target(raw)
     phi = obs[:, 8] * robot.max_steer
     left = torch.zeros_like(x, dtype=torch.bool)
     rows = torch.arange(x.shape[0], device=obs.device)

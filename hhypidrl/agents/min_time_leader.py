@@ -22,7 +22,7 @@ from ..config import BeamPlanConfig, LeaderConfig, WallShieldConfig, WorldConfig
 from ..geometry import outside_world, wrap_angle
 from ..min_time import MinTimeTable, load_table_for, target_after_move
 from ..min_time_plan import beam_plan, first_per, grid_step
-from ..observations import leader_obs_scale, leader_raw_observation
+from ..observations import leader_obs_scale, leader_raw_observation, leader_target
 from ..wall_shield import backup_clearance, backup_support, hold_reaches_target
 
 
@@ -135,7 +135,7 @@ class MinTimeLeader(TensorDictModuleBase):
         hold = ok & ~safe & self.holds[nxt] & (dist < reach)[:, None]
         if self.walls.hold_steps and bool(hold.any()):
             i, k = hold.nonzero(as_tuple=True)
-            target = torch.stack((x[i, 0] + raw[i, 4], y[i, 0] + raw[i, 5]), -1)
+            target = leader_target(raw[i])
             safe[i, k] = hold_reaches_target(x1[i, k], y1[i, k], theta1[i, k], v1[i, k], (theta1 - theta)[i, k], target,
                                              r, w.width, w.height, self.walls.margin, dt, self.walls.hold_steps)
         nearest = torch.zeros_like(safe).scatter_(-1, clear.argmax(-1, keepdim=True), True)
@@ -257,7 +257,7 @@ class MinTimeLeader(TensorDictModuleBase):
         function of the observation (any batch, any order: the follower env's preview asks for the leader's next
         steps from predicted states); targets with no plan kept are planned first, all of them with ``beam.replan``,
         else only in the first call."""
-        target = torch.stack((raw[:, 0] + raw[:, 4], raw[:, 1] + raw[:, 5]), -1).double()
+        target = leader_target(raw).double()
         j = self._plan_of(target)
         new = (j < 0) if (self.beam.replan or not self._planned_once) else torch.zeros_like(j, dtype=torch.bool)
         self._planned_once = True
