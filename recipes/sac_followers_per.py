@@ -99,8 +99,10 @@ LEADER_FILE = "leader.json"
 LEADER_FLAGS = {"checkpoint": "--leader-checkpoint", "table": "--leader-table"}
 
 
-#: the min-time leader's options that leader.json keeps as numbers: the wall shield's margin [m], the beam's width
-LEADER_NUMBERS = {"walls": ("--walls", "an unshielded leader"), "beam": ("--beam", "a leader without plans")}
+#: the min-time leader's options that leader.json keeps as numbers (flag, type, what is behind a run without it): the
+#: wall shield's margin [m], the beam's width
+LEADER_NUMBERS = {"walls": ("--walls", (int, float), "an unshielded leader"),
+                  "beam": ("--beam", (int,), "a leader without plans")}
 
 
 def leader_files(args, run_dir: Path) -> dict:
@@ -114,10 +116,11 @@ def leader_files(args, run_dir: Path) -> dict:
         return given | numbers
     saved = json.loads(record.read_text()) if record.exists() else {}
     kept = {key: None if saved.get(key) is None else Path(saved[key]) for key in LEADER_FLAGS}
-    for key, (flag, without) in LEADER_NUMBERS.items():
+    for key, (flag, types, without) in LEADER_NUMBERS.items():
         value = saved.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
-            raise ConfigError(f"{record}: its {key} must be a number ({flag}), got {value!r}")
+        if value is not None and (isinstance(value, bool) or not isinstance(value, types)):
+            kind = "an integer" if types == (int,) else "a number"
+            raise ConfigError(f"{record}: its {key} must be {kind} ({flag}), got {value!r}")
         if numbers[key] is not None and numbers[key] != value:
             raise ConfigError(f"{flag} {numbers[key]:g}: {run_dir} was trained behind "
                               f"{without if value is None else f'{flag} {value:g}'}; a resumed run keeps its leader")
@@ -219,7 +222,7 @@ def main(argv=None) -> dict:
             raise ConfigError(f"{what} the min-time leader: give --leader-table")
     if files["table"] is not None:
         walls = None if files["walls"] is None else WallShieldConfig(margin=float(files["walls"]))
-        beam = None if files["beam"] is None else BeamPlanConfig(width=int(files["beam"]), replan=True)
+        beam = None if files["beam"] is None else BeamPlanConfig(width=files["beam"], replan=True)
         try:
             leader = MinTimeLeader.from_file(files["table"], env_cfg.feasibility, env_cfg.leader, env_cfg.world,
                                              walls=walls, beam=beam)

@@ -274,3 +274,6 @@ def test_a_residual_trains_behind_the_shielded_planned_leader_and_keeps_both_on_
     assert "--beam 30" in one_error_line(mod, resume + ["--beam", "30"], capsys)
     assert mod.main(resume + ["--walls", "0.2"])["frames"] == 96
     assert (built[-1]["walls"].margin, built[-1]["beam"].width) == (0.2, 20)     # kept from leader.json
+    record = json.loads((run / "leader.json").read_text())
+    (run / "leader.json").write_text(json.dumps(record | {"beam": 20.5}))          # a file handed over: not truncated
+    assert "must be an integer" in one_error_line(mod, resume, capsys)
