@@ -271,16 +271,27 @@ def wall_shield(args, table_flag: str | None = None):
     from .config import WallShieldConfig
     if args.walls is None:
         return None
-    _needs_table(args, table_flag, "--walls shields")
+    _needs_table(args, table_flag, "walls")
     return WallShieldConfig(margin=args.walls)
 
 
-def _needs_table(args, table_flag: str | None, what: str) -> None:
-    """A :class:`~hhypidrl.config.ConfigError` where a min-time leader's option (``what`` it does, e.g. ``"--walls
-    shields"``) is given without the recipe's table option ``table_flag`` (``None``: the recipe always has one)."""
+#: what each min-time leader option does, for the one line that refuses it without a table
+TABLE_OPTIONS = {"walls": "--walls shields", "beam": "--beam plans for"}
+
+
+def needs_table(option: str, table, table_flag: str) -> None:
+    """A :class:`~hhypidrl.config.ConfigError` where the min-time leader's ``option`` (a key of
+    :data:`TABLE_OPTIONS`) is given without a table (``table`` is ``None``; ``table_flag`` names the recipe's
+    option for it, e.g. ``"--leader-table"``)."""
     from .config import ConfigError
-    if table_flag is not None and getattr(args, table_flag[2:].replace("-", "_")) is None:
-        raise ConfigError(f"{what} the min-time leader: give {table_flag}")
+    if table is None:
+        raise ConfigError(f"{TABLE_OPTIONS[option]} the min-time leader: give {table_flag}")
+
+
+def _needs_table(args, table_flag: str | None, option: str) -> None:
+    """:func:`needs_table` on the recipe's table option ``table_flag`` (``None``: the recipe always has one)."""
+    if table_flag is not None:
+        needs_table(option, getattr(args, table_flag[2:].replace("-", "_")), table_flag)
 
 
 def add_beam_plan_flags(p: argparse.ArgumentParser) -> None:
@@ -306,7 +317,7 @@ def beam_plan(args, table_flag: str | None = None, replan: bool = False):
         if getattr(args, flag[2:].replace("-", "_"), None):
             raise ConfigError(f"--beam drives whole-episode plans, which the edge escape would override: give one "
                               f"of --beam, {flag}")
-    _needs_table(args, table_flag, "--beam plans for")
+    _needs_table(args, table_flag, "beam")
     return BeamPlanConfig(width=args.beam, replan=replan)
 
 

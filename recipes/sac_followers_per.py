@@ -217,9 +217,9 @@ def main(argv=None) -> dict:
     env_overrides = parse_overrides(args.env_set)
     env_cfg = with_overrides(base, env_overrides)
     refuse_env_set_conflicts(args, base, env_cfg, env_overrides)
-    for key, what in (("walls", "--walls shields"), ("beam", "--beam plans for")):
-        if files[key] is not None and files["table"] is None:
-            raise ConfigError(f"{what} the min-time leader: give --leader-table")
+    for key in cli.TABLE_OPTIONS:
+        if files[key] is not None:
+            cli.needs_table(key, files["table"], "--leader-table")
     if files["table"] is not None:
         walls = None if files["walls"] is None else WallShieldConfig(margin=float(files["walls"]))
         beam = None if files["beam"] is None else BeamPlanConfig(width=files["beam"], replan=True)
