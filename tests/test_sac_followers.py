@@ -68,8 +68,10 @@ def test_evaluations_during_the_critic_warmup_can_be_skipped_and_would_repeat_th
         assert json.loads((run / "checkpoint.json").read_text())["generation"] == 6
     assert sorted(runs[True]) == [32, 64, 96, 128, 160, 192]
     assert sorted(runs[False]) == [32, 128, 160, 192]
-    assert runs[True][64] == runs[True][96] == runs[True][32]
-    assert runs[False] == {k: v for k, v in runs[True].items() if k in runs[False]}     # the same training
+    # the same computations on one machine; the tolerance is float32's, for thread-count reduction orders
+    assert runs[True][64] == pytest.approx(runs[True][32], rel=1e-5)
+    assert runs[True][96] == pytest.approx(runs[True][32], rel=1e-5)
+    assert runs[False] == pytest.approx({k: v for k, v in runs[True].items() if k in runs[False]}, rel=1e-5)
 
 
 def test_leader_caused_ends_are_not_terminal_for_the_followers():
