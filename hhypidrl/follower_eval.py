@@ -46,6 +46,23 @@ def residual_mismatch(trained_env: dict | None, env_cfg: FormationEnvConfig) -> 
             "recipes/sac_followers_per.py --formation ...")
 
 
+def trained_accel(trained_env: dict | None) -> float | None:
+    """The follower acceleration limit [m/s^2] a residual was trained under (``None``: the paper's instant velocity)."""
+    return ((trained_env or {}).get("follower") or {}).get("max_accel", 0.0) or None
+
+
+def accel_mismatch(trained_env: dict | None, follower_accel: float | None) -> str | None:
+    """How ``--follower-accel follower_accel`` differs from the limit a residual (env config ``trained_env``) was
+    trained under, as the rest of a sentence about that residual; ``None`` where they agree."""
+    trained = trained_accel(trained_env)
+    if trained == (follower_accel or None):
+        return None
+    given = "no --follower-accel" if not follower_accel else f"--follower-accel {follower_accel:g}"
+    was = ("without a follower acceleration limit" if trained is None
+           else f"for followers limited to {trained:g} m/s^2")
+    return f"was trained {was}, and {given} asks for another"
+
+
 def controller_config(name: str, base: ControlConfig | None = None) -> ControlConfig:
     """The ``ControlConfig`` of a named controller (``ff+pd``, ``pd``, ``ff``, ``hm-drl``)."""
     if name not in CONTROLLERS:

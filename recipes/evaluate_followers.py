@@ -31,7 +31,8 @@ from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import (DISTURBANCE_PRESETS, ESCAPE_TRIGGERS, ConfigError, ControlConfig, EdgeEscapeConfig,
                              FeasibilityConfig, FollowerConfig, FormationConfig, FormationEnvConfig, disturbance_preset)
 from hhypidrl.envs import make_formation_env
-from hhypidrl.follower_eval import CONTROLLERS, controller_config, evaluate, evaluate_with_ff_pd, observation_of
+from hhypidrl.follower_eval import (CONTROLLERS, accel_mismatch, controller_config, evaluate, evaluate_with_ff_pd,
+                                   observation_of, trained_accel)
 from hhypidrl.runs import write_json
 
 
@@ -197,6 +198,13 @@ def main(argv=None) -> dict:
     if args.controller == "hm-drl":
         policy = load_residual_policy(args.followers, label, args.leader, args.device, args.disturbance,
                                       args.follower_accel, link_tag(control) + gains_tag(control, dt))
+        if why := accel_mismatch(policy.env_config, args.follower_accel):
+            if args.follower_accel is None:
+                raise SystemExit(f"error: this residual {why}: give --follower-accel "
+                                 f"{trained_accel(policy.env_config):g} (or another limit, to test it under one it "
+                                 "was not trained for)")
+            print(f"note: this residual {why}: evaluated under that limit all the same, a condition it was not "
+                  "trained in (recipes/seed_study.py refuses it)")
         trained = policy.residual_control(control)              # its a_scaling, residual_hold, ff_source, feedback, gains
         if gains and (trained.kp, trained.kd) != (control.kp, control.kd):
             given = f"--gains {args.gains}" if args.gains else f"--kd {args.kd:g}"

@@ -29,7 +29,7 @@ from hhypidrl.agents.leader import LEADER_KINDS, leader_and_limit
 from hhypidrl.agents.min_time_leader import MinTimeLeader
 from hhypidrl.config import (DISTURBANCE_PRESETS, ConfigError, ControlConfig, FollowerConfig, FormationConfig,
                              FormationEnvConfig, disturbance_preset)
-from hhypidrl.follower_eval import evaluate_with_ff_pd
+from hhypidrl.follower_eval import accel_mismatch, evaluate_with_ff_pd
 from hhypidrl.runs import write_json
 from hhypidrl.stats import mean_ci
 
@@ -119,13 +119,8 @@ def main(argv=None) -> dict:
     t0, rows = time.perf_counter(), []
     for path in args.followers:
         policy = load_follower_policy(path, device=args.device)
-        trained_accel = ((policy.env_config or {}).get("follower") or {}).get("max_accel", 0.0) or None
-        if trained_accel != accel:
-            given = "no --follower-accel" if accel is None else f"--follower-accel {accel:g}"
-            was = ("without a follower acceleration limit" if trained_accel is None
-                   else f"for followers limited to {trained_accel:g} m/s^2")
-            raise SystemExit(f"error: {path} was trained {was}, and {given} asks for another (a residual only "
-                             "means what it was trained in)")
+        if why := accel_mismatch(policy.env_config, accel):
+            raise SystemExit(f"error: {path} {why} (a residual only means what it was trained in)")
         cfg = base.replace(control=policy.residual_control(ControlConfig(**link)))
         if why := policy.mismatch(cfg):
             raise SystemExit(f"error: {path}: {why}")

@@ -64,6 +64,33 @@ def test_the_line_residual_for_a_f_2_is_picked_behind_the_leader_trained_for_2()
     assert picked["avg_pos_err"] == direct["avg_pos_err"] != other["avg_pos_err"]
     assert picked["accel_p95"] <= 2.0 + 1e-4
 
+@pytest.mark.parametrize("formation", ["triangle", "line"])
+def test_the_shipped_a_f_2_preview_residuals_carry_the_law_they_were_trained_on(formation):
+    """``followers_F_fa_a2_preview.pt`` (issue 19): trained at ``a_f = 2`` behind the min-time leader of
+    ``kappa_a = eta = 1`` on the 6-step preview law with the square-root feedback, a third of the authority; the
+    env config they carry is what every loader applies."""
+    from hhypidrl.agents.followers import load_follower_policy
+    cfg = load_follower_policy(ASSETS / f"followers_{formation}_fa_a2_preview.pt").env_config
+    assert cfg["formation"]["name"] == formation and cfg["follower"]["max_accel"] == 2.0
+    assert {k: cfg["control"][k] for k in ("preview_horizon", "a_scaling", "feedback", "ff_source", "residual_hold")} \
+        == {"preview_horizon": 6, "a_scaling": 0.1, "feedback": "sqrt", "ff_source": "intent", "residual_hold": 3}
+    assert (cfg["feasibility"]["kappa_accel"], cfg["feasibility"]["accel_hold_share"]) == (1.0, 1.0)
+
+
+def test_a_residual_trained_under_a_limit_needs_one_and_under_another_is_evaluated_with_a_note(capsys):
+    """evaluate_followers: without ``--follower-accel`` a residual trained for ``a_f = 2`` is one line naming the flag
+    to give; under another limit it runs (a robustness test), says so, and its followers keep to that limit."""
+    from _recipes import one_error_line
+    args = ["--leader", "formation-aware", "--formation", "line", "--controller", "hm-drl", "--followers",
+            str(ASSETS / "followers_line_fa_a2_preview.pt"), "--episodes", "2", "--no-figures"]
+    line = one_error_line(_recipe("evaluate_followers"), args, capsys)
+    assert "limited to 2 m/s^2" in line and "give --follower-accel 2" in line
+    out = _recipe("evaluate_followers").main(args + ["--follower-accel", "3"])
+    assert "a condition it was not trained in" in capsys.readouterr().out
+    assert out["config"]["control"]["preview_horizon"] == 6 and out["follower_accel"] == 3.0
+    assert 2.0 + 1e-3 < out["accel_max"] <= 3.0 + 1e-4
+
+
 def test_missing_checkpoint_is_one_clear_line(tmp_path):
     with pytest.raises(SystemExit, match="--followers: .*nope.pt does not exist"):
         _recipe("seed_study").main(["--followers", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "o")])
