@@ -45,6 +45,27 @@ def test_smoke_train_resume_and_load(tmp_path):
     assert ep_steps == sorted(set(ep_steps))     # no duplicated episode rows after resume
 
 
+def test_evaluations_during_the_critic_warmup_can_be_skipped_and_would_repeat_the_first(tmp_path):
+    """Updates come 2 a batch of 32 frames from the first batch on and the actor first learns at update 7: with
+    ``eval_during_warmup = False`` the evaluations due at 64 and 96 frames (4 and 6 updates) are skipped, and the
+    run that makes them measures the first evaluation's leader again. Checkpoints keep the period."""
+    cfg = SMOKE.replace(max_frames=192, eval_every_frames=32, init_random_frames=32, critic_warmup_updates=6,
+                        stop_after_evals=0)
+    runs = {}
+    for every in (True, False):
+        run = tmp_path / f"run_{every}"
+        LeaderTrainer(run, cfg.replace(eval_during_warmup=every), seed=0, progress=False).run()
+        steps, values = read_scalar(run, "eval/avg_reward")
+        runs[every] = dict(zip(steps, values))
+        assert json.loads((run / "checkpoint.json").read_text())["generation"] == 6
+    assert sorted(runs[True]) == [32, 64, 96, 128, 160, 192]
+    assert sorted(runs[False]) == [32, 128, 160, 192]
+    # the same computations on one machine; the tolerance is float32's, for thread-count reduction orders
+    assert runs[True][64] == pytest.approx(runs[True][32], rel=1e-5)
+    assert runs[True][96] == pytest.approx(runs[True][32], rel=1e-5)
+    assert runs[False] == pytest.approx({k: v for k, v in runs[True].items() if k in runs[False]}, rel=1e-5)
+
+
 def test_warm_start_widens_a_narrower_leader_and_critic_warmup_keeps_it(tmp_path):
     """``init_actor``: a leader trained without the limit's features starts a run that observes them; the new
     features get zero weights, so it acts as the source did on the source's part of the observation, and critic

@@ -249,6 +249,10 @@ class LeaderSACConfig(LoopConfig):
                                     "weights, so it acts as before; its critics start fresh; '' = from scratch")
     critic_warmup_updates: int = param(0, lo=0, hi=10**9, doc="updates that train only the critics, the actor held "
                                                               "as it is (for a warm start)")
+    eval_during_warmup: bool = param(True, doc="evaluate every eval_every_frames from the start; False skips those "
+                                               "due while only the critics train (critic_warmup_updates), which "
+                                               "would measure the first evaluation's actor again (checkpoints keep "
+                                               "the period; skipped evaluations do not count toward stop_after_evals)")
     bc_weight: float = param(0.0, lo=0.0, hi=1e6, doc="behaviour-cloning weight of a fine-tune: adds bc_weight times "
                                                       "the mean squared distance between the actor's deterministic "
                                                       "action and init_actor's to the actor loss, so the policy moves "

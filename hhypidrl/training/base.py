@@ -279,9 +279,12 @@ class OffPolicyTrainer(ABC):
         ...
 
     def evaluation_repeats(self) -> bool:
-        """Whether an evaluation due now would measure the policy of the last one again (never, unless a subclass
-        says so): the loop then checkpoints without evaluating."""
-        return False
+        """Whether an evaluation due now is skipped as measuring the policy of the last one again: with
+        ``eval_during_warmup = False``, once an evaluation exists and while the policy has not been updated since
+        (``updates <= critic_warmup_updates``; the first policy update is update ``critic_warmup_updates + 1``).
+        The loop then checkpoints without evaluating. Every trainer's config declares both fields."""
+        c = self.cfg
+        return not c.eval_during_warmup and bool(self.evals) and self.updates <= c.critic_warmup_updates
 
     def target_met(self, summary: dict) -> bool:
         """Whether an evaluation meets the early-stopping target (never, unless a subclass says so)."""

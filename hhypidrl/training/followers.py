@@ -166,12 +166,6 @@ class FollowerTrainer(OffPolicyTrainer):
                                  self.cfg.eval_episodes, policy=policy, seed=self.cfg.eval_seed)
         return summary, traj
 
-    def evaluation_repeats(self) -> bool:
-        """With ``eval_during_warmup = False``: an evaluation exists and the actors have not been updated since
-        (``updates <= critic_warmup_updates``; the first actor update is update ``critic_warmup_updates + 1``)."""
-        c = self.cfg
-        return not c.eval_during_warmup and bool(self.evals) and self.updates <= c.critic_warmup_updates
-
     def evaluate_policy(self):
         if self.baseline is None:
             self.baseline, _ = self._evaluate(controller_config("ff+pd", self.env_cfg.control), None)
