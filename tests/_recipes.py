@@ -1,11 +1,13 @@
-"""Import a recipe script (``recipes/<name>.py``) as a module, so tests call its ``main(argv)``; and the check the
-bad-input tables share: a run ends in one clear ``error`` line."""
+"""Import a recipe script (``recipes/<name>.py``) as a module, so tests call its ``main(argv)``; the check the
+bad-input tables share: a run ends in one clear ``error`` line; and the one the trainers' ``eval_during_warmup``
+tests share."""
 import importlib.util
 from pathlib import Path
 
 import pytest
 
 from hhypidrl import cli
+from hhypidrl.runs import read_scalar
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
@@ -39,3 +41,18 @@ def one_error_line(mod, argv: list[str], capsys, exit_code: int | None = None) -
     lines = [line for line in text.splitlines() if "error" in line]
     assert len(lines) == 1, text
     return lines[0]
+
+
+def check_warmup_evaluations_skipped(train, scalar: str, due: list[int], skipped: list[int]) -> None:
+    """``train(eval_during_warmup) -> run folder``, once with and once without: with, the evaluations ``due`` are all
+    logged (``scalar``) and the ``skipped`` ones equal the first (the same policy measured again); without, exactly
+    those are missing and the rest are the same, so the training is unchanged. One machine, the same computations:
+    the tolerance is float32's, for reduction orders that may follow the thread count."""
+    runs = {}
+    for every in (True, False):
+        steps, values = read_scalar(train(every), scalar)
+        runs[every] = dict(zip(steps, values))
+    assert sorted(runs[True]) == due and sorted(runs[False]) == [s for s in due if s not in skipped]
+    for step in skipped:
+        assert runs[True][step] == pytest.approx(runs[True][due[0]], rel=1e-5)
+    assert runs[False] == pytest.approx({k: v for k, v in runs[True].items() if k in runs[False]}, rel=1e-5)

@@ -5,7 +5,7 @@ import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
 
-from _recipes import load_recipe
+from _recipes import check_warmup_evaluations_skipped, load_recipe
 
 from hhypidrl.agents.followers import load_follower_policy
 from hhypidrl.agents.general import SharedFollowerPolicy, SharedResidual, shared_policy_state
@@ -20,7 +20,6 @@ from hhypidrl.envs.follower_rows import FollowerRows
 from hhypidrl.formation_sampler import formation_pool, random_formation
 from hhypidrl.formations import desired_positions
 from hhypidrl.geometry import rotate
-from hhypidrl.runs import read_scalar
 
 F = "followers"
 
@@ -181,18 +180,15 @@ def test_the_general_trainer_skips_the_evaluations_of_the_critic_warmup_when_ask
     updates a 40-transition batch and the actor first learns at update 6, so the evaluation due at 80 (4 updates)
     is skipped, and the run that makes it measures the first evaluation's residual again."""
     recipe = load_recipe("sac_followers_general")
-    runs = {}
-    for every in ("true", "false"):
+
+    def train(every):
         run = tmp_path / f"g_{every}"
         recipe.main(["--run-dir", str(run), "--no-progress", "--test-episodes", "1", "--set", "num_envs=2",
                      "n_max=3", "frames_per_batch=40", "eval_every_frames=40", "eval_episodes=2",
                      "validation_random=1", "pool_size=3", "critic_warmup_updates=5", "updates_per_batch=2",
-                     "batch_size=16", "buffer_size=2000", "max_frames=160", f"eval_during_warmup={every}"])
-        steps, values = read_scalar(run, "eval/avg_pos_err")
-        runs[every] = dict(zip(steps, values))
-    assert sorted(runs["true"]) == [40, 80, 120, 160] and sorted(runs["false"]) == [40, 120, 160]
-    assert runs["true"][80] == pytest.approx(runs["true"][40], rel=1e-5)
-    assert runs["false"] == pytest.approx({k: v for k, v in runs["true"].items() if k in runs["false"]}, rel=1e-5)
+                     "batch_size=16", "buffer_size=2000", "max_frames=160", f"eval_during_warmup={str(every).lower()}"])
+        return run
+    check_warmup_evaluations_skipped(train, "eval/avg_pos_err", [40, 80, 120, 160], [80])
 
 
 @pytest.mark.parametrize("fields, message", [

@@ -2,6 +2,7 @@ import json
 
 import pytest
 import torch
+from _recipes import check_warmup_evaluations_skipped
 
 from hhypidrl.agents.followers import FollowerPolicy, follower_view, load_follower_policy
 from hhypidrl.agents.scripted import PursuitLeader
@@ -58,20 +59,14 @@ def test_evaluations_during_the_critic_warmup_can_be_skipped_and_would_repeat_th
     False`` the evaluations due at 64 and 96 frames (4 and 6 updates) are skipped, and the run that makes them
     measures the first evaluation's residual again. Checkpoints keep the period."""
     cfg = SMOKE.replace(max_frames=192, eval_every_frames=32, critic_warmup_updates=6)
-    runs = {}
-    for every in (True, False):
+
+    def train(every):
         run = tmp_path / f"run_{every}"
         FollowerTrainer(run, cfg.replace(eval_during_warmup=every), seed=0, progress=False,
                         leader_policy=PursuitLeader()).run()
-        steps, values = read_scalar(run, "eval/avg_pos_err")
-        runs[every] = dict(zip(steps, values))
         assert json.loads((run / "checkpoint.json").read_text())["generation"] == 6
-    assert sorted(runs[True]) == [32, 64, 96, 128, 160, 192]
-    assert sorted(runs[False]) == [32, 128, 160, 192]
-    # the same computations on one machine; the tolerance is float32's, for thread-count reduction orders
-    assert runs[True][64] == pytest.approx(runs[True][32], rel=1e-5)
-    assert runs[True][96] == pytest.approx(runs[True][32], rel=1e-5)
-    assert runs[False] == pytest.approx({k: v for k, v in runs[True].items() if k in runs[False]}, rel=1e-5)
+        return run
+    check_warmup_evaluations_skipped(train, "eval/avg_pos_err", [32, 64, 96, 128, 160, 192], [64, 96])
 
 
 def test_leader_caused_ends_are_not_terminal_for_the_followers():

@@ -5,6 +5,8 @@ import torch
 
 from tensordict import TensorDict
 
+from _recipes import check_warmup_evaluations_skipped
+
 from hhypidrl.agents.leader import load_leader_policy
 from hhypidrl.config import ConfigError, FeasibilityConfig, FormationConfig, LeaderEnvConfig, LeaderSACConfig
 from hhypidrl.runs import read_scalar
@@ -51,19 +53,13 @@ def test_evaluations_during_the_critic_warmup_can_be_skipped_and_would_repeat_th
     run that makes them measures the first evaluation's leader again. Checkpoints keep the period."""
     cfg = SMOKE.replace(max_frames=192, eval_every_frames=32, init_random_frames=32, critic_warmup_updates=6,
                         stop_after_evals=0)
-    runs = {}
-    for every in (True, False):
+
+    def train(every):
         run = tmp_path / f"run_{every}"
         LeaderTrainer(run, cfg.replace(eval_during_warmup=every), seed=0, progress=False).run()
-        steps, values = read_scalar(run, "eval/avg_reward")
-        runs[every] = dict(zip(steps, values))
         assert json.loads((run / "checkpoint.json").read_text())["generation"] == 6
-    assert sorted(runs[True]) == [32, 64, 96, 128, 160, 192]
-    assert sorted(runs[False]) == [32, 128, 160, 192]
-    # the same computations on one machine; the tolerance is float32's, for thread-count reduction orders
-    assert runs[True][64] == pytest.approx(runs[True][32], rel=1e-5)
-    assert runs[True][96] == pytest.approx(runs[True][32], rel=1e-5)
-    assert runs[False] == pytest.approx({k: v for k, v in runs[True].items() if k in runs[False]}, rel=1e-5)
+        return run
+    check_warmup_evaluations_skipped(train, "eval/avg_reward", [32, 64, 96, 128, 160, 192], [64, 96])
 
 
 def test_warm_start_widens_a_narrower_leader_and_critic_warmup_keeps_it(tmp_path):
