@@ -47,7 +47,7 @@ from hhypidrl.config import (DISTURBANCE_PRESETS, BeamPlanConfig, ConfigError, C
 from hhypidrl.config.base import parse_overrides, with_overrides
 from hhypidrl.config.follower_sac import FOLLOWER_PRESETS
 from hhypidrl.envs.factory import make_formation_env
-from hhypidrl.follower_eval import controller_config, evaluate, formation_label, residual_mismatch
+from hhypidrl.follower_eval import controller_config, evaluate, formation_label, residual_mismatch, trained_accel
 from hhypidrl.plotting.followers import follower_run_figures
 from hhypidrl.plotting.formation import animate_formation, fig_formation_trajectory
 from hhypidrl.runs import LOGGERS, write_json
@@ -196,7 +196,7 @@ def main(argv=None) -> dict:
         if args.leader is None:
             leader_kind = "formation-aware" if saved.get("feasibility", {}).get("enabled") else "shipped"
         if accel is None:
-            accel = saved.get("follower", {}).get("max_accel") or None
+            accel = trained_accel(saved)
         kept = saved.get("feasibility", {})
         if kept.get("follower_max_accel"):                           # the run's own margins, unless given
             args.kappa_accel = kept["kappa_accel"] if args.kappa_accel is None else args.kappa_accel
